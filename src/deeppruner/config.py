@@ -1,0 +1,133 @@
+"""Frozen configurations of the DeepPruner variants.
+
+A configuration is an immutable value passed to :class:`deeppruner.DeepPruner`; nothing reads
+mutable global state.  Four presets correspond to the four released official checkpoints:
+
+============== ======= ================= ==============================
+name           variant cost-volume scale post-CRP sampler
+============== ======= ================= ==============================
+best-kitti     best    1/4               uniform
+best-sceneflow best    1/4               patch_match
+fast-kitti     fast    1/8               uniform
+fast-sceneflow fast    1/8               patch_match
+============== ======= ================= ==============================
+
+The ablations of the paper's Table 4 are switches on the same dataclass (``use_crp``,
+``use_refinement``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+Variant = Literal["best", "fast"]
+Sampler = Literal["uniform", "patch_match"]
+Axis = Literal["horizontal", "vertical"]
+
+PRESETS: tuple[str, ...] = ("best-kitti", "best-sceneflow", "fast-kitti", "fast-sceneflow")
+
+
+@dataclass(frozen=True)
+class PatchMatchConfig:
+    """Settings of the differentiable PatchMatch (paper section 3.2).
+
+    ``propagation_axes`` lists the axis of each propagation step inside one iteration.  The
+    paper describes horizontal then vertical propagation; the released official code (and so
+    every released checkpoint) propagates vertically twice because its axis switch never fires,
+    so the presets keep ``("vertical", "vertical")`` to reproduce those checkpoints exactly.
+    """
+
+    sample_count: int = 12
+    iteration_count: int = 2
+    propagation_filter_size: int = 3
+    temperature: float = 7.0
+    propagation_axes: tuple[Axis, ...] = ("vertical", "vertical")
+
+
+@dataclass(frozen=True)
+class DeepPrunerConfig:
+    """Full description of one DeepPruner network.
+
+    Disparities inside the network live in pixels of the cost-volume level (1/4 for Best,
+    1/8 for Fast); ``max_disp`` is given in full-resolution pixels.
+    """
+
+    variant: Variant = "best"
+    post_crp_sampler: Sampler = "uniform"
+    max_disp: int = 192
+    patch_match: PatchMatchConfig = field(default_factory=PatchMatchConfig)
+    post_crp_sample_count: int = 7
+    hourglass_planes: int = 16
+    feature_planes: int = 32
+    use_crp: bool = True
+    use_refinement: bool = True
+
+    def __post_init__(self) -> None:
+        if self.variant not in ("best", "fast"):
+            raise ValueError(f"variant must be 'best' or 'fast', got {self.variant!r}")
+        if self.post_crp_sampler not in ("uniform", "patch_match"):
+            raise ValueError(
+                f"post_crp_sampler must be 'uniform' or 'patch_match', got {self.post_crp_sampler!r}"
+            )
+        if self.max_disp <= 0 or self.max_disp % self.scale:
+            raise ValueError(f"max_disp must be a positive multiple of {self.scale}, got {self.max_disp}")
+        if self.patch_match.propagation_filter_size % 2 != 1:
+            raise ValueError("propagation_filter_size must be odd")
+
+    @property
+    def scale(self) -> int:
+        """Downsampling factor of the cost-volume level (4 for Best, 8 for Fast)."""
+        return 4 if self.variant == "best" else 8
+
+    @property
+    def level_max_disp(self) -> int:
+        """Largest disparity in pixels of the cost-volume level."""
+        return self.max_disp // self.scale
+
+    @property
+    def size_multiple(self) -> int:
+        """Input height and width must be multiples of this (three hourglass strides)."""
+        return self.scale * 8
+
+    @property
+    def min_size(self) -> int:
+        """Smallest input height and width (the largest SPP pooling window must fit)."""
+        return 256
+
+    @property
+    def refinement_planes(self) -> tuple[int, ...]:
+        """Channels of the left-image features used by each refinement stage, coarse first."""
+        return (32,) if self.variant == "best" else (64, 32)
+
+    @classmethod
+    def preset(cls, name: str) -> "DeepPrunerConfig":
+        """Return the configuration of a named preset (see :data:`PRESETS`)."""
+        try:
+            variant, dataset = name.split("-")
+        except ValueError:
+            variant, dataset = "", ""
+        if name not in PRESETS:
+            raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+        sampler: Sampler = "uniform" if dataset == "kitti" else "patch_match"
+        return cls(variant=variant, post_crp_sampler=sampler)  # type: ignore[arg-type]
+
+    def replace(self, **changes: Any) -> "DeepPrunerConfig":
+        """Return a copy with some fields changed (the config itself is immutable)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form, suitable for checkpoints (``weights_only`` loading)."""
+        d = dataclasses.asdict(self)
+        d["patch_match"]["propagation_axes"] = list(self.patch_match.propagation_axes)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "DeepPrunerConfig":
+        """Inverse of :meth:`to_dict`."""
+        data = dict(data)
+        pm = dict(data.pop("patch_match", {}))
+        if "propagation_axes" in pm:
+            pm["propagation_axes"] = tuple(pm["propagation_axes"])
+        return cls(patch_match=PatchMatchConfig(**pm), **data)
