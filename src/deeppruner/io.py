@@ -1,0 +1,245 @@
+"""Reading and writing the file formats stereo benchmarks use.
+
+* PFM (Portable Float Map): SceneFlow, Middlebury and ETH3D disparities.  The header is
+  ``PF`` (3 channels) or ``Pf`` (1 channel), then ``width height``, then a scale whose sign
+  gives the byte order (negative = little endian); rows are stored bottom-up.
+* KITTI disparity PNG: 16-bit grey, disparity = value / 256, value 0 = no ground truth.
+* Ordinary 8-bit images through Pillow, always returned as HxWx3 uint8 RGB.
+
+Every writer goes through :func:`atomic_write`, so an interrupted or failed write never leaves
+a partial file under the final name.  Bad input raises
+:class:`~deeppruner.errors.DeepPrunerInputError` with a one-line message naming the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import tempfile
+from pathlib import Path
+from typing import Iterator, Union
+
+import numpy as np
+
+from .errors import DeepPrunerInputError
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+__all__ = [
+    "atomic_write",
+    "read_pfm",
+    "write_pfm",
+    "read_kitti_disparity",
+    "write_kitti_disparity",
+    "read_image",
+    "write_image",
+    "read_disparity",
+]
+
+_PFM_HEADER = re.compile(rb"\A(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eEinfINFa]+)\s")
+
+
+def _current_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_write(path: PathLike) -> Iterator[Path]:
+    """Yield a temporary path next to ``path``; rename it onto ``path`` only on success.
+
+    The temporary name keeps the file's suffix so format detection by extension still works.
+    On any exception the temporary file is removed and the exception propagates.
+    """
+    final = Path(path)
+    folder = final.parent if str(final.parent) else Path(".")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".tmp{final.suffix}",
+                                    dir=folder)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        # mkstemp creates files 0600; give the result the permissions a plain open() would.
+        os.chmod(tmp, 0o666 & ~_current_umask())
+        os.replace(tmp, final)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def _read_bytes(path: PathLike, what: str) -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except FileNotFoundError:
+        raise DeepPrunerInputError(f"{path}: {what} file not found") from None
+    except IsADirectoryError:
+        raise DeepPrunerInputError(f"{path}: is a folder, expected a {what} file") from None
+    except OSError as exc:
+        raise DeepPrunerInputError(f"{path}: cannot read {what} file ({exc.strerror})") from None
+
+
+# --------------------------------------------------------------------------- PFM
+
+def read_pfm(path: PathLike) -> np.ndarray:
+    """Read a PFM file as float32, (H, W) for ``Pf`` or (H, W, 3) for ``PF``, top row first."""
+    raw = _read_bytes(path, "PFM")
+    match = _PFM_HEADER.match(raw[:256])
+    if match is None:
+        raise DeepPrunerInputError(f"{path}: not a PFM file (bad header)")
+    kind, width, height, scale_text = match.groups()
+    width, height = int(width), int(height)
+    try:
+        scale = float(scale_text)
+    except ValueError:
+        raise DeepPrunerInputError(f"{path}: not a PFM file (bad scale {scale_text!r})") from None
+    if width <= 0 or height <= 0:
+        raise DeepPrunerInputError(f"{path}: PFM has zero size ({width}x{height})")
+    if scale == 0 or not np.isfinite(scale):
+        raise DeepPrunerInputError(f"{path}: PFM scale must be a non-zero number")
+    channels = 3 if kind == b"PF" else 1
+    count = width * height * channels
+    start = match.end()
+    if len(raw) - start < count * 4:
+        raise DeepPrunerInputError(
+            f"{path}: PFM is truncated ({len(raw) - start} data bytes, expected {count * 4})")
+    dtype = np.dtype("<f4" if scale < 0 else ">f4")
+    data = np.frombuffer(raw, dtype=dtype, count=count, offset=start)
+    shape = (height, width, 3) if channels == 3 else (height, width)
+    # PFM stores the bottom row first.
+    return np.ascontiguousarray(data.reshape(shape)[::-1]).astype(np.float32, copy=False)
+
+
+def write_pfm(path: PathLike, array: np.ndarray, little_endian: bool = True) -> None:
+    """Write a float array (H, W) or (H, W, 3) as PFM; values are stored as float32."""
+    arr = np.asarray(array)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)) or arr.size == 0:
+        raise DeepPrunerInputError(
+            f"{path}: cannot write PFM from an array of shape {arr.shape} (need HxW or HxWx3)")
+    kind = b"PF" if arr.ndim == 3 else b"Pf"
+    height, width = arr.shape[:2]
+    dtype = np.dtype("<f4" if little_endian else ">f4")
+    body = np.ascontiguousarray(arr[::-1], dtype=dtype).tobytes()
+    header = kind + b"\n" + f"{width} {height}\n".encode() + (b"-1.0\n" if little_endian
+                                                              else b"1.0\n")
+    with atomic_write(path) as tmp:
+        tmp.write_bytes(header + body)
+
+
+# --------------------------------------------------------------------------- KITTI PNG
+
+def _open_pil(path: PathLike):  # -> PIL.Image.Image, loaded
+    from PIL import Image, UnidentifiedImageError
+
+    p = Path(path)
+    if not p.exists():
+        raise DeepPrunerInputError(f"{path}: file not found")
+    if p.is_dir():
+        raise DeepPrunerInputError(f"{path}: is a folder, expected an image file")
+    try:
+        img = Image.open(p)
+        img.load()
+    except UnidentifiedImageError:
+        raise DeepPrunerInputError(
+            f"{path}: not a readable image (cannot identify image file)") from None
+    except (OSError, SyntaxError, ValueError) as exc:
+        # Pillow reports truncated or corrupt data as OSError/SyntaxError with its own text.
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise DeepPrunerInputError(f"{path}: not a readable image ({reason})") from None
+    if img.width == 0 or img.height == 0:
+        raise DeepPrunerInputError(f"{path}: image has zero size")
+    return img
+
+
+def read_kitti_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a KITTI 16-bit disparity PNG: (disparity float32 = value/256, valid = value > 0)."""
+    img = _open_pil(path)
+    if img.mode not in ("I;16", "I;16B", "I;16L", "I", "L"):
+        raise DeepPrunerInputError(
+            f"{path}: not a KITTI disparity map (expected 16-bit grey PNG, got mode {img.mode})")
+    raw = np.asarray(img).astype(np.int64)
+    if raw.ndim != 2:
+        raise DeepPrunerInputError(f"{path}: not a KITTI disparity map (not single-channel)")
+    valid = raw > 0
+    disp = (raw.astype(np.float32) / np.float32(256.0)).astype(np.float32)
+    disp[~valid] = 0.0
+    return disp, valid
+
+
+def write_kitti_disparity(path: PathLike, disp: np.ndarray) -> None:
+    """Write a disparity map as KITTI 16-bit PNG; NaN, inf and non-positive values become 0."""
+    from PIL import Image
+
+    d = np.asarray(disp, dtype=np.float64)
+    if d.ndim != 2 or d.size == 0:
+        raise DeepPrunerInputError(f"{path}: disparity must be HxW, got shape {d.shape}")
+    d = np.where(np.isfinite(d) & (d > 0), d, 0.0)
+    value = np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
+    with atomic_write(path) as tmp:
+        Image.fromarray(value).save(tmp, format="PNG")
+
+
+# --------------------------------------------------------------------------- images
+
+def _to_rgb8(img, path: PathLike) -> np.ndarray:
+    mode = img.mode
+    if mode in ("I;16", "I;16B", "I;16L", "I"):
+        # 16-bit grey: map 0..65535 onto 0..255 with rounding.
+        v = np.asarray(img).astype(np.int64)
+        v = np.clip(v, 0, 65535)
+        grey = ((v * 255 + 32767) // 65535).astype(np.uint8)
+        return np.repeat(grey[:, :, None], 3, axis=2)
+    if mode == "F":
+        raise DeepPrunerInputError(f"{path}: floating-point images are not supported")
+    if mode in ("RGBA", "LA", "PA", "RGBa", "La"):
+        img = img.convert("RGBA").convert("RGB")  # alpha is dropped, not composited
+    elif mode != "RGB":
+        # '1', 'L', 'P', 'CMYK', 'YCbCr', 'LAB', 'HSV' all have a defined conversion.
+        if mode == "P" and "transparency" in img.info:
+            img = img.convert("RGBA")
+        img = img.convert("RGB")
+    arr = np.asarray(img, dtype=np.uint8)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise DeepPrunerInputError(f"{path}: cannot convert image mode {mode} to RGB")
+    return np.ascontiguousarray(arr)
+
+
+def read_image(path: PathLike) -> np.ndarray:
+    """Read an image file as HxWx3 uint8 RGB (grey, palette, RGBA, 16-bit are converted)."""
+    return _to_rgb8(_open_pil(path), path)
+
+
+def write_image(path: PathLike, array: np.ndarray) -> None:
+    """Write an HxW or HxWx3 uint8 array; the format follows the suffix (PNG if unknown)."""
+    from PIL import Image
+
+    arr = np.asarray(array)
+    if arr.ndim == 3 and arr.shape[2] == 1:
+        arr = arr[:, :, 0]
+    if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)) or arr.size == 0:
+        raise DeepPrunerInputError(
+            f"{path}: cannot write image from an array of shape {arr.shape} (need HxW or HxWx3)")
+    if arr.dtype != np.uint8:
+        raise DeepPrunerInputError(f"{path}: image array must be uint8, got {arr.dtype}")
+    fmt = Image.registered_extensions().get(Path(path).suffix.lower(), "PNG")
+    with atomic_write(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(arr)).save(tmp, format=fmt)
+
+
+def read_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Read a ground-truth disparity from a PFM or KITTI PNG file: (disparity, valid).
+
+    Non-finite values (Middlebury/ETH3D use +inf for unknown) are invalid and set to 0.
+    """
+    if Path(path).suffix.lower() == ".pfm":
+        disp = read_pfm(path)
+        if disp.ndim == 3:
+            disp = disp[:, :, 0]
+        valid = np.isfinite(disp)
+        disp = np.where(valid, disp, np.float32(0)).astype(np.float32)
+        return disp, valid
+    return read_kitti_disparity(path)
