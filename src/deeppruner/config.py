@@ -33,17 +33,15 @@ PRESETS: tuple[str, ...] = ("best-kitti", "best-sceneflow", "fast-kitti", "fast-
 class PatchMatchConfig:
     """Settings of the differentiable PatchMatch (paper section 3.2).
 
-    ``propagation_axes`` lists the axis of each propagation step inside one iteration.  The
-    paper describes horizontal then vertical propagation; the released official code (and so
-    every released checkpoint) propagates vertically twice because its axis switch never fires,
-    so the presets keep ``("vertical", "vertical")`` to reproduce those checkpoints exactly.
+    ``propagation_axes`` lists the axis of each propagation step inside one iteration: the
+    paper's horizontal-then-vertical order, which the reference fixtures confirm.
     """
 
     sample_count: int = 12
     iteration_count: int = 2
     propagation_filter_size: int = 3
     temperature: float = 7.0
-    propagation_axes: tuple[Axis, ...] = ("vertical", "vertical")
+    propagation_axes: tuple[Axis, ...] = ("horizontal", "vertical")
 
 
 @dataclass(frozen=True)

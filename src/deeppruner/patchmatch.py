@@ -102,7 +102,7 @@ def interval_particles(min_disparity: torch.Tensor, max_disparity: torch.Tensor,
 def patch_match_1d(left: torch.Tensor, right: torch.Tensor, min_disparity: torch.Tensor,
                    max_disparity: torch.Tensor, sample_count: int, iteration_count: int,
                    filter_size: int = 3, temperature: float = 7.0,
-                   axes: Sequence[str] = ("vertical", "vertical"),
+                   axes: Sequence[str] = ("horizontal", "vertical"),
                    noise: torch.Tensor | None = None) -> torch.Tensor:
     """Differentiable PatchMatch over disparities along image rows.
 
