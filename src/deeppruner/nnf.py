@@ -40,6 +40,7 @@ from .patchmatch import grouped_soft_argmax, interval_particles, propagate
 __all__ = [
     "NNFResult",
     "patch_features",
+    "ssd_feature_pair",
     "grouped_hard_argmax",
     "sample_offsets_2d",
     "search_radii",
@@ -81,6 +82,22 @@ def patch_features(image: torch.Tensor, k: int = 3, normalize: bool = True,
         features = features - features.mean(dim=1, keepdim=True)
         features = features / (features.norm(dim=1, keepdim=True) + eps)
     return features
+
+
+def ssd_feature_pair(image_a: torch.Tensor, image_b: torch.Tensor, k: int = 5
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Patch features of A and B whose inner product ranks matches by sum of squared differences.
+
+    Returns (B, C * k * k + 1, H, W) features ``[a, 1]`` for A and ``[b, -|b|^2 / 2]`` for B,
+    built on raw :func:`patch_features`: ``<[a, 1], [b, -|b|^2 / 2]> = -SSD(a, b) / 2 + |a|^2 / 2``
+    and ``|a|^2`` is the same for every candidate of a pixel.  Scores are then in squared
+    intensity units, so the softmax temperature must suit the image range (about 1000 for
+    images in [0, 1] and 5 x 5 patches).
+    """
+    a = patch_features(image_a, k, normalize=False)
+    b = patch_features(image_b, k, normalize=False)
+    return (torch.cat([a, torch.ones_like(a[:, :1])], dim=1),
+            torch.cat([b, -0.5 * torch.sum(b * b, dim=1, keepdim=True)], dim=1))
 
 
 def grouped_hard_argmax(scores: torch.Tensor, group: int, *values: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -231,17 +248,15 @@ class _Matcher:
     """Scores offsets between A's pixels and B, and rebuilds A from B.
 
     Fields are (B, N, H, W) over all of A's pixels, or (B, N, P) over a subset of ``P`` pixels
-    whose coordinates ``xs``, ``ys`` (P,) are given; the classic PatchMatch uses the latter.
-    ``score = <f_A(p), f_B(p + o)> + bias_B(p + o)``, where the optional (B, 1, Hb, Wb)
-    ``bias_b`` turns the inner product into a negated sum of squared differences.
+    whose flat indices ``pixels`` (P,) are given; the classic PatchMatch uses the latter.
+    Features are kept channels-last, (B, pixels, C): a look-up then copies whole contiguous rows,
+    several times faster on CPU than gathering every channel plane.
     """
 
-    def __init__(self, features_a: torch.Tensor, features_b: torch.Tensor, image_b: torch.Tensor,
-                 bias_b: torch.Tensor | None = None) -> None:
-        self.features_a = features_a.flatten(2)
-        self.flat_b = features_b.flatten(2)
-        self.image_b = image_b.flatten(2)
-        self.bias_b = None if bias_b is None else bias_b.flatten(2)
+    def __init__(self, features_a: torch.Tensor, features_b: torch.Tensor, image_b: torch.Tensor) -> None:
+        self.features_a = features_a.flatten(2).transpose(1, 2)
+        self.flat_b = features_b.flatten(2).transpose(1, 2).contiguous()
+        self.image_b = image_b.flatten(2).transpose(1, 2).contiguous()
         self.size_a = tuple(features_a.shape[-2:])
         self.height_b, self.width_b = features_b.shape[-2:]
         x, y = _grid(*self.size_a, device=features_a.device)
@@ -258,22 +273,18 @@ class _Matcher:
     def scores(self, dx: torch.Tensor, dy: torch.Tensor, pixels: torch.Tensor | None = None) -> torch.Tensor:
         """(B, N, ...) scores of in-range offsets (B, N, ...) of all pixels or of ``pixels``."""
         index = self._index(dx, dy, pixels)
-        a = self.features_a if pixels is None else self.features_a[:, :, pixels]
-        out = []
+        a = self.features_a if pixels is None else self.features_a[:, pixels]
         # One candidate at a time: gathering all of them at once would hold C * N maps.
-        for n in range(index.shape[1]):
-            s = torch.sum(a * self._lookup(self.flat_b, index[:, n]), dim=1)
-            if self.bias_b is not None:
-                s = s + self._lookup(self.bias_b, index[:, n])[:, 0]
-            out.append(s)
+        out = [torch.einsum("bpc,bpc->bp", a, self._lookup(self.flat_b, index[:, n]))
+               for n in range(index.shape[1])]
         return torch.stack(out, dim=1).view(dx.shape)
 
     def reconstruct(self, dx: torch.Tensor, dy: torch.Tensor) -> list[torch.Tensor]:
         """Per channel of the image to rebuild, its (B, N, H, W) values at the offsets."""
         index = self._index(dx, dy)
         values = [self._lookup(self.image_b, index[:, n]) for n in range(index.shape[1])]
-        stacked = torch.stack(values, dim=2)  # (B, C_img, N, P)
-        return [stacked[:, c].view(dx.shape) for c in range(stacked.shape[1])]
+        stacked = torch.stack(values, dim=1)  # (B, N, P, C_img)
+        return [stacked[..., c].view(dx.shape) for c in range(stacked.shape[-1])]
 
     def reduce(self, dx: torch.Tensor, dy: torch.Tensor, score: torch.Tensor,
                select: Callable[..., tuple[torch.Tensor, ...]], scale: float) -> NNFResult:
@@ -294,9 +305,9 @@ class _Matcher:
         index = (ys + torch.round(dy)) * self.width_b + (xs + torch.round(dx))
         return index.detach().long().flatten(2) if pixels is None else index.detach().long()
 
-    @staticmethod
-    def _lookup(flat: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
-        """(B, C, M) values at (B, P) flat indices -> (B, C, P)."""
-        b, c, _ = flat.shape
-        return torch.gather(flat, 2, index.unsqueeze(1).expand(b, c, index.shape[-1]))
+    def _lookup(self, flat: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        """(B, M, C) rows at (B, P) flat indices -> (B, P, C)."""
+        if flat.shape[0] == 1:  # the common case; skips a copy through torch.stack
+            return flat[0].index_select(0, index[0]).unsqueeze(0)
+        return torch.stack([flat[i].index_select(0, index[i]) for i in range(flat.shape[0])])
 

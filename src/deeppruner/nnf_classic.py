@@ -30,7 +30,7 @@ from typing import Callable
 
 import torch
 
-from .nnf import NNFResult, _Matcher, grouped_hard_argmax, patch_features, search_radii
+from .nnf import NNFResult, _Matcher, grouped_hard_argmax, search_radii, ssd_feature_pair
 
 __all__ = ["classic_patch_match"]
 
@@ -70,10 +70,7 @@ def _run(image_a: torch.Tensor, image_b: torch.Tensor, iterations: int, patch_si
          callback: Callable[[int, NNFResult], None] | None) -> NNFResult:
     b, _, h, w = image_a.shape
     hb, wb = image_b.shape[-2:]
-    features_a = patch_features(image_a, patch_size, normalize=False)
-    features_b = patch_features(image_b, patch_size, normalize=False)
-    bias_b = -0.5 * torch.sum(features_b ** 2, dim=1, keepdim=True)
-    matcher = _Matcher(features_a, features_b, image_b, bias_b)
+    matcher = _Matcher(*ssd_feature_pair(image_a, image_b, patch_size), image_b)
     radii = search_radii(max(hb, wb) if window is None else window)
     device = image_a.device
 
@@ -143,8 +140,9 @@ def _result(matcher: _Matcher, dx: torch.Tensor, dy: torch.Tensor, score: torch.
             height: int, width: int) -> NNFResult:
     b = dx.shape[0]
     fdx, fdy = dx.view(b, 1, height, width), dy.view(b, 1, height, width)
-    # The score is <a, b> - |b|^2 / 2; adding |a|^2 / 2 back and doubling gives -SSD.
-    norm_a = torch.sum(matcher.features_a ** 2, dim=1, keepdim=True).view(b, 1, height, width)
+    # The score is <a, b> - |b|^2 / 2; adding |a|^2 / 2 back and doubling gives -SSD (the
+    # features of A end in a constant 1, which is not part of the patch).
+    norm_a = (torch.sum(matcher.features_a ** 2, dim=2) - 1).view(b, 1, height, width)
     channels = matcher.reconstruct(fdx, fdy)
     return NNFResult(offsets=torch.cat([fdx, fdy], dim=1),
                      reconstruction=torch.cat(channels, dim=1),
