@@ -35,7 +35,8 @@ def test_evaluate_library(tmp_path):
     assert report["mean"]["epe_noc"] > 0
     sp = report["sparsification"]["epe"]
     assert sp["ause"] == pytest.approx(0.0, abs=1e-6)  # perfect uncertainty
-    assert sp["reduction_percent_at"]["0.2"] == pytest.approx(40.0)
+    # keeping 80 %: 30 % at error 5 and 50 % at 0 -> 1.875 px, 25 % below 2.5 px
+    assert sp["reduction_percent_at"]["0.2"] == pytest.approx(25.0, abs=0.1)
     assert len(list((tmp_path / "maps").glob("*_error.png"))) == 2
     assert any("removing 6 %" in line for line in summary_lines(report))
     write_report(tmp_path / "r.json", report)
