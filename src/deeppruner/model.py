@@ -8,6 +8,7 @@ pixels of the level they live on (1/4 for Best, 1/8 for Fast at the cost volume)
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import contextlib
 import os
 from pathlib import Path
 from typing import Any, Sequence
@@ -22,6 +23,7 @@ from .config import DeepPrunerConfig
 from .costvolume import sparse_cost_volume
 from .features import FeatureExtractor
 from .patchmatch import patch_match_1d
+from .warping import CorrelationVolume
 from .pruning import ConfidenceRangePredictor, stretch_range, uniform_samples, with_range_ends
 from .refinement import Refinement, upsample_disparity
 
@@ -72,13 +74,23 @@ class DeepPruner(nn.Module):
         self.aggregation = CostAggregator(ca_planes, config.hourglass_planes)
         self.refinement = Refinement(config.refinement_planes, ca_samples) if config.use_refinement else None
         self.weights_source = "random initialisation"
+        # True selects the plain gather implementations of warping / correlation (same
+        # results, slower); kept so optimisations can be re-checked and re-timed.
+        self.reference_kernels = False
+        # Optional profiler: ``stage(name)`` returns a context manager around each stage
+        # (see deeppruner.bench.StageTimer); None costs nothing.
+        self.stage_timer: Any = None
 
     # ------------------------------------------------------------------ stages
+    def _stage(self, name: str) -> Any:
+        return self.stage_timer.stage(name) if self.stage_timer is not None else contextlib.nullcontext()
+
     def _patch_match(self, left: torch.Tensor, right: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
-                     count: int, noise: torch.Tensor | None) -> torch.Tensor:
+                     count: int, noise: torch.Tensor | None, scorer: Any) -> torch.Tensor:
         pm = self.config.patch_match
         return patch_match_1d(left, right, low, high, count, pm.iteration_count, pm.propagation_filter_size,
-                              pm.temperature, pm.propagation_axes, noise)
+                              pm.temperature, pm.propagation_axes, noise, reference=self.reference_kernels,
+                              scorer=scorer)
 
     def forward(self, left: torch.Tensor, right: torch.Tensor,
                 patch_match_noise: Sequence[torch.Tensor] | None = None,
@@ -103,11 +115,13 @@ class DeepPruner(nn.Module):
         # Shared weights for both views.  At inference one batched pass is cheaper; in training
         # separate passes keep per-view batch-norm statistics, as the released models used.
         b = left.shape[0]
-        if self.training:
-            features = tuple(torch.cat(pair, dim=0) for pair in
-                             zip(self.feature_extraction(left), self.feature_extraction(right)))
-        else:
-            features = self.feature_extraction(torch.cat((left, right), dim=0))
+        reference = self.reference_kernels
+        with self._stage("feature_extraction"):
+            if self.training:
+                features = tuple(torch.cat(pair, dim=0) for pair in
+                                 zip(self.feature_extraction(left), self.feature_extraction(right)))
+            else:
+                features = self.feature_extraction(torch.cat((left, right), dim=0))
         left_feats = [f[:b] for f in features]
         matching_left, matching_right = features[0][:b], features[0][b:]
         guidance = left_feats[1:]
@@ -115,56 +129,69 @@ class DeepPruner(nn.Module):
             inter["features_left"] = left_feats
             inter["features_right"] = [f[b:] for f in features]
 
-        # PatchMatch-1 over the full range.
-        full_low = torch.zeros_like(matching_left[:, :1])
-        full_high = full_low + cfg.level_max_disp
-        pm_count = cfg.patch_match.sample_count
-        particles = self._patch_match(matching_left, matching_right, full_low, full_high, pm_count,
-                                      next(noise_iter, None))
-        pm_outputs = [particles]
-        samples = with_range_ends(particles, full_low, full_high)
+        # PatchMatch-1 over the full range.  Every later search lies inside it, so one
+        # correlation volume over the full range serves all PatchMatch evaluations.
+        with self._stage("patch_match_1"):
+            full_low = torch.zeros_like(matching_left[:, :1])
+            full_high = full_low + cfg.level_max_disp
+            scorer = None if reference else CorrelationVolume(matching_left, matching_right, cfg.level_max_disp)
+            pm_count = cfg.patch_match.sample_count
+            particles = self._patch_match(matching_left, matching_right, full_low, full_high, pm_count,
+                                          next(noise_iter, None), scorer)
+            pm_outputs = [particles]
+            samples = with_range_ends(particles, full_low, full_high)
 
         # Confidence range prediction, then the post-CRP samples inside the pruned range.
         if cfg.use_crp:
-            volume = sparse_cost_volume(matching_left, matching_right, samples)
-            (low, low_feats, raw_low, raw_low_feats), (high, high_feats, raw_high, raw_high_feats) = \
-                self.range_predictor(volume, samples.to(volume.dtype))
+            with self._stage("confidence_range"):
+                volume = sparse_cost_volume(matching_left, matching_right, samples, reference=reference)
+                (low, low_feats, raw_low, raw_low_feats), (high, high_feats, raw_high, raw_high_feats) = \
+                    self.range_predictor(volume, samples.to(volume.dtype))
+                del volume
             if return_intermediates:
                 inter["min_disparity_predictor_output"] = (raw_low, raw_low_feats)
                 inter["max_disparity_predictor_output"] = (raw_high, raw_high_feats)
-            count = cfg.post_crp_sample_count
-            s_low, s_high = stretch_range(low, high, count, cfg.level_max_disp)
-            if cfg.post_crp_sampler == "patch_match":
-                post = self._patch_match(matching_left, matching_right, s_low, s_high, count, next(noise_iter, None))
-                pm_outputs.append(post)
-            else:
-                post = uniform_samples(s_low, s_high, count)
-            samples = with_range_ends(post, s_low, s_high)
-            volume = sparse_cost_volume(matching_left, matching_right, samples, low_feats, high_feats)
+            with self._stage("patch_match_2"):
+                count = cfg.post_crp_sample_count
+                s_low, s_high = stretch_range(low, high, count, cfg.level_max_disp)
+                if cfg.post_crp_sampler == "patch_match":
+                    post = self._patch_match(matching_left, matching_right, s_low, s_high, count,
+                                             next(noise_iter, None), scorer)
+                    pm_outputs.append(post)
+                else:
+                    post = uniform_samples(s_low, s_high, count)
+                samples = with_range_ends(post, s_low, s_high)
+            extras: tuple[torch.Tensor, ...] = (low_feats, high_feats)
         else:
             low, high = full_low, full_high
-            volume = sparse_cost_volume(matching_left, matching_right, samples)
+            extras = ()
+        del scorer
         if return_intermediates:
             inter["patch_match_outputs"] = pm_outputs
 
-        ca_disparity, ca_logits = self.aggregation(volume, samples)
+        with self._stage("cost_aggregation"):
+            volume = sparse_cost_volume(matching_left, matching_right, samples, *extras, reference=reference)
+            ca_disparity, ca_logits = self.aggregation(volume, samples)
+            del volume
         if return_intermediates:
             inter["cost_aggregator_output"] = (ca_disparity, ca_logits)
 
         scale = cfg.scale
-        if self.refinement is not None:
-            coarse, stages = self.refinement(ca_disparity, ca_logits, guidance)
-            if return_intermediates:
-                inter["refinement_net_output"] = stages[0]
-            ca_full = upsample_disparity(coarse, scale // 2)
-            refined_full = [self._to_full_resolution(s, left.shape[-1]) for s in stages]
-        else:
-            ca_full = upsample_disparity(ca_disparity, scale)
-            refined_full = [ca_full]
+        with self._stage("refinement"):
+            if self.refinement is not None:
+                coarse, stages = self.refinement(ca_disparity, ca_logits, guidance)
+                if return_intermediates:
+                    inter["refinement_net_output"] = stages[0]
+                ca_full = upsample_disparity(coarse, scale // 2)
+                refined_full = [self._to_full_resolution(s, left.shape[-1]) for s in stages]
+            else:
+                ca_full = upsample_disparity(ca_disparity, scale)
+                refined_full = [ca_full]
 
+        final = refined_full[-1].squeeze(1)
         return DeepPrunerOutput(
-            disparity=refined_full[-1].squeeze(1),
-            refined_disparity=refined_full[0].squeeze(1),
+            disparity=final,
+            refined_disparity=final if len(refined_full) == 1 else refined_full[0].squeeze(1),
             ca_disparity=ca_full.squeeze(1),
             min_disparity=upsample_disparity(low, scale).squeeze(1),
             max_disparity=upsample_disparity(high, scale).squeeze(1),

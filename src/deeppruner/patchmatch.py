@@ -17,12 +17,12 @@ with the 2-D nearest-neighbour-field search in :mod:`deeppruner.nnf`.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
 
-from .warping import correlation
+from .warping import CorrelationVolume, correlation
 
 __all__ = [
     "one_hot_filters",
@@ -103,7 +103,8 @@ def patch_match_1d(left: torch.Tensor, right: torch.Tensor, min_disparity: torch
                    max_disparity: torch.Tensor, sample_count: int, iteration_count: int,
                    filter_size: int = 3, temperature: float = 7.0,
                    axes: Sequence[str] = ("horizontal", "vertical"),
-                   noise: torch.Tensor | None = None) -> torch.Tensor:
+                   noise: torch.Tensor | None = None, *, reference: bool = False,
+                   scorer: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
     """Differentiable PatchMatch over disparities along image rows.
 
     Args:
@@ -116,6 +117,12 @@ def patch_match_1d(left: torch.Tensor, right: torch.Tensor, min_disparity: torch
         temperature: multiplies the matching scores before the softmax.
         axes: propagation axis of each step inside an iteration.
         noise: optional (B, sample_count, H, W) offsets in [0, 1) for the particle sampling.
+        reference: evaluate candidates with the plain gather implementation of
+            :func:`~deeppruner.warping.correlation` (slow, kept for checks and timings).
+        scorer: maps (B, N, H, W) disparities to their left-right correlation; by default a
+            :class:`~deeppruner.warping.CorrelationVolume` over the search range, built once
+            per call.  Callers evaluating several searches on one feature pair pass one shared
+            volume here.
 
     Returns:
         (B, sample_count, H, W) disparity particles, one per interval.
@@ -125,6 +132,11 @@ def patch_match_1d(left: torch.Tensor, right: torch.Tensor, min_disparity: torch
     min_disparity = torch.floor(min_disparity)
     max_disparity = torch.ceil(max_disparity)
     offsets, starts = interval_particles(min_disparity, max_disparity, sample_count, noise)
+    if reference:
+        def scorer(d: torch.Tensor) -> torch.Tensor:
+            return correlation(left, right, d, reference=True)
+    elif scorer is None:
+        scorer = CorrelationVolume(left, right, max(0, int(torch.ceil(max_disparity.max()).item())))
     starts = starts.repeat_interleave(filter_size, dim=1)
     disparity = starts
     for _ in range(iteration_count):
@@ -132,6 +144,6 @@ def patch_match_1d(left: torch.Tensor, right: torch.Tensor, min_disparity: torch
             candidates = propagate(offsets, filter_size, axis)
             # Same association as the released code: (offset * range) / count + start.
             disparity = candidates * (max_disparity - min_disparity) * (1.0 / sample_count) + starts
-            scores = correlation(left, right, disparity) * temperature
+            scores = scorer(disparity) * temperature
             offsets, disparity = grouped_soft_argmax(scores, filter_size, candidates, disparity)
     return disparity

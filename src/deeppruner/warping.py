@@ -4,11 +4,19 @@ Both PatchMatch evaluation and the sparse cost volumes read the right feature ma
 ``x - d`` for each left pixel ``x`` and disparity sample ``d``.  The column is clamped to the
 image and truncated to an integer, exactly as the released models were trained; the cost
 volumes additionally zero the features of samples that fall outside the right image.
+
+Every function has two implementations with the same results: ``reference=True`` is the plain
+one (a gather from the right features expanded over the samples, then a mask multiply), kept
+so the optimised code can always be checked and timed against it.  The default avoids the
+extra (B, C, S, H, W) passes: outside samples read an appended zero column instead of being
+masked, correlations never build the warped volume, and :class:`CorrelationVolume` scores
+every integer offset once so that all PatchMatch evaluations become a cheap gather.
 """
 
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 
 
 def right_columns(disparity: torch.Tensor, width: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -23,22 +31,87 @@ def right_columns(disparity: torch.Tensor, width: int) -> tuple[torch.Tensor, to
     return column.clamp(0, width - 1).long(), inside
 
 
-def warp_right(right: torch.Tensor, disparity: torch.Tensor, zero_outside: bool = True) -> torch.Tensor:
-    """Right features (B, C, H, W) sampled at each of S disparities (B, S, H, W) -> (B, C, S, H, W)."""
+def warp_right(right: torch.Tensor, disparity: torch.Tensor, zero_outside: bool = True,
+               reference: bool = False, out: torch.Tensor | None = None) -> torch.Tensor:
+    """Right features (B, C, H, W) sampled at each of S disparities (B, S, H, W) -> (B, C, S, H, W).
+
+    ``out`` (optional, any strides, e.g. a channel slice of a larger volume) receives the
+    result without an intermediate copy; it is ignored by the reference implementation.
+    """
     b, c, h, w = right.shape
     s = disparity.shape[1]
     index, inside = right_columns(disparity.float(), w)
-    source = right.unsqueeze(2).expand(b, c, s, h, w)
-    warped = torch.gather(source, 4, index.unsqueeze(1).expand(b, c, s, h, w))
+    if reference:
+        source = right.unsqueeze(2).expand(b, c, s, h, w)
+        warped = torch.gather(source, 4, index.unsqueeze(1).expand(b, c, s, h, w))
+        if zero_outside:
+            warped = warped * inside.unsqueeze(1).to(warped.dtype)
+        if out is not None:
+            out.copy_(warped)
+            return out
+        return warped
     if zero_outside:
-        warped = warped * inside.unsqueeze(1).to(warped.dtype)
-    return warped
+        # Outside samples read an all-zero column appended on the right: no mask pass needed.
+        right = F.pad(right, (0, 1))
+        index = index.masked_fill_(~inside, w)
+    source = right.unsqueeze(2).expand(b, c, s, h, right.shape[-1])
+    index = index.unsqueeze(1).expand(b, c, s, h, w)
+    if out is None:
+        return torch.gather(source, 4, index)
+    return torch.gather(source, 4, index, out=out)
 
 
-def correlation(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+def correlation(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor,
+                reference: bool = False) -> torch.Tensor:
     """Channel-mean inner product <f_left(x), f_right(x - d)> for every sample -> (B, S, H, W).
 
-    Border columns are clamped, not zeroed (PatchMatch evaluation semantics).
+    Border columns are clamped, not zeroed (PatchMatch evaluation semantics).  The default
+    implementation gathers one (B, C, H, W) map per sample instead of the whole warped volume.
     """
-    warped = warp_right(right, disparity, zero_outside=False)
-    return torch.mean(left.unsqueeze(2) * warped, dim=1)
+    if reference:
+        warped = warp_right(right, disparity, zero_outside=False, reference=True)
+        return torch.mean(left.unsqueeze(2) * warped, dim=1)
+    b, c, h, w = right.shape
+    index, _ = right_columns(disparity.float(), w)
+    scores = torch.empty(disparity.shape, dtype=torch.result_type(left, right), device=left.device)
+    for s in range(index.shape[1]):
+        warped = torch.gather(right, 3, index[:, s:s + 1].expand(b, c, h, w))
+        scores[:, s] = torch.mean(left * warped, dim=1)
+    return scores
+
+
+class CorrelationVolume:
+    """Correlations of every integer column offset ``0..max_offset``, for repeated lookups.
+
+    PatchMatch evaluates many fractional disparities per pixel, but after the integer
+    truncation only ``x - column`` matters, and it lies in ``[0, max_offset]`` whenever the
+    disparities lie in ``[0, max_offset]``.  Building the (B, max_offset + 1, H, W) volume once
+    costs ``max_offset + 1`` channel products; each lookup is then a gather of (B, S, H, W),
+    with the same values as :func:`correlation`.  Lookups whose offsets fall outside the
+    volume (disparities beyond the range) fall back to :func:`correlation`.
+    """
+
+    def __init__(self, left: torch.Tensor, right: torch.Tensor, max_offset: int) -> None:
+        if max_offset < 0:
+            raise ValueError(f"max_offset must be non-negative, got {max_offset}")
+        b, c, h, w = left.shape
+        # x - column never exceeds x <= w - 1, so larger offsets would never be read.
+        max_offset = min(max_offset, w - 1)
+        self.left, self.right, self.max_offset = left, right, max_offset
+        dtype = torch.result_type(left, right)
+        volume = torch.empty(b, max_offset + 1, h, w, dtype=dtype, device=left.device)
+        for o in range(max_offset + 1):
+            volume[:, o, :, o:] = torch.mean(left[..., o:] * right[..., :w - o], dim=1)
+            if o > 0:
+                # Columns x < o clamp to the first right column.
+                volume[:, o, :, :o] = torch.mean(left[..., :o] * right[..., :1], dim=1)
+        self.volume = volume
+        self._x = torch.arange(w, device=left.device)
+
+    def __call__(self, disparity: torch.Tensor) -> torch.Tensor:
+        """Correlation at (B, S, H, W) disparities, as :func:`correlation` computes it."""
+        index, _ = right_columns(disparity.float(), self.volume.shape[-1])
+        offset = self._x - index
+        if offset.numel() and (int(offset.max()) > self.max_offset or int(offset.min()) < 0):
+            return correlation(self.left, self.right, disparity)
+        return torch.gather(self.volume, 1, offset)
