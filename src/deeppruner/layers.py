@@ -40,9 +40,19 @@ def conv_bn_3d(in_planes: int, out_planes: int, stride: int = 1) -> nn.Sequentia
 
 
 def conv_relu(in_planes: int, out_planes: int, kernel: int) -> nn.Sequential:
-    """Biased 2D convolution followed by ReLU (keeps disparities non-negative)."""
-    return nn.Sequential(nn.Conv2d(in_planes, out_planes, kernel, padding=kernel // 2, bias=True),
-                         nn.ReLU(inplace=True))
+    """Biased 2D convolution followed by ReLU (keeps disparities non-negative).
+
+    Initialised as the identity (centre tap 1 on matching channels, bias 0): with a random
+    start, a 1-channel filter over non-negative disparities has an even chance of a negative
+    response everywhere, a dead ReLU that would never train.
+    """
+    conv = nn.Conv2d(in_planes, out_planes, kernel, padding=kernel // 2, bias=True)
+    with torch.no_grad():
+        conv.weight.zero_()
+        conv.bias.zero_()
+        for c in range(min(in_planes, out_planes)):
+            conv.weight[c, c, kernel // 2, kernel // 2] = 1.0
+    return nn.Sequential(conv, nn.ReLU(inplace=True))
 
 
 def _activation(name: str) -> nn.Module:

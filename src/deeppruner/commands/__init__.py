@@ -1,0 +1,1 @@
+"""Sub-commands of the ``deeppruner`` command line (see :mod:`deeppruner.cli`)."""

@@ -1,0 +1,20 @@
+"""Shared test fixtures: small thread count (2-core CI), paths to the reference fixtures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+torch.set_num_threads(2)
+
+GOLDEN_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "golden"
+
+
+@pytest.fixture(scope="session")
+def golden_dir() -> Path:
+    """Folder of the official-implementation fixtures (``../shared/golden`` beside the repo)."""
+    if not GOLDEN_DIR.is_dir():
+        pytest.fail(f"reference fixtures not found at {GOLDEN_DIR}: clone the repo next to shared/")
+    return GOLDEN_DIR
