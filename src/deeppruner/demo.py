@@ -14,11 +14,9 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
-import numpy as np
-
 from .io import PathLike, read_kitti_disparity, write_image, write_kitti_disparity
 
-__all__ = ["DEMO_SIZE", "DemoReport", "demo_asset_paths", "disparity_errors",
+__all__ = ["DEMO_SIZE", "DemoReport", "demo_asset_paths",
            "generate_demo_assets", "run_demo"]
 
 DEMO_SIZE = (320, 640)
@@ -47,15 +45,6 @@ def generate_demo_assets(folder: PathLike, seed: int = DEMO_SEED,
     return paths
 
 
-def disparity_errors(disparity: np.ndarray, gt: np.ndarray, valid: np.ndarray) -> tuple[float, float]:
-    """(EPE in px, D1 in %) over ``valid`` pixels; D1 counts errors > 3 px and > 5 % of gt (KITTI)."""
-    err = np.abs(np.asarray(disparity, np.float64) - gt)[valid]
-    if err.size == 0:
-        return float("nan"), float("nan")
-    bad = (err > 3.0) & (err > 0.05 * np.abs(gt[valid]))
-    return float(err.mean()), float(100.0 * bad.mean())
-
-
 @dataclass
 class DemoReport:
     """Timings (seconds), written files, weights description and errors of one demo run."""
@@ -77,6 +66,7 @@ def run_demo(out_dir: PathLike, preset: str = "fast-kitti", device: str = "cpu")
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
     """
     from . import load_model
+    from .metrics import d1, epe
     from .inference import PairResult, SaveOptions, TorchPredictor, read_pair, save_prediction
 
     assets = demo_asset_paths()
@@ -101,6 +91,6 @@ def run_demo(out_dir: PathLike, preset: str = "fast-kitti", device: str = "cpu")
                         size=left.shape[:2])
     if assets["gt"].is_file():
         gt, valid = read_kitti_disparity(assets["gt"])
-        report.epe, report.d1 = disparity_errors(disparity, gt, valid)
+        report.epe, report.d1 = epe(disparity, gt, valid), d1(disparity, gt, valid)
     return report
 

@@ -6,8 +6,8 @@ Everything here writes through :func:`deeppruner.io.atomic_write` (directly or v
 Conventions
 -----------
 * **Disparity formats** (:func:`save_disparity`): ``png16`` is the KITTI encoding (uint16
-  PNG, value = round(disparity * 256), 0 = invalid; read back with
-  :func:`deeppruner.io.read_kitti_disparity`), ``pfm`` is Middlebury/SceneFlow's float32
+  PNG, value = round(disparity * 256), 0 = invalid, saturating at 65535/256 = 255.996 px;
+  read back with :func:`deeppruner.io.read_kitti_disparity`), ``pfm`` is Middlebury/SceneFlow's float32
   PFM, ``npy`` a float32 NumPy array.
 * **Colour map** (:func:`colorize_disparity`): a fixed scale, 0 px -> darkest colour and
   ``max_disp`` px (192 by default, the network's search range) -> brightest; values above
