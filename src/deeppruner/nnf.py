@@ -12,7 +12,8 @@ layers search a 2-D offset field ``(dx, dy)`` so that ``A(x, y) ~ B(x + dx, y + 
    horizontally then vertically; particle ``k`` of a pixel competes with particle ``k`` of its
    neighbours, so the ``samples`` particles stay independent chains, as in the stereo search.
 3. *Evaluation*: candidates are scored by the inner product of A's features with B's features at
-   the candidate position (integer look-up, offsets rounded); ``mode="soft"`` keeps the
+   the candidate position (integer look-up, offsets rounded; :func:`ssd_feature_pair` makes that
+   inner product rank matches by patch SSD); ``mode="soft"`` keeps the
    softmax(temperature * score)-weighted mean of each group (differentiable), ``mode="hard"``
    the arg-max.
 4. *Random search* (Barnes et al. 2009): around the best particle ``v0`` of each pixel, one
@@ -165,7 +166,9 @@ def patch_match_2d(features_a: torch.Tensor, features_b: torch.Tensor, iteration
         iterations: unrolled iterations (propagation on both axes, then random search).
         samples: particles (independent chains) per pixel.
         window: first random-search radius in pixels; default ``max(Hb, Wb)``.
-        temperature: multiplies the scores before the softmax (soft mode only).
+        temperature: multiplies the scores before the softmax (soft mode only); the default
+            suits normalised features (scores in ``[-1, 1]``, e.g. :func:`patch_features`), about
+            1000 suits :func:`ssd_feature_pair` of images in ``[0, 1]``.
         mode: ``"soft"`` (softmax-weighted means, differentiable) or ``"hard"`` (arg-max).
         image_b: optional (B, C_img, Hb, Wb) image to rebuild A from; default ``features_b``.
         filter_size: propagation neighbourhood (odd).
