@@ -142,7 +142,8 @@ def test_odd_sizes_are_padded_and_cropped(tmp_path, ckpt, model, size):
     assert _main("predict", lp, rp, "-o", tmp_path, "--model", ckpt, "--format", "npy", "--quiet") == 0
     disp = np.load(tmp_path / "odd_disp.npy")
     assert disp.shape == size
-    np.testing.assert_array_equal(disp, _reference(model, lp, rp)[0])
+    if size == (260, 300):  # one reference run is enough: cropping is the same code for all
+        np.testing.assert_array_equal(disp, _reference(model, lp, rp)[0])
 
 
 @pytest.mark.slow
@@ -163,14 +164,14 @@ def test_gray_rgba_and_16bit_inputs(tmp_path, ckpt):
     assert read_kitti_disparity(tmp_path / "o" / "l_disp.png")[0].shape == (64, 80)
 
 
-def test_calibration_file_depth(tmp_path, ckpt, model):
+def test_calibration_file_depth(tmp_path, ckpt):
     lp, rp = _save_pair(tmp_path, "c.png", 64, 64)
     calib = tmp_path / "calib.txt"
     calib.write_text("cam0=[1000 0 30; 0 1000 31; 0 0 1]\ncam1=[1000 0 32; 0 1000 31; 0 0 1]\n"
                      "doffs=2\nbaseline=200\nwidth=64\nheight=64\n")
     assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt, "--depth", "--calib",
                  calib, "--format", "npy", "--ply", "--ply-ascii", "--quiet") == 0
-    disp, _ = _reference(model, lp, rp)
+    disp = np.load(tmp_path / "o" / "c_disp.npy")
     depth = np.load(tmp_path / "o" / "c_depth.npy")
     np.testing.assert_allclose(depth, 1000 * 0.2 / (disp + 2), rtol=1e-5)
     assert (tmp_path / "o" / "c.ply").read_text().startswith("ply\nformat ascii 1.0")

@@ -9,7 +9,10 @@ The exported graph is :class:`ExportWrapper`: its inputs are
 * ``noise2``: (B, 7, H/s, W/s), only for the ``*-sceneflow`` presets, whose post-CRP sampler
   is a second PatchMatch call;
 
-and its outputs ``disparity`` and ``uncertainty`` (B, H, W).  Passing the noise in, instead
+and its outputs ``disparity`` and ``uncertainty`` (B, H, W).  The graph is traced with the
+model's reference kernels (``model.reference_kernels = True``, identical values), because the
+optimised ones write through ``gather(out=...)`` and size a volume from a tensor value, which
+a trace cannot follow.  Passing the noise in, instead
 of drawing it inside the graph, makes the exported model deterministic and lets it reproduce
 the PyTorch model exactly on the same inputs (within float rounding: ~1e-5 relative measured).
 
@@ -23,10 +26,11 @@ configuration is stored in the file's metadata (``deeppruner_config``, JSON), wh
 
 from __future__ import annotations
 
+import contextlib
 import json
 import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -40,6 +44,25 @@ __all__ = ["ExportWrapper", "OnnxPredictor", "export_model", "export_onnx", "exp
            "example_inputs", "ONNX_OPSET"]
 
 ONNX_OPSET = 17
+
+
+@contextlib.contextmanager
+def _plain_kernels(model: nn.Module) -> Iterator[None]:
+    """Trace with the model's reference kernels (same values as the optimised ones).
+
+    The optimised kernels write through ``torch.gather(..., out=view)`` (lost by the ONNX
+    exporter: the sparse cost volume's right-feature channels come out as uninitialised
+    memory) and size PatchMatch's correlation volume with ``int(tensor.max())`` (frozen into
+    a trace as a constant).  The reference kernels have neither.
+    """
+    before = getattr(model, "reference_kernels", None)
+    if before is not None:
+        model.reference_kernels = True
+    try:
+        yield
+    finally:
+        if before is not None:
+            model.reference_kernels = before
 
 
 class ExportWrapper(nn.Module):
@@ -94,7 +117,7 @@ def export_onnx(model: nn.Module, path: PathLike, height: int, width: int,
     height, width = _check_size(model.config, height, width)
     wrapper = ExportWrapper(model.cpu().eval()).eval()
     inputs = example_inputs(model.config, height, width)
-    with atomic_write(path) as tmp, torch.no_grad(), warnings.catch_warnings():
+    with atomic_write(path) as tmp, torch.no_grad(), warnings.catch_warnings(), _plain_kernels(model):
         # Tracing warns about every shape check in the model; the size is fixed on purpose.
         warnings.simplefilter("ignore")
         torch.onnx.export(wrapper, inputs, str(tmp), dynamo=False, opset_version=opset,
@@ -112,7 +135,7 @@ def export_torchscript(model: nn.Module, path: PathLike, height: int, width: int
     height, width = _check_size(model.config, height, width)
     wrapper = ExportWrapper(model.cpu().eval()).eval()
     inputs = example_inputs(model.config, height, width)
-    with atomic_write(path) as tmp, torch.no_grad(), warnings.catch_warnings():
+    with atomic_write(path) as tmp, torch.no_grad(), warnings.catch_warnings(), _plain_kernels(model):
         warnings.simplefilter("ignore")
         traced = torch.jit.trace(wrapper, inputs, check_trace=False)
         traced.save(str(tmp))
