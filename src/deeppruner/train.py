@@ -410,10 +410,6 @@ def _set_bn_eval(model: nn.Module) -> None:
             module.eval()
 
 
-def _finite_model(model: nn.Module) -> bool:
-    return all(bool(torch.isfinite(p).all()) for p in model.parameters())
-
-
 class _Log:
     """Rank-0 sinks: a JSON-lines log (always) and TensorBoard (when the package is installed)."""
 
@@ -531,6 +527,10 @@ class Trainer:
 
     def _build_model(self) -> None:
         cfg, d = self.config, self.dist
+        # Seeded initial weights: every process (and every rerun) starts from the same network.
+        random.seed(cfg.seed)
+        np.random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
         model = DeepPruner(self.model_config)
         if cfg.init is not None:
             load_weights(model, cfg.init)
@@ -637,6 +637,15 @@ class Trainer:
                 f"The last good checkpoint is kept: {self.checkpoint_path()}")
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()
+        # Without AMP nothing else stops a non-finite gradient from poisoning the weights (the
+        # GradScaler skips such steps by itself).  DDP has already averaged the gradients, so
+        # every process reaches the same verdict.
+        if not self.use_amp and not all(bool(torch.isfinite(p.grad).all())
+                                        for p in self.model.parameters() if p.grad is not None):
+            self.optimizer.zero_grad(set_to_none=True)
+            raise TrainingDiverged(
+                f"gradient is not finite at step {self.step + 1} (epoch {self.epoch}); stopped. "
+                f"The last good checkpoint is kept: {self.checkpoint_path()}")
         self.scaler.step(self.optimizer)
         self.scaler.update()
         result = {"loss": float(stats[0])}

@@ -43,7 +43,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="validate on the first N pairs (default 50)")
     p.add_argument("--val-every", type=int, default=None, metavar="STEPS",
                    help="validate every STEPS steps (default: only at the end)")
-    p.add_argument("--out", required=True, metavar="DIR", help="run folder (checkpoints, logs)")
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="run folder for checkpoints and logs (default: the config file's, else runs/train)")
     p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop after N optimiser steps")
     p.add_argument("--epochs", type=int, default=None, metavar="E",
                    help="epochs (default: 64 for the SceneFlow schedule, 1040 for KITTI)")
