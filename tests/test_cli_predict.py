@@ -308,3 +308,10 @@ def test_pickle_payload_really_would_run(tmp_path):
     # Guards the test above: the crafted object does create the marker when unpickled.
     pickle.loads(pickle.dumps(_Marker(str(tmp_path / "marker")))).close()
     assert (tmp_path / "marker").exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on machines without CUDA")
+def test_cuda_requested_without_cuda(tmp_path, capsys):
+    lp, rp = _save_pair(tmp_path, "g.png", 32, 32)
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--device", "cuda") == 2
+    assert "--device cuda: CUDA is not available" in capsys.readouterr().err
