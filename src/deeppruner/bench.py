@@ -1,0 +1,248 @@
+"""Timing and peak-memory measurement of DeepPruner and the full-range baseline.
+
+One measurement is described by a :class:`BenchSpec` and run by :func:`run_spec` (in this
+process) or :func:`run_isolated` (in a fresh spawned process, so that peak memory and the
+allocator state of one model do not leak into the next).  Per-stage times (the paper's
+Table 3 rows) come from a :class:`StageTimer` attached to the model's ``stage_timer`` hook:
+the model's own forward is timed, nothing is re-implemented here.
+
+Peak memory on the CPU is the growth of the process's resident-set high-water mark (VmHWM)
+over the resident set once the model and inputs exist; the mark is reset through
+``/proc/self/clear_refs`` where the kernel allows it.  On CUDA it is
+``max_memory_allocated`` over the memory allocated before the first forward.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import statistics
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from dataclasses import dataclass
+from typing import Any, Callable, Iterator, Sequence
+
+import torch
+
+STAGES: tuple[str, ...] = ("feature_extraction", "patch_match_1", "confidence_range", "patch_match_2",
+                           "cost_aggregation", "refinement")
+
+
+class StageTimer:
+    """Wall-clock time of named stages, collected over several forward passes.
+
+    Attach as ``model.stage_timer = StageTimer(sync)``; each ``with timer.stage(name)`` block
+    appends one duration (seconds).  ``sync`` (e.g. ``torch.cuda.synchronize``) runs before
+    each clock read so asynchronous devices are timed correctly.
+    """
+
+    def __init__(self, sync: Callable[[], None] | None = None) -> None:
+        self.sync = sync or (lambda: None)
+        self.times: dict[str, list[float]] = defaultdict(list)
+
+    @contextlib.contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        """Time the enclosed block under ``name``."""
+        self.sync()
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.sync()
+            self.times[name].append(time.perf_counter() - start)
+
+    def clear(self) -> None:
+        """Forget all recorded durations (e.g. after the warm-up)."""
+        self.times.clear()
+
+    def medians(self) -> dict[str, float]:
+        """Median duration of each stage, in seconds."""
+        return {name: statistics.median(ts) for name, ts in self.times.items()}
+
+
+@dataclass(frozen=True)
+class BenchSpec:
+    """One benchmark measurement.
+
+    ``network`` is ``"deeppruner"`` or ``"full-range"`` (:class:`~deeppruner.baseline.FullRangeBaseline`
+    on the preset's features and scale).  ``plain`` measures the unmodified model with the
+    reference warping kernels; otherwise :func:`~deeppruner.optimize.optimize_for_inference`
+    is applied with ``channels_last`` and ``precision`` (``"fp32"`` or ``"bf16"``).
+    """
+
+    preset: str = "fast-kitti"
+    network: str = "deeppruner"
+    height: int = 384
+    width: int = 1248
+    threads: int = 2
+    device: str = "cpu"
+    repeat: int = 3
+    warmup: int = 1
+    plain: bool = False
+    precision: str = "fp32"
+    channels_last: bool = True
+    seed: int = 0
+
+    def label(self) -> str:
+        """Short name for tables."""
+        mode = "plain" if self.plain else f"opt-{self.precision}" + ("" if self.channels_last else "-nchw")
+        return f"{self.preset} {self.network} {mode}"
+
+
+def _read_status_kb(field: str) -> int | None:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith(field + ":"):
+                    return int(line.split()[1])
+    except OSError:
+        return None
+    return None
+
+
+def _reset_peak_rss() -> bool:
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
+def build_model(spec: BenchSpec) -> torch.nn.Module:
+    """The (optionally optimised) eval-mode network a spec measures, on its device."""
+    from .baseline import FullRangeBaseline
+    from .config import DeepPrunerConfig
+    from .model import DeepPruner
+    from .optimize import optimize_for_inference
+
+    torch.manual_seed(spec.seed)
+    config = DeepPrunerConfig.preset(spec.preset)
+    if spec.network == "deeppruner":
+        model: torch.nn.Module = DeepPruner(config)
+    elif spec.network == "full-range":
+        model = FullRangeBaseline(config)
+    else:
+        raise ValueError(f"unknown network {spec.network!r}")
+    model = model.to(spec.device).eval()
+    if spec.plain:
+        model.reference_kernels = True
+        return model
+    if spec.precision not in ("fp32", "bf16"):
+        raise ValueError(f"precision must be fp32 or bf16, got {spec.precision!r}")
+    dtype = torch.bfloat16 if spec.precision == "bf16" else torch.float32
+    return optimize_for_inference(model, channels_last=spec.channels_last, dtype=dtype)
+
+
+def run_spec(spec: BenchSpec) -> dict[str, Any]:
+    """Measure one spec in this process; returns a JSON-ready dict (times in seconds, memory in MiB)."""
+    torch.set_num_threads(spec.threads)
+    cuda = spec.device.startswith("cuda")
+    sync = torch.cuda.synchronize if cuda else None
+    model = build_model(spec)
+    gen = torch.Generator().manual_seed(spec.seed)
+    left = torch.randn(1, 3, spec.height, spec.width, generator=gen).to(spec.device)
+    right = torch.randn(1, 3, spec.height, spec.width, generator=gen).to(spec.device)
+    timer = StageTimer(sync)
+    model.stage_timer = timer
+    if cuda:
+        torch.cuda.reset_peak_memory_stats()
+        mem_before = torch.cuda.memory_allocated()
+    else:
+        rss_before = _read_status_kb("VmRSS")
+        reset_ok = _reset_peak_rss()
+    totals: list[float] = []
+    with torch.inference_mode():
+        for index in range(spec.warmup + spec.repeat):
+            if index == spec.warmup:
+                timer.clear()
+            if sync:
+                sync()
+            start = time.perf_counter()
+            model(left, right)
+            if sync:
+                sync()
+            if index >= spec.warmup:
+                totals.append(time.perf_counter() - start)
+    if cuda:
+        peak_mib = (torch.cuda.max_memory_allocated() - mem_before) / 2**20
+        memory_method = "cuda max_memory_allocated"
+    else:
+        hwm = _read_status_kb("VmHWM")
+        peak_mib = (hwm - rss_before) / 1024 if hwm is not None and rss_before is not None else float("nan")
+        memory_method = "VmHWM - VmRSS" + (" (reset via clear_refs)" if reset_ok else " (fresh process)")
+    ordered = sorted(totals)
+    return {
+        "spec": dataclasses.asdict(spec),
+        "label": spec.label(),
+        "times_s": totals,
+        "median_s": statistics.median(totals),
+        "min_s": ordered[0],
+        "max_s": ordered[-1],
+        "stages_s": timer.medians(),
+        "peak_memory_mib": peak_mib,
+        "memory_method": memory_method,
+    }
+
+
+def run_isolated(spec: BenchSpec) -> dict[str, Any]:
+    """:func:`run_spec` in a fresh Python process (clean peak memory, no shared allocator state)."""
+    proc = subprocess.run([sys.executable, "-m", "deeppruner.bench", json.dumps(dataclasses.asdict(spec))],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"benchmark worker for {spec.label()} failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_interleaved(specs: Sequence[BenchSpec], rounds: int = 1,
+                    runner: Callable[[BenchSpec], dict[str, Any]] = run_isolated) -> list[dict[str, Any]]:
+    """Measure every spec ``rounds`` times, alternating specs, and merge the rounds.
+
+    Alternating the specs spreads slow phases of a shared, noisy machine over all of them, so
+    their ratios stay meaningful.  Merged results keep all times; stages are medians of the
+    per-round medians and peak memory the largest seen.
+    """
+    per_spec: list[list[dict[str, Any]]] = [[] for _ in specs]
+    for _ in range(rounds):
+        for index, spec in enumerate(specs):
+            per_spec[index].append(runner(spec))
+    merged = []
+    for results in per_spec:
+        first = dict(results[0])
+        times = [t for r in results for t in r["times_s"]]
+        ordered = sorted(times)
+        first.update(times_s=times, median_s=statistics.median(times), min_s=ordered[0], max_s=ordered[-1],
+                     peak_memory_mib=max(r["peak_memory_mib"] for r in results),
+                     stages_s={k: statistics.median(r["stages_s"][k] for r in results if k in r["stages_s"])
+                               for k in results[0]["stages_s"]})
+        merged.append(first)
+    return merged
+
+
+def format_table(results: Sequence[dict[str, Any]], reference: dict[str, Any] | None = None) -> str:
+    """Plain-text table: median time, spread, peak memory, ratios to ``reference``, stage times."""
+    lines = [f"{'measurement':<38} {'median s':>9} {'min-max s':>13} {'peak MiB':>9} {'x faster':>9} "
+             f"{'x memory':>9}"]
+    for r in results:
+        speed = mem = ""
+        if reference is not None and r is not reference:
+            speed = f"{reference['median_s'] / r['median_s']:.2f}"
+            if reference["peak_memory_mib"] > 0:
+                mem = f"{r['peak_memory_mib'] / reference['peak_memory_mib']:.3f}"
+        lines.append(f"{r['label']:<38} {r['median_s']:>9.3f} {r['min_s']:>6.2f}-{r['max_s']:<6.2f} "
+                     f"{r['peak_memory_mib']:>9.1f} {speed:>9} {mem:>9}")
+    lines.append("")
+    names = [s for s in STAGES if any(s in r["stages_s"] for r in results)]
+    lines.append(f"{'stage (median ms)':<38} " + " ".join(f"{r['label'][-12:]:>12}" for r in results))
+    for name in names:
+        cells = [f"{1000 * r['stages_s'][name]:>12.1f}" if name in r["stages_s"] else f"{'-':>12}" for r in results]
+        lines.append(f"{name:<38} " + " ".join(cells))
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    # Worker of run_isolated: one spec as JSON in, one result as JSON (last stdout line) out.
+    print(json.dumps(run_spec(BenchSpec(**json.loads(sys.argv[1])))))

@@ -1,0 +1,164 @@
+"""The optimised code paths give the reference outputs.
+
+* The efficient warping / correlation / cost-volume kernels equal the plain gather kernels
+  exactly (same float operations, no reordering), on random data and on the fixtures.
+* Batch-norm folding, oneDNN convolutions and channels-last change float rounding only: each
+  network stage, fed the plain model's inputs on the golden fixtures, matches the plain stage
+  (and the official tensors) to 1e-4 relative.  End to end, DeepPruner truncates disparities
+  to whole pixels (columns, cost-volume samples), so a 1e-6 rounding change can move a sample
+  by a pixel; the end-to-end check is therefore a bound on the disparity error (EPE), with the
+  measured values in benchmarks/NOTES_perf.md.
+* bfloat16 convolutions run and stay within a documented tolerance.
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from deeppruner import DeepPruner, DeepPrunerConfig
+from deeppruner.costvolume import sparse_cost_volume
+from deeppruner.optimize import InferenceConv, fuse_batchnorm, optimize_for_inference
+from deeppruner.patchmatch import patch_match_1d
+from deeppruner.warping import CorrelationVolume, correlation, warp_right
+from deeppruner.weights import from_official_names
+
+CASES = [("official_best_kitti_256x512_s0.pt", "best-kitti"),
+         ("official_fast_sceneflow_256x512_s0.pt", "fast-sceneflow")]
+STAGES = ("feature_extraction", "range_predictor", "aggregation", "refinement")
+
+
+def rel_err(actual: torch.Tensor, expected: torch.Tensor) -> float:
+    """Max abs error over max abs value (the fixtures' criterion)."""
+    return ((actual.float() - expected.float()).abs().max() / expected.float().abs().max().clamp_min(1e-12)).item()
+
+
+def flat(value: object) -> list[torch.Tensor]:
+    """All tensors of a (nested) tuple/list output, in order."""
+    if isinstance(value, torch.Tensor):
+        return [value]
+    return [t for v in value for t in flat(v)]  # type: ignore[union-attr]
+
+
+@pytest.fixture(scope="module")
+def features() -> tuple[torch.Tensor, torch.Tensor]:
+    gen = torch.Generator().manual_seed(0)
+    return torch.randn(2, 8, 6, 40, generator=gen), torch.randn(2, 8, 6, 40, generator=gen)
+
+
+def test_warp_right_matches_reference(features):
+    _, right = features
+    # Fractional, integer, negative and too-large disparities: clamping and the outside mask.
+    disparity = torch.empty(2, 5, 6, 40).uniform_(-3.0, 45.0, generator=torch.Generator().manual_seed(1))
+    disparity[:, 0] = disparity[:, 0].round()
+    for zero_outside in (True, False):
+        ref = warp_right(right, disparity, zero_outside, reference=True)
+        assert torch.equal(warp_right(right, disparity, zero_outside), ref)
+
+
+def test_correlation_and_volume_match_reference(features):
+    left, right = features
+    disparity = torch.empty(2, 7, 6, 40).uniform_(0.0, 12.0, generator=torch.Generator().manual_seed(2))
+    ref = correlation(left, right, disparity, reference=True)
+    torch.testing.assert_close(correlation(left, right, disparity), ref, rtol=1e-6, atol=1e-7)
+    torch.testing.assert_close(CorrelationVolume(left, right, 12)(disparity), ref, rtol=1e-6, atol=1e-7)
+    # Offsets beyond the volume fall back to the direct computation.
+    torch.testing.assert_close(CorrelationVolume(left, right, 3)(disparity), ref, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_sparse_cost_volume_matches_reference(features, channels_last):
+    left, right = features
+    samples = torch.randint(-2, 45, (2, 4, 6, 40), generator=torch.Generator().manual_seed(3))
+    extras = (torch.randn(2, 4, 6, 40), torch.randn(2, 4, 6, 40))
+    ref = sparse_cost_volume(left, right, samples, *extras, reference=True)
+    if channels_last:
+        left = left.contiguous(memory_format=torch.channels_last)
+    fast = sparse_cost_volume(left, right, samples, *extras)
+    assert fast.is_contiguous(memory_format=torch.channels_last_3d) == channels_last
+    assert torch.equal(fast, ref)
+
+
+def test_patch_match_kernels_agree(features):
+    left, right = features
+    low = torch.zeros(2, 1, 6, 40)
+    high = low + 10
+    noise = torch.rand(2, 4, 6, 40, generator=torch.Generator().manual_seed(4))
+    ref = patch_match_1d(left, right, low, high, 4, 2, noise=noise, reference=True)
+    torch.testing.assert_close(patch_match_1d(left, right, low, high, 4, 2, noise=noise), ref,
+                               rtol=1e-6, atol=1e-6)
+
+
+def test_fused_conv_modules_match():
+    torch.manual_seed(0)
+    x = torch.randn(1, 4, 3, 16, 16)
+    for conv, act in [(torch.nn.Conv3d(4, 8, 3, stride=(1, 2, 2), padding=1), torch.nn.LeakyReLU(0.1)),
+                      (torch.nn.ConvTranspose3d(4, 8, 3, stride=(1, 2, 2), padding=1, output_padding=(0, 1, 1)),
+                       None)]:
+        ref = conv(x) if act is None else act(conv(x))
+        for onednn in (True, False):
+            out = InferenceConv(conv, act, channels_last=True, onednn=onednn)(x)
+            torch.testing.assert_close(out, ref, rtol=1e-4, atol=1e-5)
+
+
+@pytest.fixture(scope="module", params=CASES, ids=[c[1] for c in CASES])
+def golden_run(request, golden_dir):
+    """Plain model on a fixture, with each stage's inputs and outputs recorded."""
+    name, preset = request.param
+    data = torch.load(golden_dir / name, weights_only=True)
+    model = DeepPruner(DeepPrunerConfig.preset(preset)).eval()
+    model.load_state_dict(from_official_names(data["state_dict"]), strict=True)
+    records: dict[str, tuple] = {}
+    hooks = [getattr(model, stage).register_forward_hook(
+        lambda mod, args, out, stage=stage: records.__setitem__(stage, (args, out))) for stage in STAGES]
+    with torch.inference_mode():
+        out = model(data["left"], data["right"], patch_match_noise=data["patch_match_noise"])
+    for h in hooks:
+        h.remove()
+    return data, model, records, out
+
+
+@pytest.mark.parametrize("variant", ["fused_bn", "onednn", "onednn_channels_last"])
+def test_optimised_stages_match_plain_on_fixtures(golden_run, variant):
+    data, model, records, _ = golden_run
+    if model.config.variant == "best" and variant != "onednn_channels_last":
+        pytest.skip("the Best fixture checks the full optimisation only (CI time); Fast checks each step")
+    if variant == "fused_bn":
+        fast = fuse_batchnorm(model)
+    else:
+        fast = optimize_for_inference(model, channels_last=variant.endswith("channels_last"))
+    with torch.inference_mode():
+        for stage in STAGES:
+            args, expected = records[stage]
+            actual = getattr(fast, stage)(*args)
+            for a, e in zip(flat(actual), flat(expected)):
+                assert rel_err(a, e) < 1e-4, stage
+        features = fast.feature_extraction(torch.cat((data["left"], data["right"])))
+    for ours, ref in zip(features, data["features_left"]):
+        assert rel_err(ours[:1], ref) < 1e-4
+
+
+def test_optimised_end_to_end_on_fixtures(golden_run):
+    """End to end only integer-sample flips separate the paths: bound their effect."""
+    data, model, _, _ = golden_run
+    fast = optimize_for_inference(model)
+    with torch.inference_mode():
+        out = fast(data["left"], data["right"], patch_match_noise=data["patch_match_noise"])
+    outputs = data["outputs"]
+    expected = outputs.get("refined_disparity_1", outputs["refined_disparity"])
+    assert rel_err(out.min_disparity, outputs["min_disparity"]) < 1e-4
+    assert rel_err(out.max_disparity, outputs["max_disparity"]) < 1e-4
+    assert (out.disparity - expected).abs().mean().item() < 1.0
+
+
+def test_bfloat16_runs_within_tolerance(golden_run):
+    data, model, records, _ = golden_run
+    if model.config.variant == "best":
+        pytest.skip("bfloat16 is checked on the Fast fixture only (CI time)")
+    fast = optimize_for_inference(model, dtype=torch.bfloat16)
+    with torch.inference_mode():
+        features = fast.feature_extraction(records["feature_extraction"][0][0])
+        out = fast(data["left"], data["right"], patch_match_noise=data["patch_match_noise"])
+    # bfloat16 keeps 8 mantissa bits; through ~50 layers features drift by a few per cent.
+    assert rel_err(features[0][:1], data["features_left"][0]) < 0.1
+    assert torch.isfinite(out.disparity).all()
