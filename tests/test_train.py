@@ -16,14 +16,12 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 
 from deeppruner import DeepPruner
 from deeppruner.cli import build_parser, main
 from deeppruner.data import SyntheticStereo
-from deeppruner.data.base import Subset
 from deeppruner.inference import make_patch_match_noise
 from deeppruner.losses import compute_loss
 from deeppruner.train import (CHECKPOINT_NAME, FINAL_WEIGHTS_NAME, TrainConfig, TrainingDiverged,
@@ -112,17 +110,12 @@ def test_config_file_round_trip(tmp_path: Path) -> None:
         TrainConfig(preset="fast-kitti", crop=(256, 300))
 
 
-def test_training_lowers_the_loss_on_a_fixed_batch(tmp_path: Path) -> None:
-    pair = Subset(SyntheticStereo(count=1, size=SIZE, seed=11), [0])
-    config = _base_config(tmp_path / "run", max_steps=3, augment=False, checkpoint_every=10)
+def test_training_lowers_the_loss_on_a_fixed_batch(reference_run) -> None:
+    ref_dir, config = reference_run
     torch.manual_seed(config.seed)
     model = DeepPruner(config.model_config())  # the trainer seeds its initial weights the same way
-    summary = train(config, train_data=pair, progress=False)
-    assert summary["steps"] == 3
-
-    sample = pair[0]
-    left = model.prepare(sample.left)
-    right = model.prepare(sample.right)
+    sample = SyntheticStereo(count=1, size=SIZE, seed=11)[0]  # a pair the run never saw
+    left, right = model.prepare(sample.left), model.prepare(sample.right)
     target = torch.from_numpy(sample.disparity)[None]
     noise = make_patch_match_noise(model.config, *SIZE, seed=0)
 
@@ -132,7 +125,7 @@ def test_training_lowers_the_loss_on_a_fixed_batch(tmp_path: Path) -> None:
             return float(compute_loss("paper", net(left, right, patch_match_noise=noise), target)[0])
 
     before = fixed_batch_loss(model)
-    load_weights(model, summary["weights"])
+    load_weights(model, ref_dir / FINAL_WEIGHTS_NAME)
     after = fixed_batch_loss(model)
     assert after < 0.9 * before, (before, after)
 
@@ -200,42 +193,41 @@ def test_sigkill_then_resume_reproduces_the_uninterrupted_run(tmp_path: Path, re
     assert all(abs(resumed_losses[k] - ref_losses[k]) <= 1e-6 * abs(ref_losses[k]) for k in ref_losses)
 
 
-def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path: Path, monkeypatch) -> None:
+def test_cli_trains_and_stops_cleanly_on_a_nan_loss(tmp_path: Path, monkeypatch, capsys) -> None:
+    from deeppruner.commands.train import config_from_args
     import deeppruner.train as train_module
+
+    args = build_parser().parse_args(
+        ["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(tmp_path / "x"),
+         "--max-steps", "1", "--batch-size", "1", "--crop", "256", "256", "--lr", "2e-4", "--loss", "quantile",
+         "--schedule", "sceneflow", "--checkpoint-every", "7", "--num-workers", "0", "--seed", "3", "--freeze-bn",
+         "--synthetic-count", "2", "--synthetic-size", "256", "256", "--epochs", "9", "--resume"])
+    config = config_from_args(args)
+    assert (config.crop, config.lr, config.loss, config.checkpoint_every, config.seed, config.freeze_bn,
+            config.schedule, config.total_epochs, args.resume) == \
+        ((256, 256), 2e-4, "quantile", 7, 3, True, "sceneflow", 9, True)
+    assert main(["train", "--config", "nope"]) == 2
 
     calls = []
 
-    def loss_that_turns_nan(*args, **kwargs):
-        total, terms = compute_loss(*args, **kwargs)
+    def loss_that_turns_nan(*a, **k):
+        total, terms = compute_loss(*a, **k)
         calls.append(1)
         return (total * float("nan"), terms) if len(calls) >= 2 else (total, terms)
 
     monkeypatch.setattr(train_module, "compute_loss", loss_that_turns_nan)
-    config = _base_config(tmp_path / "run", max_steps=5)
-    with pytest.raises(TrainingDiverged, match=r"loss is nan at step 2 .*last good checkpoint is kept"):
-        train(config, progress=False)
-    ckpt = torch.load(tmp_path / "run" / CHECKPOINT_NAME, map_location="cpu", weights_only=True)
+    run = tmp_path / "run"
+    argv = ["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(run), "--max-steps", "3",
+            "--batch-size", "1", "--crop", "256", "256", "--freeze-bn", "--num-workers", "0",
+            "--checkpoint-every", "1", "--synthetic-count", "2", "--synthetic-size", "256", "256", "--quiet"]
+    assert main(argv) == 3
+    err = capsys.readouterr().err
+    assert "loss is nan at step 2" in err and "last good checkpoint is kept" in err, err
+    ckpt = torch.load(run / CHECKPOINT_NAME, map_location="cpu", weights_only=True)
     assert ckpt["step"] == 1
     assert all(bool(torch.isfinite(v).all()) for v in ckpt["state_dict"].values() if v.is_floating_point())
-    assert not (tmp_path / "run" / FINAL_WEIGHTS_NAME).exists()
-
-
-def test_cli_parses_and_trains_one_step(tmp_path: Path, capsys) -> None:
-    args = build_parser().parse_args(
-        ["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(tmp_path / "cli"),
-         "--max-steps", "1", "--batch-size", "1", "--crop", "256", "256", "--lr", "2e-4", "--loss", "quantile",
-         "--schedule", "kitti", "--checkpoint-every", "7", "--num-workers", "0", "--seed", "3", "--freeze-bn",
-         "--synthetic-count", "2", "--synthetic-size", "256", "256", "--quiet"])
-    from deeppruner.commands.train import config_from_args
-
-    config = config_from_args(args)
-    assert (config.crop, config.lr, config.loss, config.checkpoint_every, config.seed, config.freeze_bn) == \
-        ((256, 256), 2e-4, "quantile", 7, 3, True)
-    argv = ["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(tmp_path / "cli"),
-            "--max-steps", "1", "--batch-size", "1", "--crop", "256", "256", "--freeze-bn", "--num-workers", "0",
-            "--synthetic-count", "2", "--synthetic-size", "256", "256", "--quiet"]
-    assert main(argv) == 0
-    assert "trained 1 steps" in capsys.readouterr().out
-    model = DeepPruner(config.model_config())
-    load_weights(model, tmp_path / "cli" / FINAL_WEIGHTS_NAME)
-    assert main(["train", "--config", "nope", "--out", str(tmp_path / "x")]) == 2
+    assert not (run / FINAL_WEIGHTS_NAME).exists()
+    with pytest.raises(TrainingDiverged, match="loss is nan at step 2"):  # and resuming meets it again
+        train(load_train_config("fast-kitti", out=str(run), dataset="synthetic", max_steps=3, batch_size=1,
+                                crop=(256, 256), freeze_bn=True, num_workers=0, synthetic_count=2,
+                                synthetic_size=(256, 256)), resume=True, progress=False)
