@@ -538,8 +538,8 @@ class Trainer:
         if cfg.sync_bn and d.enabled:
             model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
         self.model = model.to(d.device)
-        self.ddp = (nn.parallel.DistributedDataParallel(self.model, device_ids=[d.device.index] if d.device.type == "cuda" else None)
-                    if d.enabled else self.model)
+        device_ids = [d.device.index] if d.device.type == "cuda" else None
+        self.ddp = nn.parallel.DistributedDataParallel(self.model, device_ids=device_ids) if d.enabled else self.model
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.base_lr, betas=tuple(cfg.betas))
         factor = _LR_FACTORS[cfg.schedule]
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda e: factor(e))
