@@ -98,13 +98,20 @@ class CorrelationVolume:
         # x - column never exceeds x <= w - 1, so larger offsets would never be read.
         max_offset = min(max_offset, w - 1)
         self.left, self.right, self.max_offset = left, right, max_offset
+        # Row-major copies (1/S of a cost volume): the unfolded windows run much faster on them
+        # than on channels-last features.
+        left, right = left.contiguous(), right.contiguous()
         dtype = torch.result_type(left, right)
-        volume = torch.empty(b, max_offset + 1, h, w, dtype=dtype, device=left.device)
-        for o in range(max_offset + 1):
-            volume[:, o, :, o:] = torch.mean(left[..., o:] * right[..., :w - o], dim=1)
-            if o > 0:
-                # Columns x < o clamp to the first right column.
-                volume[:, o, :, :o] = torch.mean(left[..., :o] * right[..., :1], dim=1)
+        k = max_offset + 1
+        volume = torch.empty(b, k, h, w, dtype=dtype, device=left.device)
+        # right_padded[..., x + max_offset - o] is the right column x - o, clamped at 0, so one
+        # unfold gives all offsets of a row at once; rows go in chunks to bound the temporary.
+        right_padded = torch.cat((right[..., :1].expand(b, c, h, max_offset), right), dim=3)
+        windows = right_padded.unfold(3, k, 1)
+        rows = max(1, (1 << 22) // max(1, c * w * k))
+        for top in range(0, h, rows):
+            part = torch.mean(left[:, :, top:top + rows].unsqueeze(-1) * windows[:, :, top:top + rows], dim=1)
+            volume[:, :, top:top + rows] = part.flip(-1).permute(0, 3, 1, 2)
         self.volume = volume
         self._x = torch.arange(w, device=left.device)
 
@@ -112,6 +119,8 @@ class CorrelationVolume:
         """Correlation at (B, S, H, W) disparities, as :func:`correlation` computes it."""
         index, _ = right_columns(disparity.float(), self.volume.shape[-1])
         offset = self._x - index
-        if offset.numel() and (int(offset.max()) > self.max_offset or int(offset.min()) < 0):
-            return correlation(self.left, self.right, disparity)
+        if offset.numel():
+            low, high = torch.aminmax(offset)
+            if int(high) > self.max_offset or int(low) < 0:
+                return correlation(self.left, self.right, disparity)
         return torch.gather(self.volume, 1, offset)
