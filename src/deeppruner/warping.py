@@ -117,8 +117,10 @@ class CorrelationVolume:
 
     def __call__(self, disparity: torch.Tensor) -> torch.Tensor:
         """Correlation at (B, S, H, W) disparities, as :func:`correlation` computes it."""
-        index, _ = right_columns(disparity.float(), self.volume.shape[-1])
-        offset = self._x - index
+        # right_columns without its in-image mask (correlations clamp, they do not mask).
+        w = self.volume.shape[-1]
+        column = (self._x.to(torch.float32) - disparity.float()).clamp_(0, w - 1).long()
+        offset = torch.sub(self._x, column, out=column)
         if offset.numel():
             low, high = torch.aminmax(offset)
             if int(high) > self.max_offset or int(low) < 0:
