@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -32,27 +33,36 @@ STAGES: tuple[str, ...] = ("feature_extraction", "patch_match_1", "confidence_ra
 
 
 class StageTimer:
-    """Wall-clock time of named stages, collected over several forward passes.
+    """Wall-clock time (and optionally peak resident memory) of named stages over several passes.
 
     Attach as ``model.stage_timer = StageTimer(sync)``; each ``with timer.stage(name)`` block
     appends one duration (seconds).  ``sync`` (e.g. ``torch.cuda.synchronize``) runs before
-    each clock read so asynchronous devices are timed correctly.
+    each clock read so asynchronous devices are timed correctly.  With ``track_memory`` (CPU,
+    Linux) the resident-set high-water mark is reset when a stage starts and read when it
+    ends, so ``peak_kib[name]`` is the largest resident set seen during that stage.
     """
 
-    def __init__(self, sync: Callable[[], None] | None = None) -> None:
+    def __init__(self, sync: Callable[[], None] | None = None, track_memory: bool = False) -> None:
         self.sync = sync or (lambda: None)
+        self.track_memory = track_memory and _reset_peak_rss()
         self.times: dict[str, list[float]] = defaultdict(list)
+        self.peak_kib: dict[str, int] = {}
 
     @contextlib.contextmanager
     def stage(self, name: str) -> Iterator[None]:
         """Time the enclosed block under ``name``."""
         self.sync()
+        if self.track_memory:
+            _reset_peak_rss()
         start = time.perf_counter()
         try:
             yield
         finally:
             self.sync()
             self.times[name].append(time.perf_counter() - start)
+            if self.track_memory:
+                peak = _read_status_kb("VmHWM") or 0
+                self.peak_kib[name] = max(self.peak_kib.get(name, 0), peak)
 
     def clear(self) -> None:
         """Forget all recorded durations (e.g. after the warm-up)."""
@@ -146,14 +156,16 @@ def run_spec(spec: BenchSpec) -> dict[str, Any]:
     gen = torch.Generator().manual_seed(spec.seed)
     left = torch.randn(1, 3, spec.height, spec.width, generator=gen).to(spec.device)
     right = torch.randn(1, 3, spec.height, spec.width, generator=gen).to(spec.device)
-    timer = StageTimer(sync)
-    model.stage_timer = timer
     if cuda:
         torch.cuda.reset_peak_memory_stats()
         mem_before = torch.cuda.memory_allocated()
     else:
         rss_before = _read_status_kb("VmRSS")
         reset_ok = _reset_peak_rss()
+    # Per-stage memory resets the process high-water mark, so the overall peak is the
+    # largest stage peak (stages cover the whole forward pass).
+    timer = StageTimer(sync, track_memory=not cuda)
+    model.stage_timer = timer
     totals: list[float] = []
     with torch.inference_mode():
         for index in range(spec.warmup + spec.repeat):
@@ -171,8 +183,8 @@ def run_spec(spec: BenchSpec) -> dict[str, Any]:
         peak_mib = (torch.cuda.max_memory_allocated() - mem_before) / 2**20
         memory_method = "cuda max_memory_allocated"
     else:
-        hwm = _read_status_kb("VmHWM")
-        peak_mib = (hwm - rss_before) / 1024 if hwm is not None and rss_before is not None else float("nan")
+        hwm = max([_read_status_kb("VmHWM") or 0, *timer.peak_kib.values()])
+        peak_mib = (hwm - rss_before) / 1024 if hwm and rss_before is not None else float("nan")
         memory_method = "VmHWM - VmRSS" + (" (reset via clear_refs)" if reset_ok else " (fresh process)")
     ordered = sorted(totals)
     return {
@@ -184,17 +196,39 @@ def run_spec(spec: BenchSpec) -> dict[str, Any]:
         "max_s": ordered[-1],
         "stages_s": timer.medians(),
         "peak_memory_mib": peak_mib,
+        "stage_peak_memory_mib": {k: (v - rss_before) / 1024 for k, v in timer.peak_kib.items()}
+        if not cuda and rss_before is not None else {},
         "memory_method": memory_method,
     }
 
 
-def run_isolated(spec: BenchSpec) -> dict[str, Any]:
-    """:func:`run_spec` in a fresh Python process (clean peak memory, no shared allocator state)."""
+def _worker(spec: BenchSpec, env: dict[str, str] | None = None) -> dict[str, Any]:
     proc = subprocess.run([sys.executable, "-m", "deeppruner.bench", json.dumps(dataclasses.asdict(spec))],
-                          capture_output=True, text=True)
+                          capture_output=True, text=True, env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"benchmark worker for {spec.label()} failed:\n{proc.stderr[-2000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run_isolated(spec: BenchSpec, memory_pass: bool = True) -> dict[str, Any]:
+    """:func:`run_spec` in fresh Python processes: one for the timings, one for peak memory.
+
+    glibc keeps freed heap memory mapped, so in the timing process the resident set also
+    counts tensors that are already dead.  The memory pass (CPU only, one forward) runs with
+    a fixed ``MALLOC_MMAP_THRESHOLD_`` so that every large tensor is its own mapping, returned
+    when freed: its high-water mark is the peak of live memory.  Page faults make that mode
+    slower, which is why it does not time anything.  ``peak_rss_timing_mib`` keeps the
+    timing process's own (allocator-inflated) figure.
+    """
+    result = _worker(spec)
+    if memory_pass and not spec.device.startswith("cuda"):
+        env = dict(os.environ, MALLOC_MMAP_THRESHOLD_="65536")
+        memory = _worker(dataclasses.replace(spec, repeat=1, warmup=0), env)
+        result["peak_rss_timing_mib"] = result["peak_memory_mib"]
+        result["peak_memory_mib"] = memory["peak_memory_mib"]
+        result["stage_peak_memory_mib"] = memory["stage_peak_memory_mib"]
+        result["memory_method"] = "VmHWM - VmRSS, separate one-pass process with MALLOC_MMAP_THRESHOLD_=65536"
+    return result
 
 
 def run_interleaved(specs: Sequence[BenchSpec], rounds: int = 1,
