@@ -22,15 +22,9 @@ from deeppruner.optimize import InferenceConv, fuse_batchnorm, optimize_for_infe
 from deeppruner.patchmatch import patch_match_1d
 from deeppruner.warping import CorrelationVolume, correlation, warp_right
 from deeppruner.weights import from_official_names
+from test_golden import CASES, rel_err
 
-CASES = [("official_best_kitti_256x512_s0.pt", "best-kitti"),
-         ("official_fast_sceneflow_256x512_s0.pt", "fast-sceneflow")]
 STAGES = ("feature_extraction", "range_predictor", "aggregation", "refinement")
-
-
-def rel_err(actual: torch.Tensor, expected: torch.Tensor) -> float:
-    """Max abs error over max abs value (the fixtures' criterion)."""
-    return ((actual.float() - expected.float()).abs().max() / expected.float().abs().max().clamp_min(1e-12)).item()
 
 
 def flat(value: object) -> list[torch.Tensor]:
