@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import contextlib
 import os
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -80,10 +80,26 @@ class DeepPruner(nn.Module):
         # Optional profiler: ``stage(name)`` returns a context manager around each stage
         # (see deeppruner.bench.StageTimer); None costs nothing.
         self.stage_timer: Any = None
+        # Intra-op threads for the PatchMatch stages (None: unchanged).  Their many small
+        # element-wise ops lose more to thread barriers than they gain on a busy CPU; see
+        # deeppruner.optimize.optimize_for_inference.
+        self.patch_match_threads: int | None = None
 
     # ------------------------------------------------------------------ stages
     def _stage(self, name: str) -> Any:
         return self.stage_timer.stage(name) if self.stage_timer is not None else contextlib.nullcontext()
+
+    @contextlib.contextmanager
+    def _patch_match_threads(self) -> Iterator[None]:
+        before = torch.get_num_threads()
+        wanted = self.patch_match_threads
+        if wanted is not None and wanted != before:
+            torch.set_num_threads(wanted)
+        try:
+            yield
+        finally:
+            if torch.get_num_threads() != before:
+                torch.set_num_threads(before)
 
     def _patch_match(self, left: torch.Tensor, right: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
                      count: int, noise: torch.Tensor | None, scorer: Any) -> torch.Tensor:
@@ -131,7 +147,7 @@ class DeepPruner(nn.Module):
 
         # PatchMatch-1 over the full range.  Every later search lies inside it, so one
         # correlation volume over the full range serves all PatchMatch evaluations.
-        with self._stage("patch_match_1"):
+        with self._stage("patch_match_1"), self._patch_match_threads():
             full_low = torch.zeros_like(matching_left[:, :1])
             full_high = full_low + cfg.level_max_disp
             scorer = None if reference else CorrelationVolume(matching_left, matching_right, cfg.level_max_disp)
@@ -151,7 +167,7 @@ class DeepPruner(nn.Module):
             if return_intermediates:
                 inter["min_disparity_predictor_output"] = (raw_low, raw_low_feats)
                 inter["max_disparity_predictor_output"] = (raw_high, raw_high_feats)
-            with self._stage("patch_match_2"):
+            with self._stage("patch_match_2"), self._patch_match_threads():
                 count = cfg.post_crp_sample_count
                 s_low, s_high = stretch_range(low, high, count, cfg.level_max_disp)
                 if cfg.post_crp_sampler == "patch_match":

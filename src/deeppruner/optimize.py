@@ -166,13 +166,17 @@ def _replace_convs(model: nn.Module, channels_last: bool, dtype: torch.dtype, on
 
 
 def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn: bool = True,
-                           dtype: torch.dtype = torch.float32) -> nn.Module:
+                           dtype: torch.dtype = torch.float32, patch_match_threads: int | None = 1) -> nn.Module:
     """Optimised eval-mode copy of a DeepPruner (or any conv/BN network).
 
     Always folds batch norms; with ``onednn`` (default) every convolution becomes an
     :class:`InferenceConv` with its activation fused, in ``channels_last`` layout if asked
     and computing in ``dtype`` (float32 or bfloat16).  The copy's ``reference_kernels`` is
-    False (the efficient warping / correlation).  The copy is for inference only.
+    False (the efficient warping / correlation) and its PatchMatch stages run with
+    ``patch_match_threads`` intra-op threads (None: the caller's setting): they are ~100
+    element-wise ops on tensors of a few hundred thousand elements, where a thread barrier
+    costs more than the second thread gains (27x slower with 2 threads than with 1 on the
+    shared 2-core test machine).  The copy is for inference only.
     """
     if dtype not in (torch.float32, torch.bfloat16):
         raise ValueError(f"dtype must be float32 or bfloat16, got {dtype}")
@@ -181,6 +185,8 @@ def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn:
         _replace_convs(fast, channels_last, dtype, onednn)
     if hasattr(fast, "reference_kernels"):
         fast.reference_kernels = False
+    if hasattr(fast, "patch_match_threads"):
+        fast.patch_match_threads = patch_match_threads
     for p in fast.parameters():
         p.requires_grad_(False)
     return fast
