@@ -257,9 +257,13 @@ def run_interleaved(specs: Sequence[BenchSpec], rounds: int = 1,
 
 
 def format_table(results: Sequence[dict[str, Any]], reference: dict[str, Any] | None = None) -> str:
-    """Plain-text table: median time, spread, peak memory, ratios to ``reference``, stage times."""
-    lines = [f"{'measurement':<38} {'median s':>9} {'min-max s':>13} {'peak MiB':>9} {'x faster':>9} "
-             f"{'x memory':>9}"]
+    """Plain-text table: median time, spread, peak memory, ratios to ``reference``, stage times.
+
+    ``speed/ref`` is how many times faster than ``reference`` a row is, ``mem/ref`` its peak
+    memory as a fraction of the reference's.
+    """
+    lines = [f"{'measurement':<38} {'median s':>9} {'min-max s':>13} {'peak MiB':>9} {'speed/ref':>9} "
+             f"{'mem/ref':>9}"]
     for r in results:
         speed = mem = ""
         if reference is not None and r is not reference:
@@ -270,10 +274,12 @@ def format_table(results: Sequence[dict[str, Any]], reference: dict[str, Any] | 
                      f"{r['peak_memory_mib']:>9.1f} {speed:>9} {mem:>9}")
     lines.append("")
     names = [s for s in STAGES if any(s in r["stages_s"] for r in results)]
-    lines.append(f"{'stage (median ms)':<38} " + " ".join(f"{r['label'][-12:]:>12}" for r in results))
+    short = [r["label"].split(" ", 1)[-1].replace("deeppruner", "pruned").replace("full-range", "full")
+             for r in results]
+    lines.append(f"{'stage (median ms)':<22} " + " ".join(f"{label:>17}" for label in short))
     for name in names:
-        cells = [f"{1000 * r['stages_s'][name]:>12.1f}" if name in r["stages_s"] else f"{'-':>12}" for r in results]
-        lines.append(f"{name:<38} " + " ".join(cells))
+        cells = [f"{1000 * r['stages_s'][name]:>17.1f}" if name in r["stages_s"] else f"{'-':>17}" for r in results]
+        lines.append(f"{name:<22} " + " ".join(cells))
     return "\n".join(lines)
 
 

@@ -88,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"deeppruner benchmark: {args.model}, input {height}x{width} (HxW), {args.threads} thread(s), "
           f"{args.device}, {args.warmup} warm-up + {args.repeat} timed pass(es) x {args.rounds} round(s)")
-    print(format_table(results))
+    print(format_table(results, baseline))
+    if baseline is not None:
+        print(f"(ref = {baseline['label']})")
     for key in ("speedup_vs_full_range", "memory_vs_full_range", "speedup_vs_plain"):
         if key in summary:
             print(f"{key}: {summary[key]:.3f}")
