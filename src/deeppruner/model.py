@@ -243,7 +243,8 @@ class DeepPruner(nn.Module):
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"expected an HxWx3 uint8 RGB image, got shape {image.shape} dtype {image.dtype}")
         device = next(self.parameters()).device
-        tensor = torch.from_numpy(np.ascontiguousarray(image)).to(device).permute(2, 0, 1).float().div_(255.0)
+        # np.array copies: decoded images may be read-only, which torch.from_numpy warns about.
+        tensor = torch.from_numpy(np.array(image)).to(device).permute(2, 0, 1).float().div_(255.0)
         mean = torch.tensor(IMAGENET_MEAN, device=device).view(3, 1, 1)
         std = torch.tensor(IMAGENET_STD, device=device).view(3, 1, 1)
         return ((tensor - mean) / std).unsqueeze(0)
