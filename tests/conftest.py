@@ -18,3 +18,14 @@ def golden_dir() -> Path:
     if not GOLDEN_DIR.is_dir():
         pytest.fail(f"reference fixtures not found at {GOLDEN_DIR}: clone the repo next to shared/")
     return GOLDEN_DIR
+
+
+def load_golden(golden_dir: Path, name: str, preset: str):
+    """A fixture file's data and an eval-mode model of ``preset`` holding its official weights."""
+    from deeppruner import DeepPruner, DeepPrunerConfig
+    from deeppruner.weights import from_official_names
+
+    data = torch.load(golden_dir / name, weights_only=True)
+    model = DeepPruner(DeepPrunerConfig.preset(preset)).eval()
+    model.load_state_dict(from_official_names(data["state_dict"]), strict=True)
+    return data, model

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from deeppruner import DeepPruner, DeepPrunerConfig, load_model
-from deeppruner.weights import from_official_names
+from conftest import load_golden
+from deeppruner import DeepPrunerConfig, load_model
 
 CASES = [("official_best_kitti_256x512_s0.pt", "best-kitti"),
          ("official_fast_sceneflow_256x512_s0.pt", "fast-sceneflow")]
@@ -22,9 +22,7 @@ def rel_err(actual: torch.Tensor, expected: torch.Tensor) -> float:
 @pytest.fixture(scope="module", params=CASES, ids=[c[1] for c in CASES])
 def run(request, golden_dir):
     name, preset = request.param
-    data = torch.load(golden_dir / name, weights_only=True)
-    model = DeepPruner(DeepPrunerConfig.preset(preset)).eval()
-    model.load_state_dict(from_official_names(data["state_dict"]), strict=True)
+    data, model = load_golden(golden_dir, name, preset)
     with torch.no_grad():
         out = model(data["left"], data["right"], patch_match_noise=data["patch_match_noise"],
                     return_intermediates=True)

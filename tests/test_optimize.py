@@ -16,12 +16,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from deeppruner import DeepPruner, DeepPrunerConfig
 from deeppruner.costvolume import sparse_cost_volume
 from deeppruner.optimize import InferenceConv, fuse_batchnorm, optimize_for_inference
 from deeppruner.patchmatch import patch_match_1d
 from deeppruner.warping import CorrelationVolume, correlation, warp_right
-from deeppruner.weights import from_official_names
+from conftest import load_golden
 from test_golden import CASES, rel_err
 
 STAGES = ("feature_extraction", "range_predictor", "aggregation", "refinement")
@@ -99,9 +98,7 @@ def test_fused_conv_modules_match():
 def golden_run(request, golden_dir):
     """Plain model on a fixture, with each stage's inputs and outputs recorded."""
     name, preset = request.param
-    data = torch.load(golden_dir / name, weights_only=True)
-    model = DeepPruner(DeepPrunerConfig.preset(preset)).eval()
-    model.load_state_dict(from_official_names(data["state_dict"]), strict=True)
+    data, model = load_golden(golden_dir, name, preset)
     records: dict[str, tuple] = {}
     hooks = [getattr(model, stage).register_forward_hook(
         lambda mod, args, out, stage=stage: records.__setitem__(stage, (args, out))) for stage in STAGES]
@@ -112,24 +109,25 @@ def golden_run(request, golden_dir):
     return data, model, records, out
 
 
-@pytest.mark.parametrize("variant", ["fused_bn", "onednn", "onednn_channels_last"])
-def test_optimised_stages_match_plain_on_fixtures(golden_run, variant):
+def test_optimised_stages_match_plain_on_fixtures(golden_run):
     data, model, records, _ = golden_run
-    if model.config.variant == "best" and variant != "onednn_channels_last":
-        pytest.skip("the Best fixture checks the full optimisation only (CI time); Fast checks each step")
-    if variant == "fused_bn":
-        fast = fuse_batchnorm(model)
-    else:
-        fast = optimize_for_inference(model, channels_last=variant.endswith("channels_last"))
-    with torch.inference_mode():
-        for stage in STAGES:
-            args, expected = records[stage]
-            actual = getattr(fast, stage)(*args)
-            for a, e in zip(flat(actual), flat(expected)):
-                assert rel_err(a, e) < 1e-4, stage
-        features = fast.feature_extraction(torch.cat((data["left"], data["right"])))
-    for ours, ref in zip(features, data["features_left"]):
-        assert rel_err(ours[:1], ref) < 1e-4
+    # CI time: the Best fixture checks the full optimisation only, Fast checks each step.
+    variants = ["onednn_channels_last"] if model.config.variant == "best" else \
+        ["fused_bn", "onednn", "onednn_channels_last"]
+    for variant in variants:
+        if variant == "fused_bn":
+            fast = fuse_batchnorm(model)
+        else:
+            fast = optimize_for_inference(model, channels_last=variant.endswith("channels_last"))
+        with torch.inference_mode():
+            for stage in STAGES:
+                args, expected = records[stage]
+                actual = getattr(fast, stage)(*args)
+                for a, e in zip(flat(actual), flat(expected)):
+                    assert rel_err(a, e) < 1e-4, (variant, stage)
+            features = fast.feature_extraction(torch.cat((data["left"], data["right"])))
+        for ours, ref in zip(features, data["features_left"]):
+            assert rel_err(ours[:1], ref) < 1e-4, variant
 
 
 def test_optimised_end_to_end_on_fixtures(golden_run):
@@ -145,13 +143,12 @@ def test_optimised_end_to_end_on_fixtures(golden_run):
     assert (out.disparity - expected).abs().mean().item() < 1.0
 
 
-def test_bfloat16_runs_within_tolerance(golden_run):
-    data, model, records, _ = golden_run
-    if model.config.variant == "best":
-        pytest.skip("bfloat16 is checked on the Fast fixture only (CI time)")
+def test_bfloat16_runs_within_tolerance(golden_dir):
+    # CI time: bfloat16 is checked on the Fast fixture only.
+    data, model = load_golden(golden_dir, *CASES[1])
     fast = optimize_for_inference(model, dtype=torch.bfloat16)
     with torch.inference_mode():
-        features = fast.feature_extraction(records["feature_extraction"][0][0])
+        features = fast.feature_extraction(torch.cat((data["left"], data["right"])))
         out = fast(data["left"], data["right"], patch_match_noise=data["patch_match_noise"])
     # bfloat16 keeps 8 mantissa bits; through ~50 layers features drift by a few per cent.
     assert rel_err(features[0][:1], data["features_left"][0]) < 0.1

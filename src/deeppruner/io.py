@@ -70,7 +70,8 @@ def atomic_write(path: PathLike) -> Iterator[Path]:
         raise
 
 
-def _read_bytes(path: PathLike, what: str) -> bytes:
+def read_bytes(path: PathLike, what: str) -> bytes:
+    """Whole file contents; a missing or unreadable file is a one-line error naming ``what``."""
     try:
         return Path(path).read_bytes()
     except FileNotFoundError:
@@ -81,11 +82,16 @@ def _read_bytes(path: PathLike, what: str) -> bytes:
         raise DeepPrunerInputError(f"{path}: cannot read {what} file ({exc.strerror})") from None
 
 
+def read_text(path: PathLike, what: str) -> str:
+    """A text file's contents (UTF-8, undecodable bytes replaced), errors as :func:`read_bytes`."""
+    return read_bytes(path, what).decode("utf-8", errors="replace")
+
+
 # --------------------------------------------------------------------------- PFM
 
 def read_pfm(path: PathLike) -> np.ndarray:
     """Read a PFM file as float32, (H, W) for ``Pf`` or (H, W, 3) for ``PF``, top row first."""
-    raw = _read_bytes(path, "PFM")
+    raw = read_bytes(path, "PFM")
     match = _PFM_HEADER.match(raw[:256])
     if match is None:
         raise DeepPrunerInputError(f"{path}: not a PFM file (bad header)")

@@ -38,7 +38,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from .errors import DeepPrunerInputError
-from .io import PathLike, atomic_write, write_image, write_kitti_disparity, write_pfm
+from .io import PathLike, atomic_write, read_text, write_image, write_kitti_disparity, write_pfm
 
 __all__ = [
     "COLORMAP",
@@ -224,17 +224,6 @@ def disparity_to_depth(disparity: np.ndarray, focal: float, baseline: float,
     return depth.astype(np.float32)
 
 
-def _read_text(path: PathLike, what: str) -> str:
-    try:
-        return Path(path).read_text(encoding="utf-8", errors="replace")
-    except FileNotFoundError:
-        raise DeepPrunerInputError(f"{path}: {what} file not found") from None
-    except IsADirectoryError:
-        raise DeepPrunerInputError(f"{path}: is a folder, expected a {what} file") from None
-    except OSError as exc:
-        raise DeepPrunerInputError(f"{path}: cannot read {what} file ({exc.strerror})") from None
-
-
 def _numbers(text: str, path: PathLike, key: str) -> np.ndarray:
     try:
         return np.array([float(x) for x in re.split(r"[\s;,\[\]]+", text.strip()) if x])
@@ -250,7 +239,7 @@ def read_kitti_calibration(path: PathLike) -> Calibration:
     ``P = K [I | t]``: ``focal = P[0,0]``, baseline ``= (P2[0,3] - P3[0,3]) / focal`` metres.
     """
     entries: dict[str, str] = {}
-    for line in _read_text(path, "KITTI calibration").splitlines():
+    for line in read_text(path, "KITTI calibration").splitlines():
         if ":" in line:
             key, value = line.split(":", 1)
             entries[key.strip()] = value
@@ -277,7 +266,7 @@ def read_middlebury_calibration(path: PathLike) -> Calibration:
     there and is returned in metres; ``doffs`` is kept so depth is exact.
     """
     entries: dict[str, str] = {}
-    for line in _read_text(path, "Middlebury calibration").splitlines():
+    for line in read_text(path, "Middlebury calibration").splitlines():
         if "=" in line:
             key, value = line.split("=", 1)
             entries[key.strip()] = value
@@ -297,7 +286,7 @@ def read_middlebury_calibration(path: PathLike) -> Calibration:
 
 def read_calibration(path: PathLike) -> Calibration:
     """Read a KITTI or Middlebury calibration file, recognised by its content."""
-    text = _read_text(path, "calibration")
+    text = read_text(path, "calibration")
     if re.search(r"^\s*cam0\s*=", text, flags=re.M):
         return read_middlebury_calibration(path)
     if re.search(r"^\s*(P_rect_02|P2)\s*:", text, flags=re.M):
