@@ -83,6 +83,7 @@ def main() -> int:
     parser.add_argument("--samples", type=int, default=4)
     parser.add_argument("--temperature", type=float, default=1000.0)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--filter-size", type=int, default=7)
     args = parser.parse_args()
 
     path = find_photograph()
@@ -98,7 +99,7 @@ def main() -> int:
     for shift_x, shift_y, scale in PAIRS:
         image_a, image_b = make_pair(photo, args.size, shift_x, shift_y, scale)
         runs = list(compare_methods(image_a, image_b, args.iterations, args.patch, args.samples,
-                                    args.seed, args.temperature, "soft"))
+                                    args.seed, args.temperature, "soft", args.filter_size))
         # The classic Jacobi schedule updates all pixels in parallel like the differentiable one.
         jacobi: list[float] = []
         start = time.perf_counter()

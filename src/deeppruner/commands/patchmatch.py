@@ -46,6 +46,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--mode", choices=("soft", "hard"), default="soft",
                         help="evaluation of the differentiable version (default soft)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--filter-size", type=int, default=7,
+                        help="propagation neighbourhood of the differentiable version (odd, default 7: "
+                             "it reached the classic final PSNR within as many iterations, 3 did not)")
     parser.set_defaults(func=run)
     return parser
 
@@ -68,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     runs = compare_methods(image_a, image_b, args.iterations, args.patch, args.samples, args.seed,
-                           args.temperature, args.mode)
+                           args.temperature, args.mode, args.filter_size)
     longest = max(float(r.result.offsets.abs().max()) for r in runs) or 1.0
     for r, suffix in zip(runs, ("", "_classic")):
         write_image(out / f"reconstruction{suffix}.png", _to_uint8(r.result.reconstruction))
@@ -94,8 +97,8 @@ class MethodRun:
 
 
 def compare_methods(image_a: torch.Tensor, image_b: torch.Tensor, iterations: int, patch: int,
-                    samples: int, seed: int, temperature: float = 1000.0, mode: str = "soft"
-                    ) -> tuple[MethodRun, MethodRun]:
+                    samples: int, seed: int, temperature: float = 1000.0, mode: str = "soft",
+                    filter_size: int = 7) -> tuple[MethodRun, MethodRun]:
     """Run the differentiable and the classic PatchMatch from A to B, both (1, C, H, W) in [0, 1].
 
     Both compare ``patch x patch`` pixel patches by SSD: the differentiable version through the
@@ -117,7 +120,7 @@ def compare_methods(image_a: torch.Tensor, image_b: torch.Tensor, iterations: in
         features_a, features_b = ssd_feature_pair(image_a, image_b, patch)
         differentiable.result = patch_match_2d(
             features_a, features_b, iterations, samples, temperature=temperature, mode=mode,
-            image_b=image_b, generator=torch.Generator().manual_seed(seed), callback=recorder(differentiable))
+            image_b=image_b, filter_size=filter_size, generator=torch.Generator().manual_seed(seed), callback=recorder(differentiable))
         differentiable.seconds_per_iteration = (time.perf_counter() - start) / iterations
         start = time.perf_counter()
         classic.result = classic_patch_match(image_a, image_b, iterations, patch,
