@@ -38,6 +38,17 @@ __all__ = [
 ]
 
 
+def _valid_mask(gt: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """Pixels with finite ground truth (and ``valid``, whose shape must match ``gt``)."""
+    if valid is None:
+        return np.isfinite(gt)
+    valid = np.asarray(valid, bool)
+    if valid.shape != gt.shape:
+        raise DeepPrunerInputError(
+            f"valid mask shape {valid.shape} does not match ground truth shape {gt.shape}")
+    return valid & np.isfinite(gt)
+
+
 def _prepare(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None
              ) -> tuple[np.ndarray, np.ndarray]:
     pred = np.asarray(pred, dtype=np.float64)
@@ -45,10 +56,7 @@ def _prepare(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None
     if pred.shape != gt.shape:
         raise DeepPrunerInputError(
             f"prediction shape {pred.shape} does not match ground truth shape {gt.shape}")
-    mask = np.isfinite(gt) if valid is None else (np.asarray(valid, bool) & np.isfinite(gt))
-    if mask.shape != gt.shape:
-        raise DeepPrunerInputError(
-            f"valid mask shape {mask.shape} does not match ground truth shape {gt.shape}")
+    mask = _valid_mask(gt, valid)
     if not mask.any():
         raise DeepPrunerInputError("no valid ground-truth pixels to evaluate (all-invalid mask)")
     p = pred[mask]
@@ -187,7 +195,7 @@ def sparsification(pred: np.ndarray, gt: np.ndarray, uncertainty: np.ndarray,
     if unc.shape != gt.shape:
         raise DeepPrunerInputError(
             f"uncertainty shape {unc.shape} does not match ground truth shape {gt.shape}")
-    mask = np.isfinite(gt) if valid is None else (np.asarray(valid, bool) & np.isfinite(gt))
+    mask = _valid_mask(gt, valid)
     err, g = _prepare(pred, gt, mask)
     u = np.nan_to_num(unc[mask], nan=np.inf)  # unknown uncertainty = most uncertain
     values = (np.minimum(err, 1e6) if metric == "epe"
