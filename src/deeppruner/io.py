@@ -118,14 +118,20 @@ def read_pfm(path: PathLike) -> np.ndarray:
     return np.ascontiguousarray(data.reshape(shape)[::-1]).astype(np.float32, copy=False)
 
 
-def write_pfm(path: PathLike, array: np.ndarray, little_endian: bool = True) -> None:
-    """Write a float array (H, W) or (H, W, 3) as PFM; values are stored as float32."""
+def _one_or_three_channels(path: PathLike, array: np.ndarray, what: str) -> np.ndarray:
+    """``array`` as HxW or HxWx3 (an HxWx1 is squeezed); anything else is a one-line error."""
     arr = np.asarray(array)
     if arr.ndim == 3 and arr.shape[2] == 1:
         arr = arr[:, :, 0]
     if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)) or arr.size == 0:
         raise DeepPrunerInputError(
-            f"{path}: cannot write PFM from an array of shape {arr.shape} (need HxW or HxWx3)")
+            f"{path}: cannot write {what} from an array of shape {arr.shape} (need HxW or HxWx3)")
+    return arr
+
+
+def write_pfm(path: PathLike, array: np.ndarray, little_endian: bool = True) -> None:
+    """Write a float array (H, W) or (H, W, 3) as PFM; values are stored as float32."""
+    arr = _one_or_three_channels(path, array, "PFM")
     kind = b"PF" if arr.ndim == 3 else b"Pf"
     height, width = arr.shape[:2]
     dtype = np.dtype("<f4" if little_endian else ">f4")
@@ -223,12 +229,7 @@ def write_image(path: PathLike, array: np.ndarray) -> None:
     """Write an HxW or HxWx3 uint8 array; the format follows the suffix (PNG if unknown)."""
     from PIL import Image
 
-    arr = np.asarray(array)
-    if arr.ndim == 3 and arr.shape[2] == 1:
-        arr = arr[:, :, 0]
-    if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)) or arr.size == 0:
-        raise DeepPrunerInputError(
-            f"{path}: cannot write image from an array of shape {arr.shape} (need HxW or HxWx3)")
+    arr = _one_or_three_channels(path, array, "image")
     if arr.dtype != np.uint8:
         raise DeepPrunerInputError(f"{path}: image array must be uint8, got {arr.dtype}")
     fmt = Image.registered_extensions().get(Path(path).suffix.lower(), "PNG")
