@@ -33,11 +33,7 @@ def sparse_cost_volume(left: torch.Tensor, right: torch.Tensor, samples: torch.T
     layout = torch.channels_last_3d if channels_last else torch.contiguous_format
     volume = torch.empty(b, planes, s, h, w, dtype=left.dtype, device=left.device, memory_format=layout)
     volume[:, :c] = left.unsqueeze(2)
-    if torch.is_grad_enabled() and right.requires_grad:
-        # gather(out=...) is not differentiable: training takes the slice-assignment path.
-        volume[:, c:2 * c] = warp_right(right, samples)
-    else:
-        warp_right(right, samples, out=volume[:, c:2 * c])
+    warp_right(right, samples, out=volume[:, c:2 * c])
     volume[:, 2 * c] = samples
     start = 2 * c + 1
     for e in extras:

@@ -58,6 +58,9 @@ def warp_right(right: torch.Tensor, disparity: torch.Tensor, zero_outside: bool 
     index = index.unsqueeze(1).expand(b, c, s, h, w)
     if out is None:
         return torch.gather(source, 4, index)
+    if torch.is_grad_enabled() and right.requires_grad:
+        # gather(out=...) is not differentiable; a copy into ``out`` is.
+        return out.copy_(torch.gather(source, 4, index))
     return torch.gather(source, 4, index, out=out)
 
 
