@@ -7,7 +7,9 @@
   (and the official tensors) to 1e-4 relative.  End to end, DeepPruner truncates disparities
   to whole pixels (columns, cost-volume samples), so a 1e-6 rounding change can move a sample
   by a pixel; the end-to-end check is therefore a bound on the disparity error (EPE), with the
-  measured values in benchmarks/NOTES_perf.md.
+  measured values in benchmarks/NOTES.md.
+* The factored first convolution (sample-independent channels convolved once, in 2D) and
+  the single-output-channel 3D convolution equal the dense convolutions to rounding.
 * bfloat16 convolutions run and stay within a documented tolerance.
 """
 
@@ -16,8 +18,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from deeppruner.costvolume import sparse_cost_volume
-from deeppruner.optimize import InferenceConv, fuse_batchnorm, optimize_for_inference
+from deeppruner.costvolume import FactoredVolume, factored_cost_volume, sparse_cost_volume
+from deeppruner.optimize import (FactoredConv3d, InferenceConv, SingleOutputConv3d, fuse_batchnorm,
+                                 optimize_for_inference)
 from deeppruner.patchmatch import patch_match_1d
 from deeppruner.warping import CorrelationVolume, correlation, warp_right
 from conftest import load_golden
@@ -94,6 +97,49 @@ def test_fused_conv_modules_match():
             torch.testing.assert_close(out, ref, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.parametrize("samples_count", [2, 5])
+@pytest.mark.parametrize("channels_last", [False, True])
+def test_factored_volume_and_conv_match_dense(features, channels_last, samples_count):
+    left, right = features
+    gen = torch.Generator().manual_seed(5)
+    samples = torch.randint(-2, 45, (2, samples_count, 6, 40), generator=gen)
+    extras = (torch.randn(2, 3, 6, 40, generator=gen),)
+    if channels_last:
+        left = left.contiguous(memory_format=torch.channels_last)
+    dense = sparse_cost_volume(left, right, samples, *extras)
+    factored = factored_cost_volume(left, right, samples, *extras)
+    assert factored.shape == dense.shape and factored.dtype == dense.dtype
+    assert torch.equal(factored.dense(), dense)
+    for stride, act in [(1, torch.nn.LeakyReLU(0.1)), (2, torch.nn.ReLU()), (1, None)]:
+        conv = torch.nn.Conv3d(dense.shape[1], 6, 3, stride=(1, stride, stride), padding=1, bias=stride == 2)
+        reference = conv(dense) if act is None else act(conv(dense))
+        inference = InferenceConv(conv, act, channels_last=channels_last)
+        factored_conv = FactoredConv3d(inference, left.shape[1], left.shape[1] + 1)
+        torch.testing.assert_close(factored_conv(factored), reference, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(factored_conv(dense), reference, rtol=1e-4, atol=1e-5)
+
+
+def test_single_output_conv_matches_conv3d():
+    gen = torch.Generator().manual_seed(6)
+    x = torch.randn(2, 5, 4, 7, 9, generator=gen)
+    for kernel, bias, act in [(3, False, None), ((3, 1, 5), True, torch.nn.LeakyReLU(0.1)), (1, True, torch.nn.ReLU())]:
+        conv = torch.nn.Conv3d(5, 1, kernel, padding=tuple(k // 2 for k in torch.nn.modules.utils._triple(kernel)),
+                               bias=bias)
+        reference = conv(x) if act is None else act(conv(x))
+        for channels_last in (False, True):
+            module = SingleOutputConv3d(InferenceConv(conv, act, channels_last=channels_last))
+            torch.testing.assert_close(module(x), reference, rtol=1e-4, atol=1e-5)
+    with pytest.raises(TypeError):
+        SingleOutputConv3d(InferenceConv(torch.nn.Conv3d(5, 2, 3, padding=1)))
+
+
+def _factored(volume: torch.Tensor, left_planes: int) -> FactoredVolume:
+    """The FactoredVolume of a dense concatenation volume (its first sample holds the constants)."""
+    c = left_planes
+    constant = torch.cat((volume[:, :c, 0], volume[:, 2 * c + 1:, 0]), dim=1)
+    return FactoredVolume(constant, volume[:, c:2 * c + 1], c)
+
+
 @pytest.fixture(scope="module", params=CASES, ids=[c[1] for c in CASES])
 def golden_run(request, golden_dir):
     """Plain model on a fixture, with each stage's inputs and outputs recorded."""
@@ -125,6 +171,11 @@ def test_optimised_stages_match_plain_on_fixtures(golden_run):
                 actual = getattr(fast, stage)(*args)
                 for a, e in zip(flat(actual), flat(expected)):
                     assert rel_err(a, e) < 1e-4, (variant, stage)
+                if stage in ("range_predictor", "aggregation") and variant != "fused_bn":
+                    assert isinstance(getattr(fast, stage).stem[0][0][0], FactoredConv3d)
+                    factored = (_factored(args[0], model.config.feature_planes), *args[1:])
+                    for a, e in zip(flat(getattr(fast, stage)(*factored)), flat(expected)):
+                        assert rel_err(a, e) < 1e-4, (variant, stage, "factored")
             features = fast.feature_extraction(torch.cat((data["left"], data["right"])))
         for ours, ref in zip(features, data["features_left"]):
             assert rel_err(ours[:1], ref) < 1e-4, variant

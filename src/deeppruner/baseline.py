@@ -24,7 +24,7 @@ from torch import nn
 
 from .aggregation import CostAggregator
 from .config import DeepPrunerConfig
-from .costvolume import sparse_cost_volume
+from .costvolume import factored_cost_volume, sparse_cost_volume
 from .features import FeatureExtractor
 from .layers import init_weights, soft_argmax
 from .refinement import upsample_disparity
@@ -116,7 +116,15 @@ class FullRangeBaseline(nn.Module):
         self.aggregation: nn.Module = (StackedHourglassAggregation(volume_planes) if aggregation == "psmnet"
                                        else CostAggregator(volume_planes, config.hourglass_planes))
         self.reference_kernels = False
+        self.factored_volumes = False
         self.stage_timer: Any = None
+
+    def factored_volume_convs(self) -> list[tuple[nn.Module, str, int, int]]:
+        """(owner, attribute, left planes, sample-dependent planes) of the aggregation's first conv."""
+        c = self.config.feature_planes
+        first = self.aggregation.stem[0] if isinstance(self.aggregation, StackedHourglassAggregation) \
+            else self.aggregation.stem[0][0]
+        return [(first, "0", c, c + 1)]
 
     def _stage(self, name: str) -> Any:
         return self.stage_timer.stage(name) if self.stage_timer is not None else contextlib.nullcontext()
@@ -131,7 +139,10 @@ class FullRangeBaseline(nn.Module):
             h, w = matching.shape[-2:]
             disparities = torch.arange(cfg.level_max_disp, device=left.device).view(1, -1, 1, 1)
             samples = disparities.expand(b, -1, h, w)
-            volume = sparse_cost_volume(matching[:b], matching[b:], samples, reference=self.reference_kernels)
+            if self.factored_volumes:
+                volume = factored_cost_volume(matching[:b], matching[b:], samples)
+            else:
+                volume = sparse_cost_volume(matching[:b], matching[b:], samples, reference=self.reference_kernels)
             if isinstance(self.aggregation, CostAggregator):
                 disparity, _ = self.aggregation(volume, samples)
                 del volume

@@ -20,7 +20,7 @@ from torch import nn
 
 from .aggregation import CostAggregator
 from .config import DeepPrunerConfig
-from .costvolume import sparse_cost_volume
+from .costvolume import factored_cost_volume, sparse_cost_volume
 from .features import FeatureExtractor
 from .patchmatch import patch_match_1d
 from .warping import CorrelationVolume
@@ -84,6 +84,9 @@ class DeepPruner(nn.Module):
         # element-wise ops lose more to thread barriers than they gain on a busy CPU; see
         # deeppruner.optimize.optimize_for_inference.
         self.patch_match_threads: int | None = None
+        # True hands the cost-volume networks FactoredVolume inputs instead of dense volumes;
+        # only valid once their first convolutions can take them (optimize.factor_first_convs).
+        self.factored_volumes = False
 
     # ------------------------------------------------------------------ stages
     def _stage(self, name: str) -> Any:
@@ -100,6 +103,18 @@ class DeepPruner(nn.Module):
         finally:
             if torch.get_num_threads() != before:
                 torch.set_num_threads(before)
+
+    def factored_volume_convs(self) -> list[tuple[nn.Module, str, int, int]]:
+        """(owner, attribute, left planes, sample-dependent planes) of each cost-volume network's first conv."""
+        c = self.config.feature_planes
+        stems = [self.aggregation.stem] + ([self.range_predictor.stem] if self.config.use_crp else [])
+        return [(stem[0][0], "0", c, c + 1) for stem in stems]
+
+    def _cost_volume(self, left: torch.Tensor, right: torch.Tensor, samples: torch.Tensor,
+                     *extras: torch.Tensor) -> Any:
+        if self.factored_volumes:
+            return factored_cost_volume(left, right, samples, *extras)
+        return sparse_cost_volume(left, right, samples, *extras, reference=self.reference_kernels)
 
     def _patch_match(self, left: torch.Tensor, right: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
                      count: int, noise: torch.Tensor | None, scorer: Any) -> torch.Tensor:
@@ -160,7 +175,7 @@ class DeepPruner(nn.Module):
         # Confidence range prediction, then the post-CRP samples inside the pruned range.
         if cfg.use_crp:
             with self._stage("confidence_range"):
-                volume = sparse_cost_volume(matching_left, matching_right, samples, reference=reference)
+                volume = self._cost_volume(matching_left, matching_right, samples)
                 (low, low_feats, raw_low, raw_low_feats), (high, high_feats, raw_high, raw_high_feats) = \
                     self.range_predictor(volume, samples.to(volume.dtype))
                 del volume
@@ -186,7 +201,7 @@ class DeepPruner(nn.Module):
             inter["patch_match_outputs"] = pm_outputs
 
         with self._stage("cost_aggregation"):
-            volume = sparse_cost_volume(matching_left, matching_right, samples, *extras, reference=reference)
+            volume = self._cost_volume(matching_left, matching_right, samples, *extras)
             ca_disparity, ca_logits = self.aggregation(volume, samples)
             del volume
         if return_intermediates:

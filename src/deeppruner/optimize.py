@@ -26,7 +26,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["InferenceConv", "fuse_batchnorm", "onednn_available", "optimize_for_inference"]
+from .costvolume import FactoredVolume
+
+__all__ = ["FactoredConv3d", "InferenceConv", "SingleOutputConv3d", "factor_first_convs", "fuse_batchnorm",
+           "onednn_available", "optimize_for_inference"]
 
 _CONVS = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose3d)
 _NORMS = (nn.BatchNorm2d, nn.BatchNorm3d)
@@ -143,6 +146,150 @@ class InferenceConv(nn.Module):
         return y
 
 
+class FactoredConv3d(nn.Module):
+    """The first 3D convolution of a cost-volume network, computed from a :class:`FactoredVolume`.
+
+    The channels of a concatenation volume that do not depend on the sample (left features,
+    range-predictor features) are constant along the sample axis, so their 3x3x3 convolution
+    equals a 2D convolution with the depth taps summed: all three taps inside the volume,
+    the two inner ones at the first and the last sample (zero padding).  This module runs a
+    3D convolution over the sample-dependent channels only, adds one 2D convolution of the
+    constant channels (the three tap sums stacked as output channels) and then applies the
+    activation.  The same results as the dense convolution up to float rounding; given a
+    dense tensor it simply runs the dense convolution.
+    """
+
+    def __init__(self, conv: InferenceConv, left_planes: int, varying_planes: int) -> None:
+        super().__init__()
+        if conv.transposed or conv.dims != 3 or conv.groups != 1:
+            raise TypeError("FactoredConv3d needs a plain 3D convolution")
+        weight = conv.weight.detach().float().contiguous()
+        if weight.shape[2] != 3 or conv.padding[0] != 1 or conv.stride[0] != 1 or conv.dilation[0] != 1:
+            raise ValueError("FactoredConv3d needs a 3-tap, stride-1, padding-1 sample axis")
+        c0, c1 = left_planes, left_planes + varying_planes
+        constant = torch.cat((weight[:, :c0], weight[:, c1:]), dim=1)
+        taps = torch.cat((constant.sum(2), constant[:, :, 1:].sum(2), constant[:, :, :2].sum(2)), dim=0)
+        channels_last = conv.layout != torch.contiguous_format
+        dense = nn.Conv3d(weight.shape[1], weight.shape[0], tuple(weight.shape[2:]), stride=tuple(conv.stride),
+                          padding=tuple(conv.padding), dilation=tuple(conv.dilation), bias=conv.bias is not None)
+        varying = nn.Conv3d(c1 - c0, weight.shape[0], tuple(weight.shape[2:]), stride=tuple(conv.stride),
+                            padding=tuple(conv.padding), dilation=tuple(conv.dilation), bias=conv.bias is not None)
+        planar = nn.Conv2d(taps.shape[1], taps.shape[0], tuple(taps.shape[2:]), stride=tuple(conv.stride[1:]),
+                           padding=tuple(conv.padding[1:]), dilation=tuple(conv.dilation[1:]), bias=False)
+        with torch.no_grad():
+            dense.weight.copy_(weight)
+            varying.weight.copy_(weight[:, c0:c1])
+            planar.weight.copy_(taps)
+            if conv.bias is not None:
+                dense.bias.copy_(conv.bias.float())
+                varying.bias.copy_(conv.bias.float())
+        activation = {"relu": nn.ReLU(), "leaky_relu": nn.LeakyReLU(*conv.scalars)}.get(conv.attr)
+        self.dense = InferenceConv(dense, activation, channels_last, conv.dtype, conv.use_onednn)
+        self.varying = InferenceConv(varying, None, channels_last, conv.dtype, conv.use_onednn)
+        self.planar = InferenceConv(planar, None, channels_last, conv.dtype, conv.use_onednn)
+        self.attr, self.scalars = conv.attr, list(conv.scalars)
+        self.left_planes, self.varying_planes = left_planes, varying_planes
+
+    def forward(self, x: torch.Tensor | FactoredVolume) -> torch.Tensor:
+        """Convolve a dense (B, C, S, H, W) volume or its :class:`FactoredVolume` form."""
+        if not isinstance(x, FactoredVolume):
+            return self.dense(x)
+        if x.varying.shape[2] < 2 or x.left_planes != self.left_planes or x.varying.shape[1] != self.varying_planes:
+            return self.dense(x.dense())
+        out = self.varying(x.varying)
+        planes = out.shape[1]
+        taps = self.planar(x.constant).to(out.dtype)
+        # Tap sums: all three taps (inner samples), taps 1-2 (first sample), taps 0-1 (last).
+        out[:, :, 1:-1] += taps[:, :planes].unsqueeze(2)
+        out[:, :, 0] += taps[:, planes:2 * planes]
+        out[:, :, -1] += taps[:, 2 * planes:]
+        if self.attr == "relu":
+            return out.relu_()
+        if self.attr == "leaky_relu":
+            return F.leaky_relu_(out, self.scalars[0])
+        return out
+
+
+class SingleOutputConv3d(nn.Module):
+    """A stride-1 3D convolution with one output channel, as one matrix product and shifted sums.
+
+    oneDNN computes such a layer (the score head at the end of every hourglass) at a fraction
+    of its usual speed: one output channel gives its kernels nothing to vectorise over.  Here
+    one GEMM projects every voxel's channels onto all kernel taps, (taps, B, S, H, W), and each
+    tap's map is added to the output shifted by its offset (zero padding: shifted-out borders
+    are skipped).  Computed in float32; the same results as the convolution up to rounding.
+    """
+
+    def __init__(self, conv: InferenceConv) -> None:
+        super().__init__()
+        weight = conv.weight.detach().float()
+        if conv.transposed or conv.dims != 3 or weight.shape[0] != 1 or conv.groups != 1:
+            raise TypeError("SingleOutputConv3d needs a 3D convolution with one output channel")
+        kernel = tuple(weight.shape[2:])
+        if list(conv.stride) != [1, 1, 1] or list(conv.dilation) != [1, 1, 1] or \
+                list(conv.padding) != [k // 2 for k in kernel] or any(k % 2 == 0 for k in kernel):
+            raise ValueError("SingleOutputConv3d needs an odd kernel, stride 1, dilation 1, 'same' padding")
+        # (taps, C) with taps ordered (kd, kh, kw), row-major.
+        self.register_buffer("taps", weight[0].permute(1, 2, 3, 0).reshape(-1, weight.shape[1]).contiguous())
+        self.bias_value = float(conv.bias.detach().float().item()) if conv.bias is not None else 0.0
+        self.kernel = kernel
+        self.attr, self.scalars = conv.attr, list(conv.scalars)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Convolve (B, C, S, H, W) to (B, 1, S, H, W)."""
+        b, c, s, h, w = x.shape
+        voxels = x.float().permute(0, 2, 3, 4, 1).reshape(-1, c)
+        maps = torch.mm(self.taps, voxels.t()).view(-1, b, s, h, w)
+        kd, kh, kw = self.kernel
+        centre = (kd // 2) * kh * kw + (kh // 2) * kw + kw // 2
+        out = maps[centre].clone()
+        for index in range(maps.shape[0]):
+            if index == centre:
+                continue
+            shift = (index // (kh * kw) - kd // 2, (index // kw) % kh - kh // 2, index % kw - kw // 2)
+            target, source = [slice(None)], [slice(None)]
+            for delta, size in zip(shift, (s, h, w)):
+                target.append(slice(max(0, -delta), size - max(0, delta)))
+                source.append(slice(max(0, delta), size + min(0, delta)))
+            out[tuple(target)] += maps[index][tuple(source)]
+        if self.bias_value:
+            out += self.bias_value
+        if self.attr == "relu":
+            out.relu_()
+        elif self.attr == "leaky_relu":
+            F.leaky_relu_(out, self.scalars[0])
+        return out.unsqueeze(1).to(x.dtype)
+
+
+def _replace_single_output_convs(model: nn.Module) -> None:
+    for module in list(model.modules()):
+        for name, child in list(module._modules.items()):
+            if isinstance(child, InferenceConv) and not child.transposed and child.dims == 3 \
+                    and child.weight.shape[0] == 1 and list(child.stride) == [1, 1, 1]:
+                try:
+                    module._modules[name] = SingleOutputConv3d(child)
+                except ValueError:
+                    continue
+
+
+def factor_first_convs(model: nn.Module) -> int:
+    """Make ``model`` feed :class:`FactoredVolume` inputs to its cost-volume networks' first convs.
+
+    Applies to models with a ``factored_volumes`` switch (DeepPruner, the full-range baseline)
+    whose convolutions are already :class:`InferenceConv`; returns how many were replaced.
+    """
+    if not hasattr(model, "factored_volume_convs"):
+        return 0
+    count = 0
+    for owner, name, left_planes, varying_planes in model.factored_volume_convs():
+        conv = getattr(owner, name)
+        if isinstance(conv, InferenceConv):
+            setattr(owner, name, FactoredConv3d(conv, left_planes, varying_planes))
+            count += 1
+    model.factored_volumes = count > 0
+    return count
+
+
 def _replace_convs(model: nn.Module, channels_last: bool, dtype: torch.dtype, onednn: bool) -> None:
     """Swap every convolution for an :class:`InferenceConv`, absorbing a following activation."""
     for module in list(model.modules()):
@@ -166,7 +313,8 @@ def _replace_convs(model: nn.Module, channels_last: bool, dtype: torch.dtype, on
 
 
 def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn: bool = True,
-                           dtype: torch.dtype = torch.float32, patch_match_threads: int | None = 1) -> nn.Module:
+                           dtype: torch.dtype = torch.float32, patch_match_threads: int | None = 1,
+                           factored_volumes: bool = True) -> nn.Module:
     """Optimised eval-mode copy of a DeepPruner (or any conv/BN network).
 
     Always folds batch norms; with ``onednn`` (default) every convolution becomes an
@@ -176,13 +324,19 @@ def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn:
     ``patch_match_threads`` intra-op threads (None: the caller's setting): they are ~100
     element-wise ops on tensors of a few hundred thousand elements, where a thread barrier
     costs more than the second thread gains (27x slower with 2 threads than with 1 on the
-    shared 2-core test machine).  The copy is for inference only.
+    shared 2-core test machine).  With ``factored_volumes`` the first 3D convolution of
+    each cost-volume network reads a :class:`FactoredVolume` (:class:`FactoredConv3d`), so
+    the sample-independent channels are neither repeated S times nor convolved in 3D.  The
+    copy is for inference only.
     """
     if dtype not in (torch.float32, torch.bfloat16):
         raise ValueError(f"dtype must be float32 or bfloat16, got {dtype}")
     fast = fuse_batchnorm(model)
     if onednn or channels_last or dtype != torch.float32:
         _replace_convs(fast, channels_last, dtype, onednn)
+        _replace_single_output_convs(fast)
+        if factored_volumes:
+            factor_first_convs(fast)
     if hasattr(fast, "reference_kernels"):
         fast.reference_kernels = False
     if hasattr(fast, "patch_match_threads"):
