@@ -72,7 +72,7 @@ def test_every_format_and_option_matches_model_predict(tmp_path, ckpt, model, ca
     out = tmp_path / "out"
     rc = _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "png16,pfm,npy",
                "--color", "--uncertainty", "--depth", "--focal", "500", "--baseline", "0.25",
-               "--ply", "--quiet")
+               "--ply", "--quiet", "--precision", "exact")
     assert rc == 0, capsys.readouterr().err
     assert _files(out) == sorted([
         "scene.ply", "scene_depth.npy", "scene_depth.pfm", "scene_depth.png", "scene_disp.npy",
@@ -100,10 +100,28 @@ def test_every_format_and_option_matches_model_predict(tmp_path, ckpt, model, ca
 def test_default_is_png16_only_and_seed_changes_noise(tmp_path, ckpt, model):
     lp, rp = _save_pair(tmp_path, "a.png", 256, 256)
     assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt, "--quiet",
-                 "--seed", "3", "--format", "npy") == 0
+                 "--seed", "3", "--format", "npy", "--precision", "exact") == 0
     assert _files(tmp_path / "o") == ["a_disp.npy"]
     disp3, _ = _reference(model, lp, rp, seed=3)
     np.testing.assert_array_equal(np.load(tmp_path / "o" / "a_disp.npy"), disp3)
+
+
+def test_precision_modes(tmp_path, ckpt, model):
+    """Default fp32 kernels give the exact model's map up to rounding; bf16 runs and stays close."""
+    lp, rp = _save_pair(tmp_path, "p.png", 256, 320)
+    exact, _ = _reference(model, lp, rp)
+    maps = {}
+    for precision in ("default", "bf16"):
+        extra = () if precision == "default" else ("--precision", precision)
+        out = tmp_path / precision
+        assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy", "--quiet", *extra) == 0
+        maps[precision] = np.load(out / "p_disp.npy")
+    fp32_diff = np.abs(maps["default"] - exact)
+    # Summation order only: no pixel moves by more than a few hundredths here (an integer
+    # sample flip would, and is allowed for at most a tiny share of pixels).
+    assert fp32_diff.mean() < 0.01 and (fp32_diff > 0.05).mean() < 0.01
+    assert not np.array_equal(maps["bf16"], exact) and np.isfinite(maps["bf16"]).all()
+    assert np.abs(maps["bf16"] - exact).mean() < 1.0
 
 
 def test_folder_mode_matches_by_name_with_progress(tmp_path, ckpt, capsys):
@@ -139,7 +157,8 @@ def test_missing_partner_in_folder_is_named(tmp_path, ckpt, capsys):
 @pytest.mark.parametrize("size", [(260, 300), (100, 100), (17, 333)])
 def test_odd_sizes_are_padded_and_cropped(tmp_path, ckpt, model, size):
     lp, rp = _save_pair(tmp_path, "odd.png", *size)
-    assert _main("predict", lp, rp, "-o", tmp_path, "--model", ckpt, "--format", "npy", "--quiet") == 0
+    assert _main("predict", lp, rp, "-o", tmp_path, "--model", ckpt, "--format", "npy", "--quiet",
+                 "--precision", "exact") == 0
     disp = np.load(tmp_path / "odd_disp.npy")
     assert disp.shape == size
     if size == (260, 300):  # one reference run is enough: cropping is the same code for all

@@ -110,6 +110,9 @@ def test_factored_volume_and_conv_match_dense(features, channels_last, samples_c
     factored = factored_cost_volume(left, right, samples, *extras)
     assert factored.shape == dense.shape and factored.dtype == dense.dtype
     assert torch.equal(factored.dense(), dense)
+    c = left.shape[1]
+    assert torch.equal(factored.varying(), dense[:, c:2 * c + 1])
+    assert torch.equal(factored.constant(), torch.cat((dense[:, :c, 0], dense[:, 2 * c + 1:, 0]), dim=1))
     for stride, act in [(1, torch.nn.LeakyReLU(0.1)), (2, torch.nn.ReLU()), (1, None)]:
         conv = torch.nn.Conv3d(dense.shape[1], 6, 3, stride=(1, stride, stride), padding=1, bias=stride == 2)
         reference = conv(dense) if act is None else act(conv(dense))
@@ -133,11 +136,16 @@ def test_single_output_conv_matches_conv3d():
         SingleOutputConv3d(InferenceConv(torch.nn.Conv3d(5, 2, 3, padding=1)))
 
 
-def _factored(volume: torch.Tensor, left_planes: int) -> FactoredVolume:
-    """The FactoredVolume of a dense concatenation volume (its first sample holds the constants)."""
-    c = left_planes
-    constant = torch.cat((volume[:, :c, 0], volume[:, 2 * c + 1:, 0]), dim=1)
-    return FactoredVolume(constant, volume[:, c:2 * c + 1], c)
+def _factored_inputs(records: dict[str, tuple], stage: str) -> FactoredVolume:
+    """The FactoredVolume description of the dense volume a recorded stage was given."""
+    matching = records["feature_extraction"][1][0]
+    half = matching.shape[0] // 2
+    args = records[stage][0]
+    extras: tuple[torch.Tensor, ...] = ()
+    if stage == "aggregation" and "range_predictor" in records:
+        lower, upper = records["range_predictor"][1]
+        extras = (lower[1], upper[1])
+    return FactoredVolume(matching[:half], matching[half:], args[1].long(), extras)
 
 
 @pytest.fixture(scope="module", params=CASES, ids=[c[1] for c in CASES])
@@ -173,8 +181,9 @@ def test_optimised_stages_match_plain_on_fixtures(golden_run):
                     assert rel_err(a, e) < 1e-4, (variant, stage)
                 if stage in ("range_predictor", "aggregation") and variant != "fused_bn":
                     assert isinstance(getattr(fast, stage).stem[0][0][0], FactoredConv3d)
-                    factored = (_factored(args[0], model.config.feature_planes), *args[1:])
-                    for a, e in zip(flat(getattr(fast, stage)(*factored)), flat(expected)):
+                    factored = _factored_inputs(records, stage)
+                    assert torch.equal(factored.dense(), args[0])
+                    for a, e in zip(flat(getattr(fast, stage)(factored, *args[1:])), flat(expected)):
                         assert rel_err(a, e) < 1e-4, (variant, stage, "factored")
             features = fast.feature_extraction(torch.cat((data["left"], data["right"])))
         for ours, ref in zip(features, data["features_left"]):

@@ -30,9 +30,7 @@ def sparse_cost_volume(left: torch.Tensor, right: torch.Tensor, samples: torch.T
         parts += [e.unsqueeze(2).expand(-1, -1, s, -1, -1) for e in extras]
         return torch.cat(parts, dim=1)
     planes = 2 * c + 1 + sum(e.shape[1] for e in extras)
-    channels_last = left.dim() == 4 and left.is_contiguous(memory_format=torch.channels_last) \
-        and not left.is_contiguous()
-    layout = torch.channels_last_3d if channels_last else torch.contiguous_format
+    layout = torch.channels_last_3d if _is_channels_last(left) else torch.contiguous_format
     volume = torch.empty(b, planes, s, h, w, dtype=left.dtype, device=left.device, memory_format=layout)
     volume[:, :c] = left.unsqueeze(2)
     _fill_sample_dependent(right, samples, volume[:, c:2 * c + 1])
@@ -52,52 +50,64 @@ def _fill_sample_dependent(right: torch.Tensor, samples: torch.Tensor, out: torc
 
 @dataclass
 class FactoredVolume:
-    """A concatenation volume stored as its sample-independent and sample-dependent channels.
+    """The concatenation volume of :func:`sparse_cost_volume`, described instead of built.
 
-    Of the channels of :func:`sparse_cost_volume`, the left features and the ``extras`` are
-    the same for every sample: ``constant`` holds them once, (B, C + sum(C_e), H, W), left
-    features first.  ``varying`` (B, C + 1, S, H, W) holds the warped right features and the
-    sample disparity.  A convolution over the volume splits into a 3D convolution of
-    ``varying`` plus 2D convolutions of ``constant`` (see
+    Of its channels, the left features and the ``extras`` are the same for every sample:
+    :meth:`constant` gives them once, (B, C + sum(C_e), H, W), left features first.
+    :meth:`varying` builds the rest, (B, C + 1, S, H, W): the warped right features and the
+    sample disparity.  A convolution over the volume splits into a 3D convolution of the
+    varying part plus 2D convolutions of the constant part (see
     :class:`deeppruner.optimize.FactoredConv3d`), which skips most of the work and memory of
-    the dense volume; :meth:`dense` rebuilds the dense volume for any other consumer.
+    the dense volume; :meth:`dense` builds the dense volume for any other consumer.  Nothing
+    is stored but references to the inputs, so the consumer's temporaries are freed as soon
+    as it has used them.
     """
 
-    constant: torch.Tensor
-    varying: torch.Tensor
-    left_planes: int
+    left: torch.Tensor
+    right: torch.Tensor
+    samples: torch.Tensor
+    extras: tuple[torch.Tensor, ...] = ()
+
+    @property
+    def left_planes(self) -> int:
+        """Number of left-feature channels C (the dense volume's first C channels)."""
+        return self.left.shape[1]
 
     @property
     def dtype(self) -> torch.dtype:
-        """Element type of both parts."""
-        return self.varying.dtype
+        """Element type of the volume."""
+        return self.left.dtype
 
     @property
     def shape(self) -> torch.Size:
         """Shape of the dense volume, (B, C_total, S, H, W)."""
-        b, cv, s, h, w = self.varying.shape
-        return torch.Size((b, self.constant.shape[1] + cv, s, h, w))
+        b, c, h, w = self.left.shape
+        return torch.Size((b, 2 * c + 1 + sum(e.shape[1] for e in self.extras), self.samples.shape[1], h, w))
+
+    def constant(self) -> torch.Tensor:
+        """The sample-independent channels, (B, C + sum(C_e), H, W)."""
+        return torch.cat((self.left, *self.extras), dim=1) if self.extras else self.left
+
+    def varying(self) -> torch.Tensor:
+        """The sample-dependent channels, (B, C + 1, S, H, W), channels-last if ``left`` is."""
+        b, c, h, w = self.left.shape
+        layout = torch.channels_last_3d if _is_channels_last(self.left) else torch.contiguous_format
+        out = torch.empty(b, c + 1, self.samples.shape[1], h, w, dtype=self.left.dtype, device=self.left.device,
+                          memory_format=layout)
+        _fill_sample_dependent(self.right, self.samples.to(self.left.dtype), out)
+        return out
 
     def dense(self) -> torch.Tensor:
-        """The equivalent :func:`sparse_cost_volume` tensor (same channel order)."""
-        b, _, s, h, w = self.varying.shape
-        c = self.left_planes
-        parts = [self.constant[:, :c].unsqueeze(2).expand(b, c, s, h, w), self.varying]
-        if self.constant.shape[1] > c:
-            rest = self.constant[:, c:]
-            parts.append(rest.unsqueeze(2).expand(b, rest.shape[1], s, h, w))
-        return torch.cat(parts, dim=1)
+        """The equivalent :func:`sparse_cost_volume` tensor."""
+        return sparse_cost_volume(self.left, self.right, self.samples, *self.extras)
 
 
 def factored_cost_volume(left: torch.Tensor, right: torch.Tensor, samples: torch.Tensor,
                          *extras: torch.Tensor) -> FactoredVolume:
-    """:func:`sparse_cost_volume` without repeating its sample-independent channels S times."""
-    b, c, h, w = left.shape
-    s = samples.shape[1]
-    samples = samples.to(left.dtype)
-    channels_last = left.is_contiguous(memory_format=torch.channels_last) and not left.is_contiguous()
-    layout = torch.channels_last_3d if channels_last else torch.contiguous_format
-    varying = torch.empty(b, c + 1, s, h, w, dtype=left.dtype, device=left.device, memory_format=layout)
-    _fill_sample_dependent(right, samples, varying)
-    constant = torch.cat((left, *extras), dim=1) if extras else left
-    return FactoredVolume(constant, varying, c)
+    """:func:`sparse_cost_volume` as a :class:`FactoredVolume` (nothing is computed yet)."""
+    return FactoredVolume(left, right, samples, tuple(extras))
+
+
+def _is_channels_last(tensor: torch.Tensor) -> bool:
+    return tensor.dim() == 4 and tensor.is_contiguous(memory_format=torch.channels_last) \
+        and not tensor.is_contiguous()

@@ -59,20 +59,23 @@ class DemoReport:
     notes: list[str] = field(default_factory=list)
 
 
-def run_demo(out_dir: PathLike, preset: str = "fast-kitti", device: str = "cpu") -> DemoReport:
+def run_demo(out_dir: PathLike, preset: str = "fast-kitti", device: str = "cpu",
+             precision: str = "fp32") -> DemoReport:
     """Run ``load_model(preset)`` on the shipped pair and write disparity, colour and uncertainty.
+
+    ``precision`` is one of :data:`deeppruner.inference.PRECISIONS`.
 
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
     """
     from . import load_model
     from .metrics import d1, epe
-    from .inference import PairResult, SaveOptions, TorchPredictor, read_pair, save_prediction
+    from .inference import PairResult, SaveOptions, TorchPredictor, apply_precision, read_pair, save_prediction
 
     assets = demo_asset_paths()
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    predictor = TorchPredictor(load_model(preset, device=device))
+    predictor = TorchPredictor(apply_precision(load_model(preset, device=device), precision))
     timings["load"] = time.perf_counter() - start
     left, right = read_pair(assets["left"], assets["right"])
     start = time.perf_counter()

@@ -77,10 +77,13 @@ class FeatureExtractor(nn.Module):
         deep = self.layer3(quarter)
         skip = self.layer4(deep)
         size = skip.shape[-2:]
-        pooled = [F.interpolate(branch(skip), size=size, mode="bilinear", align_corners=False)
+        parts = [deep if self.fast else quarter, skip]
+        del deep, skip  # the concatenation below is the feature net's memory peak
+        parts += [F.interpolate(branch(parts[1]), size=size, mode="bilinear", align_corners=False)
                   for branch in self._branches()]
-        base = deep if self.fast else quarter
-        matching = self.lastconv(torch.cat([base, skip, *pooled], dim=1))
+        stacked = torch.cat(parts, dim=1)
+        del parts
+        matching = self.lastconv(stacked)
         if self.fast:
             return matching, quarter, half
         return matching, half

@@ -305,9 +305,43 @@ class TorchPredictor(Predictor):
         return self.model.predict(left_rgb, right_rgb, patch_match_noise=noise)
 
 
+PRECISIONS = ("exact", "fp32", "bf16")
+
+
+def apply_precision(model: Any, precision: str) -> Any:
+    """The model to run for a ``--precision`` setting.
+
+    ``"exact"`` is the model itself: the official code's float operations, equal to the
+    reference fixtures.  ``"fp32"`` is :func:`deeppruner.optimize.optimize_for_inference`:
+    batch norms folded, fused oneDNN convolutions, channels-last, factored cost volumes;
+    float32 with a different summation order, so a rounding change can move an integer
+    disparity sample by one pixel (measured in benchmarks/NOTES.md).  ``"bf16"`` runs the
+    convolutions in bfloat16 (fast on CPUs with AVX512-BF16 or AMX); it changes outputs.
+    """
+    if precision not in PRECISIONS:
+        raise DeepPrunerInputError(f"--precision: unknown value {precision!r}; choose one of {', '.join(PRECISIONS)}")
+    if precision == "exact":
+        return model
+    import torch
+
+    from .optimize import optimize_for_inference
+
+    on_cpu = next(model.parameters()).device.type == "cpu"
+    if precision == "bf16" and on_cpu and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        raise DeepPrunerInputError("--precision bf16: this CPU has no bfloat16 support (needs AVX512-BF16 or AMX); "
+                                   "use fp32")
+    optimised = optimize_for_inference(model, dtype=torch.bfloat16 if precision == "bf16" else torch.float32)
+    optimised.precision = precision
+    return optimised
+
+
 def load_predictor(model: str | None = None, preset: str | None = None, device: str = "cpu",
-                   backend: str = "torch", onnx_path: PathLike | None = None) -> Predictor:
-    """A ready predictor for the ``predict`` options ``--model/--preset/--device/--backend/--onnx``."""
+                   backend: str = "torch", onnx_path: PathLike | None = None,
+                   precision: str = "fp32") -> Predictor:
+    """A ready predictor for the options ``--model/--preset/--device/--backend/--onnx/--precision``.
+
+    ``precision`` (torch backend only) is one of :data:`PRECISIONS`; see :func:`apply_precision`.
+    """
     if backend == "onnxruntime":
         if onnx_path is None:
             raise DeepPrunerInputError("--backend onnxruntime: needs --onnx FILE (see deeppruner export)")
@@ -316,6 +350,8 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
         return OnnxPredictor(onnx_path, device=device)
     if backend != "torch":
         raise DeepPrunerInputError(f"--backend: unknown backend {backend!r}; choose torch or onnxruntime")
+    if precision not in PRECISIONS:
+        raise DeepPrunerInputError(f"--precision: unknown value {precision!r}; choose one of {', '.join(PRECISIONS)}")
     import torch
 
     if str(device).startswith("cuda") and not torch.cuda.is_available():
@@ -329,7 +365,7 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
         raise
     except ValueError as exc:
         raise DeepPrunerInputError(str(exc).splitlines()[0]) from None
-    return TorchPredictor(net)
+    return TorchPredictor(apply_precision(net, precision))
 
 
 # --------------------------------------------------------------------------- running

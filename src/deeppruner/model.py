@@ -153,12 +153,13 @@ class DeepPruner(nn.Module):
                                  zip(self.feature_extraction(left), self.feature_extraction(right)))
             else:
                 features = self.feature_extraction(torch.cat((left, right), dim=0))
-        left_feats = [f[:b] for f in features]
         matching_left, matching_right = features[0][:b], features[0][b:]
-        guidance = left_feats[1:]
         if return_intermediates:
-            inter["features_left"] = left_feats
+            inter["features_left"] = [f[:b] for f in features]
             inter["features_right"] = [f[b:] for f in features]
+        # Refinement needs the left guidance only: at inference, copies let the right halves go.
+        guidance = [f[:b] if self.training or return_intermediates else f[:b].clone() for f in features[1:]]
+        del features
 
         # PatchMatch-1 over the full range.  Every later search lies inside it, so one
         # correlation volume over the full range serves all PatchMatch evaluations.

@@ -90,9 +90,12 @@ def _activation_attr(act: nn.Module | None) -> tuple[str, list[float]]:
 class InferenceConv(nn.Module):
     """A (BN-folded) convolution plus optional ReLU / leaky ReLU, run as one oneDNN call.
 
-    Inputs are converted to the module's layout (``channels_last``) and, with ``dtype``
-    bfloat16, computed in bfloat16 and returned as float32.  Without oneDNN (or off the CPU)
-    it falls back to the ordinary functional convolution, with the same results.
+    Inputs are converted to the module's layout (``channels_last``) and to ``dtype``.  With
+    bfloat16 the output stays bfloat16, so that a stack of convolutions (and the adds, pools
+    and concatenations between them) runs without a cast per layer, except for convolutions
+    with a single output channel: those produce disparities or scores and return float32.
+    Without oneDNN (or off the CPU) it falls back to the ordinary functional convolution,
+    with the same results.
     """
 
     def __init__(self, conv: nn.Module, activation: nn.Module | None = None, channels_last: bool = True,
@@ -105,6 +108,7 @@ class InferenceConv(nn.Module):
         self.stride, self.padding, self.dilation = list(conv.stride), list(conv.padding), list(conv.dilation)
         self.output_padding = list(getattr(conv, "output_padding", [0] * self.dims))
         self.groups = conv.groups
+        self.out_channels = conv.out_channels
         self.attr, self.scalars = _activation_attr(activation)
         self.dtype = dtype
         self.layout = ((torch.channels_last if self.dims == 2 else torch.channels_last_3d) if channels_last
@@ -117,7 +121,6 @@ class InferenceConv(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Convolve (and activate) a (B, C, H, W) or (B, C, D, H, W) input."""
-        in_dtype = x.dtype
         x = x.to(self.dtype).contiguous(memory_format=self.layout)
         if self.use_onednn and x.device.type == "cpu":
             if self.transposed:
@@ -130,7 +133,7 @@ class InferenceConv(nn.Module):
                     self.attr, self.scalars, "")
         else:
             y = self._fallback(x)
-        return y.to(in_dtype) if in_dtype.is_floating_point and in_dtype != self.dtype else y
+        return y.float() if self.out_channels == 1 else y
 
     def _fallback(self, x: torch.Tensor) -> torch.Tensor:
         if self.transposed:
@@ -194,11 +197,11 @@ class FactoredConv3d(nn.Module):
         """Convolve a dense (B, C, S, H, W) volume or its :class:`FactoredVolume` form."""
         if not isinstance(x, FactoredVolume):
             return self.dense(x)
-        if x.varying.shape[2] < 2 or x.left_planes != self.left_planes or x.varying.shape[1] != self.varying_planes:
+        if x.samples.shape[1] < 2 or x.left_planes != self.left_planes or x.left_planes + 1 != self.varying_planes:
             return self.dense(x.dense())
-        out = self.varying(x.varying)
+        out = self.varying(x.varying())
         planes = out.shape[1]
-        taps = self.planar(x.constant).to(out.dtype)
+        taps = self.planar(x.constant()).to(out.dtype)
         # Tap sums: all three taps (inner samples), taps 1-2 (first sample), taps 0-1 (last).
         out[:, :, 1:-1] += taps[:, :planes].unsqueeze(2)
         out[:, :, 0] += taps[:, planes:2 * planes]
@@ -217,7 +220,8 @@ class SingleOutputConv3d(nn.Module):
     of its usual speed: one output channel gives its kernels nothing to vectorise over.  Here
     one GEMM projects every voxel's channels onto all kernel taps, (taps, B, S, H, W), and each
     tap's map is added to the output shifted by its offset (zero padding: shifted-out borders
-    are skipped).  Computed in float32; the same results as the convolution up to rounding.
+    are skipped).  Computed and returned in float32 (its outputs are matching scores); the
+    same results as the convolution up to rounding.
     """
 
     def __init__(self, conv: InferenceConv) -> None:
@@ -258,7 +262,7 @@ class SingleOutputConv3d(nn.Module):
             out.relu_()
         elif self.attr == "leaky_relu":
             F.leaky_relu_(out, self.scalars[0])
-        return out.unsqueeze(1).to(x.dtype)
+        return out.unsqueeze(1)
 
 
 def _replace_single_output_convs(model: nn.Module) -> None:
@@ -288,6 +292,21 @@ def factor_first_convs(model: nn.Module) -> int:
             count += 1
     model.factored_volumes = count > 0
     return count
+
+
+class Float32Outputs(nn.Module):
+    """Runs a module and casts its tensor outputs (or tuple of them) to float32."""
+
+    def __init__(self, module: nn.Module) -> None:
+        super().__init__()
+        self.module = module
+
+    def forward(self, *args: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, ...]:
+        """The wrapped module's outputs, in float32."""
+        out = self.module(*args)
+        if isinstance(out, torch.Tensor):
+            return out.float()
+        return tuple(t.float() for t in out)
 
 
 def _replace_convs(model: nn.Module, channels_last: bool, dtype: torch.dtype, onednn: bool) -> None:
@@ -337,6 +356,9 @@ def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn:
         _replace_single_output_convs(fast)
         if factored_volumes:
             factor_first_convs(fast)
+    if dtype != torch.float32 and isinstance(getattr(fast, "feature_extraction", None), nn.Module):
+        # PatchMatch correlations and cost volumes are built from float32 features.
+        fast.feature_extraction = Float32Outputs(fast.feature_extraction)
     if hasattr(fast, "reference_kernels"):
         fast.reference_kernels = False
     if hasattr(fast, "patch_match_threads"):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from . import add_precision_option
+
 DEFAULT_OUT_DIR = "deeppruner-demo"
 
 
@@ -17,6 +19,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output-dir", default=DEFAULT_OUT_DIR, metavar="OUT_DIR",
                    help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
+    add_precision_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -30,10 +33,10 @@ def run(args: argparse.Namespace) -> int:
 
     if str(args.device).startswith("cuda") and not torch.cuda.is_available():
         raise DeepPrunerInputError(f"--device {args.device}: CUDA is not available on this machine")
-    report = run_demo(args.output_dir, device=args.device)
+    report = run_demo(args.output_dir, device=args.device, precision=args.precision)
     h, w = report.size
     if report.trained:
-        print(f"model: fast-kitti, weights {report.weights_source}")
+        print(f"model: fast-kitti, weights {report.weights_source}, precision {args.precision}")
     else:
         print("model: fast-kitti with UNTRAINED (randomly initialised) weights - no trained default "
               "ships with this installation, so the disparity below is meaningless; pass trained "

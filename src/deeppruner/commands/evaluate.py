@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from ..errors import DeepPrunerInputError
+from . import add_precision_option
 
 DATASET_CHOICES = ("sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "synthetic")
 
@@ -44,6 +45,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="synthetic without --root: image size (default 256 512)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default 0)")
+    add_precision_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -67,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(
             f"{args.root}: no {args.dataset} pairs found"
             + (f" in split {args.split!r}" if args.split else ""))
-    predictor = load_predictor(args.model, args.preset, device=args.device)
+    predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision)
     seed = args.seed
 
     def predict_fn(left, right):
@@ -77,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
                       progress=not args.quiet, error_map_dir=args.error_maps,
                       dataset_name=args.dataset)
     report["model"] = {"spec": args.model or "fast-kitti", "preset": args.preset,
-                       "weights_source": getattr(predictor, "weights_source", "unknown")}
+                       "weights_source": getattr(predictor, "weights_source", "unknown"),
+                       "precision": args.precision}
     report["split"] = args.split
     if not args.quiet:
         print("\n".join(summary_lines(report)))

@@ -30,7 +30,8 @@ def run(args: argparse.Namespace) -> int:
     from ..export import export_model
     from ..inference import TorchPredictor, load_predictor, padded_size
 
-    predictor = load_predictor(args.model, args.preset)
+    # Export traces the model with the reference float operations.
+    predictor = load_predictor(args.model, args.preset, precision="exact")
     assert isinstance(predictor, TorchPredictor)
     height, width = padded_size(predictor.config, args.height, args.width)
     path = export_model(predictor.model, args.output, args.format, args.height, args.width)

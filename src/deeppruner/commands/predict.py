@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DeepPrunerInputError
+from . import add_precision_option
 
 DEFAULT_OUT_DIR = "deeppruner-output"
 
@@ -55,6 +56,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="run the PyTorch model or an exported ONNX file (default: torch)")
     p.add_argument("--onnx", default=None, metavar="FILE", help="ONNX file for --backend onnxruntime")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default: 0)")
+    add_precision_option(p)
     p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
                    help="LEFT.mp4 RIGHT.mp4, or one SBS.mp4 with --side-by-side; writes <stem>_disp.mp4")
     p.add_argument("--side-by-side", action="store_true", help="--video is one side-by-side video")
@@ -106,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
             raise DeepPrunerInputError("--video: takes LEFT.mp4 RIGHT.mp4 or one SBS.mp4")
     # Options are checked before the (slow) model load so mistakes fail fast.
     options = _save_options(args, args.max_disp or 192.0)
-    predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx)
+    predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx, args.precision)
     max_disp = float(args.max_disp or predictor.config.max_disp)
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
