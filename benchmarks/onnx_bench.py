@@ -9,7 +9,6 @@ the median times and the largest output difference.  Usage::
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import tempfile
@@ -18,19 +17,15 @@ from pathlib import Path
 
 import torch
 
+from _args import model_parser
+
 from deeppruner import load_model
 from deeppruner.optimize import optimize_for_inference
 
 
 def main(argv: list[str] | None = None) -> int:
     """Export, then time ONNX Runtime and PyTorch side by side."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--model", default="fast-kitti")
-    parser.add_argument("--height", type=int, default=384)
-    parser.add_argument("--width", type=int, default=1280)
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeat", type=int, default=3)
-    args = parser.parse_args(argv)
+    args = model_parser(__doc__.splitlines()[0]).parse_args(argv)
     try:
         import onnxruntime as ort
 

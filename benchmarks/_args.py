@@ -1,0 +1,18 @@
+"""Command-line options shared by the scripts in this folder (run as ``python benchmarks/NAME.py``)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def model_parser(description: str, model: str = "fast-kitti", width: int = 1280,
+                 repeat: int | None = 3) -> argparse.ArgumentParser:
+    """A parser with ``--model --height --width --threads`` (and ``--repeat`` unless None)."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--model", default=model, help=f"preset (default: {model})")
+    parser.add_argument("--height", type=int, default=384)
+    parser.add_argument("--width", type=int, default=width)
+    parser.add_argument("--threads", type=int, default=2, help="torch intra-op threads (default 2)")
+    if repeat is not None:
+        parser.add_argument("--repeat", type=int, default=repeat, help=f"timed passes (default {repeat})")
+    return parser
