@@ -38,7 +38,7 @@ def measure(out: Path, max_mp: float, threads: int, skip: set[str]) -> None:
             continue
         for preset, network in MODELS:
             spec = BenchSpec(preset=preset, network=network, height=height, width=width, threads=threads,
-                             repeat=1, warmup=1 if mp < 0.6 else 0)
+                             repeat=1, warmup=1)
             key = spec.label() + str(height)
             if key in done or f"{preset}:{network}" in skip:
                 continue
