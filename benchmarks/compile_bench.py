@@ -6,7 +6,7 @@ Usage::
         [--repeat 3] [--freezing]
 
 Compiles the exact (plain) model with ``torch.compile`` (inductor; ``--freezing`` lets it fold
-weights and batch norms as constants), times the first call (compilation) and ``--repeat``
+weights and batch norms as constants; ``--compile-optimised``: our optimised copy instead), times the first call (compilation) and ``--repeat``
 calls after it, then the same passes of ``optimize_for_inference(model)`` and of the plain
 model, alternating, and prints medians and each path's mean |disparity difference| to plain.
 """
@@ -29,6 +29,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the comparison and print it."""
     parser = model_parser(__doc__.splitlines()[0])
     parser.add_argument("--freezing", action="store_true")
+    parser.add_argument("--compile-optimised", action="store_true",
+                        help="compile optimize_for_inference(model) instead of the plain model")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     if args.freezing:
@@ -47,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     if cfg.post_crp_sampler == "patch_match":
         noise.append(torch.rand(1, cfg.post_crp_sample_count, height // cfg.scale, width // cfg.scale,
                                 generator=gen))
-    compiled = torch.compile(plain)
+    compiled = torch.compile(optimised if args.compile_optimised else plain)
     with torch.inference_mode():
         start = time.perf_counter()
         first = compiled(left, right, noise).disparity
