@@ -60,6 +60,14 @@ def test_correlation_and_volume_match_reference(features):
     torch.testing.assert_close(CorrelationVolume(left, right, 12)(disparity), ref, rtol=1e-6, atol=1e-7)
     # Offsets beyond the volume fall back to the direct computation.
     torch.testing.assert_close(CorrelationVolume(left, right, 3)(disparity), ref, rtol=1e-6, atol=1e-7)
+    # The matrix-product build sums in another order: equal to rounding, in either layout.
+    for l, r in ((left, right), (left.contiguous(memory_format=torch.channels_last),
+                                 right.contiguous(memory_format=torch.channels_last))):
+        for offset in (12, 3):
+            torch.testing.assert_close(CorrelationVolume(l, r, offset, method="matmul")(disparity), ref,
+                                       rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError):
+        CorrelationVolume(left, right, 12, method="fft")
 
 
 @pytest.mark.parametrize("channels_last", [False, True])

@@ -87,6 +87,8 @@ class DeepPruner(nn.Module):
         # True hands the cost-volume networks FactoredVolume inputs instead of dense volumes;
         # only valid once their first convolutions can take them (optimize.factor_first_convs).
         self.factored_volumes = False
+        # True builds PatchMatch's correlation volume by matrix products (float reordering).
+        self.matmul_correlation = False
 
     # ------------------------------------------------------------------ stages
     def _stage(self, name: str) -> Any:
@@ -166,7 +168,9 @@ class DeepPruner(nn.Module):
         with self._stage("patch_match_1"), self._patch_match_threads():
             full_low = torch.zeros_like(matching_left[:, :1])
             full_high = full_low + cfg.level_max_disp
-            scorer = None if reference else CorrelationVolume(matching_left, matching_right, cfg.level_max_disp)
+            scorer = None if reference else CorrelationVolume(
+                matching_left, matching_right, cfg.level_max_disp,
+                method="matmul" if self.matmul_correlation else "exact")
             pm_count = cfg.patch_match.sample_count
             particles = self._patch_match(matching_left, matching_right, full_low, full_high, pm_count,
                                           next(noise_iter, None), scorer)

@@ -345,7 +345,8 @@ def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn:
     costs more than the second thread gains (27x slower with 2 threads than with 1 on the
     shared 2-core test machine).  With ``factored_volumes`` the first 3D convolution of
     each cost-volume network reads a :class:`FactoredVolume` (:class:`FactoredConv3d`), so
-    the sample-independent channels are neither repeated S times nor convolved in 3D.  The
+    the sample-independent channels are neither repeated S times nor convolved in 3D.
+    PatchMatch's correlation volume is built by matrix products (``matmul_correlation``).  The
     copy is for inference only.
     """
     if dtype not in (torch.float32, torch.bfloat16):
@@ -363,6 +364,8 @@ def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn:
         fast.reference_kernels = False
     if hasattr(fast, "patch_match_threads"):
         fast.patch_match_threads = patch_match_threads
+    if hasattr(fast, "matmul_correlation"):
+        fast.matmul_correlation = True
     for p in fast.parameters():
         p.requires_grad_(False)
     return fast

@@ -94,29 +94,49 @@ class CorrelationVolume:
     volume (disparities beyond the range) fall back to :func:`correlation`.
     """
 
-    def __init__(self, left: torch.Tensor, right: torch.Tensor, max_offset: int) -> None:
+    def __init__(self, left: torch.Tensor, right: torch.Tensor, max_offset: int, method: str = "exact") -> None:
+        """``method`` ``"exact"`` reproduces :func:`correlation` bit for bit; ``"matmul"`` computes
+        each row's correlations as one matrix product (faster, float-rounding differences)."""
         if max_offset < 0:
             raise ValueError(f"max_offset must be non-negative, got {max_offset}")
+        if method not in ("exact", "matmul"):
+            raise ValueError(f"method must be 'exact' or 'matmul', got {method!r}")
         b, c, h, w = left.shape
         # x - column never exceeds x <= w - 1, so larger offsets would never be read.
         max_offset = min(max_offset, w - 1)
         self.left, self.right, self.max_offset = left, right, max_offset
+        # right_padded[..., x + max_offset - o] is the right column x - o, clamped at 0.
+        right_padded = torch.cat((right[..., :1].expand(b, c, h, max_offset), right), dim=3)
+        build = self._by_matmul if method == "matmul" else self._by_windows
+        self.volume = build(left, right_padded, max_offset + 1)
+        self._x = torch.arange(w, device=left.device)
+
+    @staticmethod
+    def _by_windows(left: torch.Tensor, right_padded: torch.Tensor, k: int) -> torch.Tensor:
+        b, c, h, w = left.shape
         # Row-major copies (1/S of a cost volume): the unfolded windows run much faster on them
         # than on channels-last features.
-        left, right = left.contiguous(), right.contiguous()
-        dtype = torch.result_type(left, right)
-        k = max_offset + 1
-        volume = torch.empty(b, k, h, w, dtype=dtype, device=left.device)
-        # right_padded[..., x + max_offset - o] is the right column x - o, clamped at 0, so one
-        # unfold gives all offsets of a row at once; rows go in chunks to bound the temporary.
-        right_padded = torch.cat((right[..., :1].expand(b, c, h, max_offset), right), dim=3)
+        left, right_padded = left.contiguous(), right_padded.contiguous()
+        volume = torch.empty(b, k, h, w, dtype=torch.result_type(left, right_padded), device=left.device)
+        # One unfold gives all offsets of a row at once; rows go in chunks to bound the temporary.
         windows = right_padded.unfold(3, k, 1)
         rows = max(1, (1 << 22) // max(1, c * w * k))
         for top in range(0, h, rows):
             part = torch.mean(left[:, :, top:top + rows].unsqueeze(-1) * windows[:, :, top:top + rows], dim=1)
             volume[:, :, top:top + rows] = part.flip(-1).permute(0, 3, 1, 2)
-        self.volume = volume
-        self._x = torch.arange(w, device=left.device)
+        return volume
+
+    @staticmethod
+    def _by_matmul(left: torch.Tensor, right_padded: torch.Tensor, k: int) -> torch.Tensor:
+        b, c, h, w = left.shape
+        # products[r, x, j] = <left(x), right_padded(j)> for every row r; the wanted offsets are
+        # the band j = x + max_offset - o, read as a strided view (row stride + 1 walks x and j).
+        rows = left.permute(0, 2, 3, 1).reshape(b * h, w, c)
+        cols = right_padded.permute(0, 2, 1, 3).reshape(b * h, c, right_padded.shape[-1])
+        products = torch.bmm(rows, cols)
+        band = products.as_strided((b * h, w, k), (products.stride(0), products.stride(1) + 1, 1))
+        volume = band.flip(-1).div(c)
+        return volume.view(b, h, w, k).permute(0, 3, 1, 2).contiguous()
 
     def __call__(self, disparity: torch.Tensor) -> torch.Tensor:
         """Correlation at (B, S, H, W) disparities, as :func:`correlation` computes it."""
