@@ -19,8 +19,9 @@ import pytest
 import torch
 
 from deeppruner.costvolume import FactoredVolume, factored_cost_volume, sparse_cost_volume
-from deeppruner.optimize import (FactoredConv3d, InferenceConv, SingleOutputConv3d, fuse_batchnorm,
-                                 optimize_for_inference)
+from deeppruner.features import ResidualBlock
+from deeppruner.optimize import (FactoredConv3d, FusedResidualBlock, InferenceConv, SingleOutputConv3d,
+                                 fuse_batchnorm, optimize_for_inference)
 from deeppruner.patchmatch import patch_match_1d
 from deeppruner.warping import CorrelationVolume, correlation, warp_right
 from conftest import load_golden
@@ -128,6 +129,18 @@ def test_factored_volume_and_conv_match_dense(features, channels_last, samples_c
         factored_conv = FactoredConv3d(inference, left.shape[1], left.shape[1] + 1)
         torch.testing.assert_close(factored_conv(factored), reference, rtol=1e-4, atol=1e-5)
         torch.testing.assert_close(factored_conv(dense), reference, rtol=1e-4, atol=1e-5)
+
+
+def test_fused_residual_add_matches_separate_add():
+    gen = torch.Generator().manual_seed(7)
+    x, other = torch.randn(2, 4, 9, 11, generator=gen), torch.randn(2, 6, 9, 11, generator=gen)
+    conv = torch.nn.Conv2d(4, 6, 3, padding=1)
+    for onednn in (True, False):
+        for channels_last in (True, False):
+            module = InferenceConv(conv, None, channels_last=channels_last, onednn=onednn)
+            torch.testing.assert_close(module.add(x, other), conv(x) + other, rtol=1e-5, atol=1e-5)
+    model = optimize_for_inference(torch.nn.Sequential(ResidualBlock(4, 4), ResidualBlock(4, 6, stride=2)).eval())
+    assert all(isinstance(m, FusedResidualBlock) for m in model)
 
 
 def test_single_output_conv_matches_conv3d():

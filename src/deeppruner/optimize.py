@@ -1,8 +1,8 @@
 """Inference-only rewrites of a DeepPruner model that keep its outputs (float rounding aside).
 
 :func:`optimize_for_inference` returns an optimised copy; the original model is untouched, so
-the plain network stays available for checks and timings (``deeppruner benchmark --plain``).
-The rewrites, each measured in ``benchmarks/NOTES_perf.md``:
+the plain network stays available for checks and timings (``deeppruner benchmark --plain``,
+``--precision exact``).  The rewrites, each measured in ``benchmarks/NOTES.md``:
 
 * :func:`fuse_batchnorm` folds every eval-mode batch norm into the convolution before it.
 * :class:`InferenceConv` runs each folded convolution with its following activation fused,
@@ -11,10 +11,15 @@ The rewrites, each measured in ``benchmarks/NOTES_perf.md``:
   slow native kernel; the heuristic was written for 4-D inputs.
 * ``channels_last`` keeps feature maps and volumes in NHWC / NDHWC, the layout oneDNN computes
   in, which removes a reorder before and after every convolution.
-* ``dtype=torch.bfloat16`` runs the convolutions (only) in bfloat16 on CPUs with AVX-512-BF16 /
-  AMX; disparities, PatchMatch and soft-argmax stay float32 because bfloat16's 8-bit
-  mantissa cannot hold a disparity to a pixel above 128.  This one changes outputs: its
-  cost is measured as EPE against float32.
+* :class:`FactoredConv3d` convolves the sample-independent channels of a cost volume once, in
+  2D, and never builds the dense volume (:class:`~deeppruner.costvolume.FactoredVolume`).
+* :class:`SingleOutputConv3d` computes the one-channel score convolutions as a matrix product.
+* :class:`FusedResidualBlock` adds the feature net's shortcuts inside the second convolution.
+* PatchMatch's correlation volume is built by batched matrix products.
+* ``dtype=torch.bfloat16`` runs the convolutions in bfloat16 on CPUs with AVX-512-BF16 /
+  AMX, activations staying bfloat16 between them; disparities, scores, PatchMatch and
+  soft-argmax stay float32 because bfloat16's 8-bit mantissa cannot hold a disparity to a
+  pixel above 128.  This one changes outputs: its cost is measured as EPE against float32.
 """
 
 from __future__ import annotations
@@ -28,8 +33,8 @@ from torch import nn
 
 from .costvolume import FactoredVolume
 
-__all__ = ["FactoredConv3d", "InferenceConv", "SingleOutputConv3d", "factor_first_convs", "fuse_batchnorm",
-           "onednn_available", "optimize_for_inference"]
+__all__ = ["FactoredConv3d", "Float32Outputs", "FusedResidualBlock", "InferenceConv", "SingleOutputConv3d",
+           "factor_first_convs", "fuse_batchnorm", "onednn_available", "optimize_for_inference"]
 
 _CONVS = (nn.Conv2d, nn.Conv3d, nn.ConvTranspose3d)
 _NORMS = (nn.BatchNorm2d, nn.BatchNorm3d)
@@ -134,6 +139,16 @@ class InferenceConv(nn.Module):
         else:
             y = self._fallback(x)
         return y.float() if self.out_channels == 1 else y
+
+    def add(self, x: torch.Tensor, other: torch.Tensor) -> torch.Tensor:
+        """``self(x) + other`` with the addition fused into the oneDNN call where possible."""
+        if not (self.use_onednn and x.device.type == "cpu" and self.attr == "none" and not self.transposed):
+            return self(x) + other
+        x = x.to(self.dtype).contiguous(memory_format=self.layout)
+        other = other.to(self.dtype).contiguous(memory_format=self.layout)
+        return torch.ops.mkldnn._convolution_pointwise.binary(
+            x, other, self.weight, self.bias, self.padding, self.stride, self.dilation, self.groups,
+            "add", None, None, [], "")
 
     def _fallback(self, x: torch.Tensor) -> torch.Tensor:
         if self.transposed:
@@ -294,6 +309,30 @@ def factor_first_convs(model: nn.Module) -> int:
     return count
 
 
+class FusedResidualBlock(nn.Module):
+    """A feature-net residual block whose shortcut addition happens inside its second convolution."""
+
+    def __init__(self, block: nn.Module) -> None:
+        super().__init__()
+        self.conv1, self.downsample = block.conv1, block.downsample
+        self.conv2 = next(m for m in block.conv2.modules() if isinstance(m, InferenceConv))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """The block's output, ``conv2(conv1(x)) + shortcut(x)``."""
+        shortcut = x if self.downsample is None else self.downsample(x)
+        return self.conv2.add(self.conv1(x), shortcut)
+
+
+def _fuse_residual_adds(model: nn.Module) -> None:
+    from .features import ResidualBlock
+
+    for module in list(model.modules()):
+        for name, child in list(module._modules.items()):
+            if isinstance(child, ResidualBlock) and isinstance(child.conv2[0], InferenceConv) \
+                    and all(isinstance(m, nn.Identity) for m in list(child.conv2)[1:]):
+                module._modules[name] = FusedResidualBlock(child)
+
+
 class Float32Outputs(nn.Module):
     """Runs a module and casts its tensor outputs (or tuple of them) to float32."""
 
@@ -346,8 +385,9 @@ def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn:
     shared 2-core test machine).  With ``factored_volumes`` the first 3D convolution of
     each cost-volume network reads a :class:`FactoredVolume` (:class:`FactoredConv3d`), so
     the sample-independent channels are neither repeated S times nor convolved in 3D.
-    PatchMatch's correlation volume is built by matrix products (``matmul_correlation``).  The
-    copy is for inference only.
+    PatchMatch's correlation volume is built by matrix products (``matmul_correlation``), and
+    the feature net's residual additions run inside their convolutions
+    (:class:`FusedResidualBlock`).  The copy is for inference only.
     """
     if dtype not in (torch.float32, torch.bfloat16):
         raise ValueError(f"dtype must be float32 or bfloat16, got {dtype}")
@@ -355,6 +395,7 @@ def optimize_for_inference(model: nn.Module, channels_last: bool = True, onednn:
     if onednn or channels_last or dtype != torch.float32:
         _replace_convs(fast, channels_last, dtype, onednn)
         _replace_single_output_convs(fast)
+        _fuse_residual_adds(fast)
         if factored_volumes:
             factor_first_convs(fast)
     if dtype != torch.float32 and isinstance(getattr(fast, "feature_extraction", None), nn.Module):
