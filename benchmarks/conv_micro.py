@@ -1,8 +1,10 @@
-"""Convolution microbenchmarks behind optimisations 12 and 14 of benchmarks/NOTES.md.
+"""Microbenchmarks behind optimisations 12, 14 and 16 of benchmarks/NOTES.md.
 
 * The 32 -> 1 score convolution of the hourglasses: oneDNN vs
   :class:`deeppruner.optimize.SingleOutputConv3d` (one GEMM + shifted adds).
 * float32 vs bfloat16 oneDNN convolutions at the shapes of Best at 384x1248.
+* PatchMatch's correlation volume (Best level, 49 offsets), exact unfold build vs matrix
+  products, on one thread as PatchMatch runs.
 
 Usage: ``python benchmarks/conv_micro.py [--threads 2] [--repeat 5]``.  Times are the mean of
 ``--repeat`` calls after one warm-up, in milliseconds, all in this process.
@@ -19,6 +21,7 @@ import torch
 import torch.nn.functional as F
 
 from deeppruner.optimize import InferenceConv, SingleOutputConv3d
+from deeppruner.warping import CorrelationVolume
 
 SHAPES = [((2, 128, 96, 312), (128, 128, 3, 3)), ((2, 64, 96, 312), (64, 64, 3, 3)),
           ((1, 33, 14, 96, 312), (64, 33, 3, 3, 3)), ((1, 64, 14, 96, 312), (32, 64, 3, 3, 3)),
@@ -63,6 +66,11 @@ def main(argv: list[str] | None = None) -> int:
                 times[dtype] = timed(lambda: module(inputs), args.repeat)
             print(f"{str(shape):<22} -> {wshape[0]:>3}  fp32 {times[torch.float32]:7.1f} ms  "
                   f"bf16 {times[torch.bfloat16]:7.1f} ms  x{times[torch.float32] / times[torch.bfloat16]:.1f}")
+        torch.set_num_threads(1)
+        left, right = (torch.randn(1, 32, 96, 312).contiguous(memory_format=torch.channels_last) for _ in range(2))
+        for method in ("exact", "matmul"):
+            ms = timed(lambda: CorrelationVolume(left, right, 48, method=method).volume, args.repeat)
+            print(f"correlation volume 1x32x96x312, 49 offsets, 1 thread, {method:<6} {ms:7.1f} ms")
     return 0
 
 
