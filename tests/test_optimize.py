@@ -234,3 +234,16 @@ def test_bfloat16_runs_within_tolerance(golden_dir):
     # bfloat16 keeps 8 mantissa bits; through ~50 layers features drift by a few per cent.
     assert rel_err(features[0][:1], data["features_left"][0]) < 0.1
     assert torch.isfinite(out.disparity).all()
+
+
+def test_apply_precision_modes():
+    from deeppruner import DeepPruner, DeepPrunerConfig, DeepPrunerInputError
+    from deeppruner.inference import apply_precision
+
+    model = DeepPruner(DeepPrunerConfig.preset("fast-kitti")).eval()
+    assert apply_precision(model, "exact") is model
+    fast = apply_precision(model, "fp32")
+    assert fast is not model and fast.factored_volumes and fast.matmul_correlation and fast.precision == "fp32"
+    assert not model.factored_volumes  # the original stays the exact model
+    with pytest.raises(DeepPrunerInputError, match="--precision"):
+        apply_precision(model, "fp16")
