@@ -24,7 +24,7 @@ from torch import nn
 
 from .aggregation import CostAggregator
 from .config import DeepPrunerConfig
-from .costvolume import factored_cost_volume, sparse_cost_volume
+from .costvolume import cost_volume
 from .features import FeatureExtractor
 from .layers import init_weights, soft_argmax
 from .refinement import upsample_disparity
@@ -139,10 +139,8 @@ class FullRangeBaseline(nn.Module):
             h, w = matching.shape[-2:]
             disparities = torch.arange(cfg.level_max_disp, device=left.device).view(1, -1, 1, 1)
             samples = disparities.expand(b, -1, h, w)
-            if self.factored_volumes:
-                volume = factored_cost_volume(matching[:b], matching[b:], samples)
-            else:
-                volume = sparse_cost_volume(matching[:b], matching[b:], samples, reference=self.reference_kernels)
+            volume = cost_volume(matching[:b], matching[b:], samples, factored=self.factored_volumes,
+                                 reference=self.reference_kernels)
             if isinstance(self.aggregation, CostAggregator):
                 disparity, _ = self.aggregation(volume, samples)
                 del volume

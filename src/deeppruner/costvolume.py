@@ -108,6 +108,15 @@ def factored_cost_volume(left: torch.Tensor, right: torch.Tensor, samples: torch
     return FactoredVolume(left, right, samples, tuple(extras))
 
 
+def cost_volume(left: torch.Tensor, right: torch.Tensor, samples: torch.Tensor, *extras: torch.Tensor,
+                factored: bool = False, reference: bool = False) -> torch.Tensor | FactoredVolume:
+    """The concatenation volume for a cost-volume network: dense, or factored when its first
+    convolution takes a :class:`FactoredVolume` (``factored``)."""
+    if factored:
+        return factored_cost_volume(left, right, samples, *extras)
+    return sparse_cost_volume(left, right, samples, *extras, reference=reference)
+
+
 def _is_channels_last(tensor: torch.Tensor) -> bool:
     return tensor.dim() == 4 and tensor.is_contiguous(memory_format=torch.channels_last) \
         and not tensor.is_contiguous()

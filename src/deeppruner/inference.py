@@ -308,6 +308,11 @@ class TorchPredictor(Predictor):
 PRECISIONS = ("exact", "fp32", "bf16")
 
 
+def _check_precision(precision: str) -> None:
+    if precision not in PRECISIONS:
+        raise DeepPrunerInputError(f"--precision: unknown value {precision!r}; choose one of {', '.join(PRECISIONS)}")
+
+
 def apply_precision(model: Any, precision: str) -> Any:
     """The model to run for a ``--precision`` setting.
 
@@ -318,8 +323,7 @@ def apply_precision(model: Any, precision: str) -> Any:
     disparity sample by one pixel (measured in benchmarks/NOTES.md).  ``"bf16"`` runs the
     convolutions in bfloat16 (fast on CPUs with AVX512-BF16 or AMX); it changes outputs.
     """
-    if precision not in PRECISIONS:
-        raise DeepPrunerInputError(f"--precision: unknown value {precision!r}; choose one of {', '.join(PRECISIONS)}")
+    _check_precision(precision)
     if precision == "exact":
         return model
     import torch
@@ -350,8 +354,7 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
         return OnnxPredictor(onnx_path, device=device)
     if backend != "torch":
         raise DeepPrunerInputError(f"--backend: unknown backend {backend!r}; choose torch or onnxruntime")
-    if precision not in PRECISIONS:
-        raise DeepPrunerInputError(f"--precision: unknown value {precision!r}; choose one of {', '.join(PRECISIONS)}")
+    _check_precision(precision)
     import torch
 
     if str(device).startswith("cuda") and not torch.cuda.is_available():

@@ -20,7 +20,7 @@ from torch import nn
 
 from .aggregation import CostAggregator
 from .config import DeepPrunerConfig
-from .costvolume import factored_cost_volume, sparse_cost_volume
+from .costvolume import cost_volume
 from .features import FeatureExtractor
 from .patchmatch import patch_match_1d
 from .warping import CorrelationVolume
@@ -114,9 +114,8 @@ class DeepPruner(nn.Module):
 
     def _cost_volume(self, left: torch.Tensor, right: torch.Tensor, samples: torch.Tensor,
                      *extras: torch.Tensor) -> Any:
-        if self.factored_volumes:
-            return factored_cost_volume(left, right, samples, *extras)
-        return sparse_cost_volume(left, right, samples, *extras, reference=self.reference_kernels)
+        return cost_volume(left, right, samples, *extras, factored=self.factored_volumes,
+                           reference=self.reference_kernels)
 
     def _patch_match(self, left: torch.Tensor, right: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
                      count: int, noise: torch.Tensor | None, scorer: Any) -> torch.Tensor:
