@@ -22,7 +22,7 @@ import torch
 from _args import model_parser
 
 from deeppruner import DeepPruner, DeepPrunerConfig
-from deeppruner.optimize import optimize_for_inference
+from deeppruner.inference.optimize import optimize_for_inference
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         inductor_config.freezing = True
     torch.manual_seed(0)
     plain = DeepPruner(DeepPrunerConfig.preset(args.model)).eval()
-    plain.reference_kernels = True
+    plain.with_execution(reference_kernels=True)
     optimised = optimize_for_inference(plain)
     height, width = plain.padded_size(args.height, args.width)
     gen = torch.Generator().manual_seed(0)

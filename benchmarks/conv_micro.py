@@ -1,7 +1,7 @@
 """Microbenchmarks behind optimisations 12, 14 and 16 of benchmarks/NOTES.md.
 
 * The 32 -> 1 score convolution of the hourglasses: oneDNN vs
-  :class:`deeppruner.optimize.SingleOutputConv3d` (one GEMM + shifted adds).
+  :class:`deeppruner.inference.optimize.SingleOutputConv3d` (one GEMM + shifted adds).
 * float32 vs bfloat16 oneDNN convolutions at the shapes of Best at 384x1248.
 * PatchMatch's correlation volume (Best level, 49 offsets), exact unfold build vs matrix
   products, on one thread as PatchMatch runs.
@@ -20,8 +20,8 @@ from typing import Callable
 import torch
 import torch.nn.functional as F
 
-from deeppruner.optimize import InferenceConv, SingleOutputConv3d
-from deeppruner.warping import CorrelationVolume
+from deeppruner.inference.optimize import InferenceConv, SingleOutputConv3d
+from deeppruner.network.warping import CorrelationVolume
 
 SHAPES = [((2, 128, 96, 312), (128, 128, 3, 3)), ((2, 64, 96, 312), (64, 64, 3, 3)),
           ((1, 33, 14, 96, 312), (64, 33, 3, 3, 3)), ((1, 64, 14, 96, 312), (32, 64, 3, 3, 3)),

@@ -23,9 +23,9 @@ from pathlib import Path
 import torch
 
 from deeppruner import DeepPruner, DeepPrunerConfig
-from deeppruner.baseline import FullRangeBaseline
-from deeppruner.optimize import optimize_for_inference
-from deeppruner.weights import from_official_names
+from deeppruner.network.baseline import FullRangeBaseline
+from deeppruner.inference.optimize import optimize_for_inference
+from deeppruner.network.weights import from_official_names
 
 CASES = (("official_best_kitti_256x512_s0.pt", "best-kitti"), ("official_fast_sceneflow_256x512_s0.pt",
                                                                "fast-sceneflow"))

@@ -21,9 +21,9 @@ import numpy as np
 import torch
 from PIL import Image
 
-from deeppruner.commands.patchmatch import compare_methods
-from deeppruner.nnf import psnr
-from deeppruner.nnf_classic import classic_patch_match
+from deeppruner.cli.patchmatch import compare_methods
+from deeppruner.nnf.differentiable import psnr
+from deeppruner.nnf.classic import classic_patch_match
 
 # (shift x, shift y in pixels of the crop, scale of B relative to A)
 PAIRS: tuple[tuple[float, float, float], ...] = ((16.0, 10.0, 1.0), (-24.0, 18.0, 1.05), (10.0, -12.0, 0.95))

@@ -1,6 +1,6 @@
 """ONNX Runtime vs PyTorch (plain and optimised) for one preset at one size, same inputs.
 
-Exports the model with :func:`deeppruner.export.export_onnx` (fixed size, noise as inputs),
+Exports the model with :func:`deeppruner.inference.export.export_onnx` (fixed size, noise as inputs),
 then times an ONNX Runtime CPU session and the two PyTorch paths, alternating, and reports
 the median times and the largest output difference.  Usage::
 
@@ -19,8 +19,8 @@ import torch
 
 from _args import model_parser
 
-from deeppruner import load_model
-from deeppruner.optimize import optimize_for_inference
+from deeppruner.network.model import load_model
+from deeppruner.inference.optimize import optimize_for_inference
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         import onnxruntime as ort
 
-        from deeppruner.export import example_inputs, export_onnx
+        from deeppruner.inference.export import example_inputs, export_onnx
     except ImportError as exc:
         print(f"skipped: {exc}")
         return 0

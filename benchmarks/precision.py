@@ -19,9 +19,10 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
-from deeppruner import DeepPruner, DeepPrunerConfig, load_model
-from deeppruner.optimize import optimize_for_inference
-from deeppruner.weights import from_official_names
+from deeppruner import DeepPruner, DeepPrunerConfig
+from deeppruner.network.model import load_model
+from deeppruner.inference.optimize import optimize_for_inference
+from deeppruner.network.weights import from_official_names
 
 GOLDEN = Path(__file__).resolve().parents[2] / "shared" / "golden"
 

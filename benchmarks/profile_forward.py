@@ -18,7 +18,7 @@ import torch
 from _args import model_parser
 
 from deeppruner import DeepPruner, DeepPrunerConfig
-from deeppruner.inference import apply_precision
+from deeppruner.inference.precision import apply_precision
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,7 +1,7 @@
 """Time and peak memory against image size: pruned DeepPruner vs the full-range baseline.
 
 Runs Fast and Best (optimised fp32) and their full-range baselines at about 0.25, 0.5, 1 and
-2 megapixels, each measurement in a fresh process (deeppruner.bench.run_isolated), smallest
+2 megapixels, each measurement in a fresh process (deeppruner.evaluation.bench.run_isolated), smallest
 sizes first, appending every result to a JSON-lines file as soon as it exists so that an
 interrupted run keeps what it measured.  Usage::
 
@@ -18,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-from deeppruner.bench import BenchSpec, run_isolated
+from deeppruner.evaluation.bench import BenchSpec, run_isolated
 
 # (height, width): multiples of 64 (Fast's size multiple), KITTI-like aspect ratios.
 SIZES: tuple[tuple[int, int], ...] = ((256, 1024), (384, 1280), (576, 1792), (832, 2496))

@@ -9,8 +9,8 @@ import pytest
 from PIL import Image
 
 from deeppruner.errors import DeepPrunerInputError
-from deeppruner.io import (atomic_write, read_disparity, read_image, read_kitti_disparity,
-                           read_pfm, write_image, write_kitti_disparity, write_pfm)
+from deeppruner.io import (atomic_write, read_disparity, read_image, read_kitti_disparity, read_pfm,
+                           write_image, write_kitti_disparity, write_pfm)
 
 
 @pytest.mark.parametrize("little", [True, False])

@@ -2,6 +2,8 @@
 
 Every reader is a sequence of :class:`StereoSample` (``len(ds)``, ``ds[i]``);
 :func:`open_dataset` picks one by name.
+
+May import: ``io``, ``errors``; never ``inference``, ``evaluation``, ``training``, ``cli``.
 """
 
 from __future__ import annotations

@@ -1,0 +1,56 @@
+"""``deeppruner demo``: the default model on the shipped stereo pair, with timings and errors."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from .options import add_precision_option
+
+DEFAULT_OUT_DIR = "deeppruner-demo"
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``demo`` and its options."""
+    p = subparsers.add_parser(
+        "demo", help="run the default model on the bundled stereo pair",
+        description="Run the default model (fast-kitti) on the stereo pair shipped with the "
+                    "package and write its disparity, colour map and uncertainty map.")
+    p.add_argument("-o", "--output-dir", default=DEFAULT_OUT_DIR, metavar="OUT_DIR",
+                   help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
+    add_precision_option(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``deeppruner demo``; returns the exit code."""
+    import torch
+
+    from ..inference.demo import run_demo
+    from ..errors import DeepPrunerInputError
+    from ..evaluation.metrics import d1, epe
+    from ..io import read_kitti_disparity
+
+    if str(args.device).startswith("cuda") and not torch.cuda.is_available():
+        raise DeepPrunerInputError(f"--device {args.device}: CUDA is not available on this machine")
+    report = run_demo(args.output_dir, device=args.device, precision=args.precision)
+    h, w = report.size
+    if report.trained:
+        print(f"model: fast-kitti, weights {report.weights_source}, precision {args.precision}")
+    else:
+        print("model: fast-kitti with UNTRAINED (randomly initialised) weights - no trained default "
+              "ships with this installation, so the disparity below is meaningless; pass trained "
+              "weights to 'deeppruner predict --model FILE'")
+    t = report.timings
+    print(f"load {t['load']:.2f} s, inference {t['inference']:.2f} s ({w}x{h}), "
+          f"writing {t['writing']:.2f} s")
+    if report.ground_truth is not None:
+        gt, valid = read_kitti_disparity(report.ground_truth)
+        print(f"against the shipped ground truth: EPE {epe(report.disparity, gt, valid):.2f} px, "
+              f"D1 {d1(report.disparity, gt, valid):.1f} %")
+    print("wrote:")
+    for path in report.paths:
+        print(f"  {path}")
+    return 0

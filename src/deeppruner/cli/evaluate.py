@@ -1,0 +1,91 @@
+"""``deeppruner evaluate``: metrics of a model on a stereo benchmark or a synthetic set."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from ..errors import DeepPrunerInputError
+from .options import add_precision_option
+
+DATASET_CHOICES = ("sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "synthetic")
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``evaluate`` and its options."""
+    p = subparsers.add_parser(
+        "evaluate", help="EPE / D1 / bad-N and uncertainty metrics on a dataset",
+        description="Evaluate a model on a dataset with ground truth: per-image and mean "
+                    "EPE, D1 (all/noc, KITTI 2015 bg/fg), bad-0.5..4, runtime, and the "
+                    "uncertainty sparsification analysis (AUSE).")
+    p.add_argument("--dataset", required=True, choices=DATASET_CHOICES)
+    p.add_argument("--root", default=None, metavar="DIR",
+                   help="dataset folder (for synthetic: a folder written by the generator; "
+                        "without it pairs are generated on the fly)")
+    p.add_argument("--split", default=None, metavar="NAME",
+                   help="split: sceneflow train|test|all; kitti training|train|val|testing|"
+                        "combined; default: the whole set")
+    p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
+                   help="preset (best-kitti, best-sceneflow, fast-kitti, fast-sceneflow) or a "
+                        "checkpoint file (default: fast-kitti)")
+    p.add_argument("--preset", default=None,
+                   help="preset of a checkpoint given with --model (default: read from the "
+                        "checkpoint, else guessed)")
+    p.add_argument("--json", default=None, metavar="FILE", help="write the full report as JSON")
+    p.add_argument("--limit", type=int, default=None, metavar="N",
+                   help="evaluate only the first N pairs")
+    p.add_argument("--max-disp", type=float, default=None, metavar="D",
+                   help="only count pixels with true disparity below D (SceneFlow: 192)")
+    p.add_argument("--error-maps", default=None, metavar="DIR",
+                   help="write colour-coded error maps to DIR")
+    p.add_argument("--count", type=int, default=20,
+                   help="synthetic without --root: number of generated pairs (default 20)")
+    p.add_argument("--size", type=int, nargs=2, default=(256, 512), metavar=("H", "W"),
+                   help="synthetic without --root: image size (default 256 512)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default 0)")
+    add_precision_option(p)
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Open the dataset, load the model, evaluate, print a summary and write the JSON."""
+    from ..data import open_dataset
+    from ..evaluation.evaluate import evaluate, summary_lines, write_report
+    from ..inference.loading import load_predictor
+
+    if args.limit is not None and args.limit <= 0:
+        raise DeepPrunerInputError(f"--limit must be positive, got {args.limit}")
+    if args.max_disp is not None and args.max_disp <= 0:
+        raise DeepPrunerInputError(f"--max-disp must be positive, got {args.max_disp}")
+    kwargs: dict[str, Any] = {}
+    if args.dataset == "synthetic" and args.root is None:
+        kwargs = {"count": args.count, "size": tuple(args.size)}
+    dataset = open_dataset(args.dataset, args.root, args.split, **kwargs)
+    if len(dataset) == 0:
+        raise DeepPrunerInputError(
+            f"{args.root}: no {args.dataset} pairs found"
+            + (f" in split {args.split!r}" if args.split else ""))
+    predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision)
+    seed = args.seed
+
+    def predict_fn(left, right):
+        return predictor.predict(left, right, seed=seed)
+
+    report = evaluate(predict_fn, dataset, limit=args.limit, max_disp=args.max_disp,
+                      progress=not args.quiet, error_map_dir=args.error_maps,
+                      dataset_name=args.dataset)
+    report["model"] = {"spec": args.model or "fast-kitti", "preset": args.preset,
+                       "weights_source": getattr(predictor, "weights_source", "unknown"),
+                       "precision": args.precision}
+    report["split"] = args.split
+    if not args.quiet:
+        print("\n".join(summary_lines(report)))
+    if args.json:
+        write_report(args.json, report)
+        if not args.quiet:
+            print(f"report written to {args.json}", file=sys.stderr)
+    return 0

@@ -1,0 +1,41 @@
+"""``deeppruner export``: write a model as ONNX or TorchScript (see :mod:`deeppruner.inference.export`)."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``export`` and its options."""
+    p = subparsers.add_parser(
+        "export", help="export a model to ONNX or TorchScript",
+        description="Export a model for a fixed input size. The graph takes normalised left/right "
+                    "images plus the PatchMatch noise tensors (noise1, and noise2 for *-sceneflow) "
+                    "and returns disparity and uncertainty; see deeppruner.inference.export.")
+    p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
+                   help="preset name or checkpoint file (default: fast-kitti)")
+    p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model")
+    p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"),
+                   help="onnx (default) or torchscript")
+    p.add_argument("-o", "--output", required=True, metavar="FILE", help="file to write")
+    p.add_argument("--height", type=int, default=384, help="input height (rounded up to the network size)")
+    p.add_argument("--width", type=int, default=1248, help="input width (rounded up to the network size)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``deeppruner export``; returns the exit code."""
+    from ..inference.export import export_model
+    from ..inference.predictor import TorchPredictor
+    from ..inference.loading import load_predictor
+    from ..inference.memory import padded_size
+
+    # Export traces the model with the reference float operations.
+    predictor = load_predictor(args.model, args.preset, precision="exact")
+    assert isinstance(predictor, TorchPredictor)
+    height, width = padded_size(predictor.config, args.height, args.width)
+    path = export_model(predictor.model, args.output, args.format, args.height, args.width)
+    print(f"wrote {path} ({args.format}, input {width}x{height} (width x height), weights {predictor.weights_source})")
+    return 0

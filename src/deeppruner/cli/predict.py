@@ -1,0 +1,138 @@
+"""``deeppruner predict``: disparity (and depth, uncertainty, point clouds) for stereo pairs.
+
+The work is done by :mod:`deeppruner.inference` (pairs, checks, saving) and
+:mod:`deeppruner.inference.video`; this module only maps options onto those functions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+from ..errors import DeepPrunerInputError
+from .options import add_precision_option
+
+DEFAULT_OUT_DIR = "deeppruner-output"
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Register ``predict`` and its options."""
+    p = subparsers.add_parser(
+        "predict", help="disparity maps for stereo pairs (files, folders, globs or videos)",
+        description="Predict disparity for rectified stereo pairs. LEFT and RIGHT are two images, "
+                    "two folders (pairs matched by file name) or two quoted glob patterns. Outputs "
+                    "are named after the left image: <stem>_disp.png (KITTI uint16, disparity*256), "
+                    "<stem>_disp.pfm, <stem>_disp.npy, <stem>_disp_color.png, <stem>_unc.*, "
+                    "<stem>_depth.*, <stem>.ply.")
+    p.add_argument("left", nargs="?", metavar="LEFT", help="left image, folder or glob pattern")
+    p.add_argument("right", nargs="?", metavar="RIGHT", help="right image, folder or glob pattern")
+    p.add_argument("-o", "--output-dir", default=DEFAULT_OUT_DIR, metavar="OUT_DIR",
+                   help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
+    p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
+                   help="preset name (default weights) or checkpoint file (default: fast-kitti)")
+    p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model "
+                   "(default: read from the checkpoint)")
+    p.add_argument("--format", default="png16", metavar="FORMATS",
+                   help="comma-separated disparity formats: png16 (KITTI), pfm, npy (default: png16)")
+    p.add_argument("--color", action="store_true", help="also write <stem>_disp_color.png")
+    p.add_argument("--uncertainty", action="store_true",
+                   help="also write the confidence-range width: <stem>_unc.<format> and _unc_color.png")
+    p.add_argument("--depth", action="store_true",
+                   help="also write depth <stem>_depth.<format> (needs --focal/--baseline or --calib)")
+    p.add_argument("--focal", type=float, default=None, help="focal length in pixels")
+    p.add_argument("--baseline", type=float, default=None,
+                   help="baseline; depth comes out in its unit (metres recommended)")
+    p.add_argument("--calib", default=None, metavar="FILE",
+                   help="KITTI calib_cam_to_cam.txt or Middlebury calib.txt (depth in metres)")
+    p.add_argument("--ply", action="store_true", help="also write a coloured point cloud <stem>.ply (needs --depth)")
+    p.add_argument("--ply-ascii", action="store_true", help="write the PLY as ASCII instead of binary")
+    p.add_argument("--max-disp", type=float, default=None, metavar="D",
+                   help="top of the colour scale in pixels (default: the model's max_disp, 192)")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
+    p.add_argument("--backend", default="torch", choices=("torch", "onnxruntime"),
+                   help="run the PyTorch model or an exported ONNX file (default: torch)")
+    p.add_argument("--onnx", default=None, metavar="FILE", help="ONNX file for --backend onnxruntime")
+    p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default: 0)")
+    add_precision_option(p)
+    p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
+                   help="LEFT.mp4 RIGHT.mp4, or one SBS.mp4 with --side-by-side; writes <stem>_disp.mp4")
+    p.add_argument("--side-by-side", action="store_true", help="--video is one side-by-side video")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.set_defaults(func=run)
+    return p
+
+
+def _save_options(args: argparse.Namespace, max_disp: float) -> Any:
+    from ..inference.running import SaveOptions
+    from ..inference.outputs import Calibration, parse_formats, read_calibration
+
+    formats = parse_formats(args.format)
+    calibration = None
+    if args.depth:
+        if args.calib is not None:
+            if args.focal is not None or args.baseline is not None:
+                raise DeepPrunerInputError("--depth: give either --calib or --focal/--baseline, not both")
+            calibration = read_calibration(args.calib)
+        elif args.focal is not None and args.baseline is not None:
+            calibration = Calibration(focal=args.focal, baseline=args.baseline)
+        else:
+            raise DeepPrunerInputError("--depth: needs --focal F --baseline B, or --calib FILE")
+    elif args.calib is not None or args.focal is not None or args.baseline is not None:
+        raise DeepPrunerInputError("--focal/--baseline/--calib: only used with --depth")
+    if args.ply and calibration is None:
+        raise DeepPrunerInputError("--ply: needs depth (--depth with --focal/--baseline or --calib)")
+    if args.ply_ascii and not args.ply:
+        raise DeepPrunerInputError("--ply-ascii: only used with --ply")
+    return SaveOptions(formats=formats, color=args.color, uncertainty=args.uncertainty,
+                       calibration=calibration, ply=args.ply, ply_binary=not args.ply_ascii,
+                       max_disp=max_disp)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``deeppruner predict``; returns the exit code."""
+    from ..inference.pairs import find_pairs
+    from ..inference.loading import load_predictor
+    from ..inference.running import run_pairs
+
+    if args.max_disp is not None and not args.max_disp > 0:
+        raise DeepPrunerInputError(f"--max-disp: must be positive, got {args.max_disp}")
+    if args.video is None:
+        if args.left is None or args.right is None:
+            raise DeepPrunerInputError("predict: needs LEFT and RIGHT (or --video)")
+        pairs = find_pairs(args.left, args.right)
+    else:
+        if args.left is not None:
+            raise DeepPrunerInputError("--video: LEFT/RIGHT images cannot be combined with --video")
+        if len(args.video) > 2:
+            raise DeepPrunerInputError("--video: takes LEFT.mp4 RIGHT.mp4 or one SBS.mp4")
+    # Options are checked before the (slow) model load so mistakes fail fast.
+    options = _save_options(args, args.max_disp or 192.0)
+    predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx, args.precision)
+    max_disp = float(args.max_disp or predictor.config.max_disp)
+    options = dataclasses.replace(options, max_disp=max_disp)
+    out_dir = Path(args.output_dir)
+    progress = not args.quiet
+
+    if args.video is not None:
+        from ..inference.video import predict_video
+
+        if not (args.format == "png16" and not args.depth and not args.color):
+            print("deeppruner predict: note: --video writes colour-mapped MP4s; "
+                  "--format/--color/--depth are ignored", file=sys.stderr)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        right = args.video[1] if len(args.video) == 2 else None
+        summary = predict_video(predictor, out_dir / Path(args.video[0]).stem, args.video[0], right,
+                                args.side_by_side, max_disp, args.uncertainty, args.seed, progress)
+        if progress:
+            print(f"{summary.frames} frames at {summary.fps:g} fps -> "
+                  + ", ".join(str(p) for p in summary.paths))
+        return 0
+
+    written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
+                        progress=progress)
+    if progress:
+        print(f"{len(pairs)} pair(s) -> {len(written)} file(s) in {out_dir}")
+    return 0

@@ -1,0 +1,129 @@
+"""Predicting pairs and saving each one's outputs (the library behind ``deeppruner predict``).
+
+**Output names** (:func:`output_stem`): ``<OUT_DIR>/<left stem>_disp.png`` etc.; see
+:func:`save_prediction` for the full list.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Sequence
+
+import numpy as np
+
+from ..errors import DeepPrunerInputError
+from ..io import PathLike
+from . import outputs
+from .pairs import read_pair, validate_pairs
+from .predictor import Predictor
+
+@dataclass
+class PairResult:
+    """One predicted pair: inputs, HxW float32 outputs and seconds spent in inference."""
+
+    left_path: Path
+    right_path: Path
+    left_rgb: np.ndarray
+    disparity: np.ndarray
+    uncertainty: np.ndarray
+    seconds: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def predict_pairs(predictor: Predictor, pairs: Iterable[tuple[PathLike, PathLike]],
+                  seed: int = 0, progress: bool = False) -> Iterator[PairResult]:
+    """Yield a :class:`PairResult` per pair, reading and predicting lazily.
+
+    ``progress`` shows a tqdm bar (on stderr) when there is more than one pair.
+    """
+    pairs = [(Path(a), Path(b)) for a, b in pairs]
+    iterable: Iterable[tuple[Path, Path]] = pairs
+    if progress and len(pairs) > 1:
+        from tqdm import tqdm
+
+        iterable = tqdm(pairs, desc="predict", unit="pair")
+    for left, right in iterable:
+        left_rgb, right_rgb = read_pair(left, right)
+        start = time.perf_counter()
+        disparity, uncertainty = predictor.predict(left_rgb, right_rgb, seed=seed)
+        yield PairResult(left, right, left_rgb, disparity, uncertainty, time.perf_counter() - start)
+
+
+def output_stem(out_dir: PathLike, left_path: PathLike) -> Path:
+    """``<out_dir>/<left image stem>``; outputs append ``_disp.png`` and so on."""
+    return Path(out_dir) / Path(left_path).stem
+
+
+@dataclass(frozen=True)
+class SaveOptions:
+    """What :func:`save_prediction` writes (the ``predict`` flags)."""
+
+    formats: tuple[str, ...] = ("png16",)
+    color: bool = False
+    uncertainty: bool = False
+    calibration: outputs.Calibration | None = None
+    ply: bool = False
+    ply_binary: bool = True
+    max_disp: float = 192.0
+
+
+def save_prediction(stem: PathLike, result: PairResult, options: SaveOptions) -> list[Path]:
+    """Write one pair's outputs next to ``stem``; returns the written paths.
+
+    ============================== ===========================================================
+    ``<stem>_disp.png|.pfm|.npy``  disparity in ``options.formats`` (png16 = KITTI x256)
+    ``<stem>_disp_color.png``      colour-mapped disparity, 0..max_disp (``color``)
+    ``<stem>_unc.png|.pfm|.npy``   confidence-range width, same formats (``uncertainty``)
+    ``<stem>_unc_color.png``       colour-mapped uncertainty, 0..max_disp/4 (``uncertainty``)
+    ``<stem>_depth.png|.pfm|.npy`` depth in metres (png16: metres x 256), 0 = no depth
+                                   (``calibration``)
+    ``<stem>.ply``                 coloured point cloud of valid-depth pixels (``ply``)
+    ============================== ===========================================================
+    """
+    stem = str(stem)
+    written = outputs.save_disparity(stem + "_disp", result.disparity, options.formats)
+    if options.color:
+        written.append(outputs.save_colormap(
+            stem + "_disp_color.png", outputs.colorize_disparity(result.disparity, options.max_disp)))
+    if options.uncertainty:
+        written += outputs.save_array(stem + "_unc", result.uncertainty, options.formats)
+        written.append(outputs.save_colormap(
+            stem + "_unc_color.png", outputs.colorize_uncertainty(result.uncertainty, options.max_disp)))
+    calib = options.calibration
+    if calib is not None:
+        depth = outputs.disparity_to_depth(result.disparity, calib.focal, calib.baseline, calib.doffs)
+        written += outputs.save_array(stem + "_depth", depth, options.formats)
+        if options.ply:
+            points, index = outputs.depth_to_points(depth, calib.focal, calib.cx, calib.cy)
+            colors = result.left_rgb.reshape(-1, 3)[index]
+            written.append(outputs.write_ply(stem + ".ply", points, colors, binary=options.ply_binary))
+    return written
+
+
+def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir: PathLike,
+              options: SaveOptions, seed: int = 0, device: str = "cpu", progress: bool = True,
+              on_result: Callable[[PairResult, list[Path]], None] | None = None) -> list[Path]:
+    """Validate all pairs, then predict and save each; returns every written path.
+
+    Output stems must be unique (two left images with one name in different folders would
+    overwrite each other), so that is checked first too.
+    """
+    validate_pairs(pairs, predictor, device)
+    stems: dict[Path, Path] = {}
+    for left, _ in pairs:
+        stem = output_stem(out_dir, left)
+        if stem in stems:
+            raise DeepPrunerInputError(
+                f"{left}: same output name as {stems[stem]}; predict them into separate folders")
+        stems[stem] = left
+    written: list[Path] = []
+    for result in predict_pairs(predictor, pairs, seed=seed, progress=progress):
+        os.makedirs(out_dir, exist_ok=True)
+        paths = save_prediction(output_stem(out_dir, result.left_path), result, options)
+        written += paths
+        if on_result is not None:
+            on_result(result, paths)
+    return written

@@ -1,0 +1,304 @@
+"""The DeepPruner network: features -> PatchMatch -> confidence range -> pruned aggregation -> refinement.
+
+Layout conventions: images and features are (B, C, H, W); disparities inside the network are in
+pixels of the level they live on (1/4 for Best, 1/8 for Fast at the cost volume); all maps in
+:class:`DeepPrunerOutput` are (B, H, W) at input resolution, in input pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .aggregation import CostAggregator
+from .config import DeepPrunerConfig
+from .costvolume import cost_volume
+from .execution import Executable
+from .features import FeatureExtractor
+from .patchmatch import patch_match_1d
+from .warping import CorrelationVolume
+from .pruning import ConfidenceRangePredictor, stretch_range, uniform_samples, with_range_ends
+from .refinement import Refinement, upsample_disparity
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass
+class DeepPrunerOutput:
+    """Full-resolution (B, H, W) maps of one forward pass.
+
+    ``disparity`` is the final map (the last refinement stage).  ``refined_disparity`` is the
+    first refinement stage's map (equal to ``disparity`` for Best), ``ca_disparity`` the cost
+    aggregation's and ``min_disparity`` / ``max_disparity`` the confidence range bounds as
+    predicted (before ordering and stretching).  ``intermediates`` holds level-resolution
+    tensors when requested (see :meth:`DeepPruner.forward`).
+    """
+
+    disparity: torch.Tensor
+    refined_disparity: torch.Tensor
+    ca_disparity: torch.Tensor
+    min_disparity: torch.Tensor
+    max_disparity: torch.Tensor
+    intermediates: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def uncertainty(self) -> torch.Tensor:
+        """Width of the predicted confidence range, |upper - lower| (B, H, W)."""
+        return (self.max_disparity - self.min_disparity).abs()
+
+
+class DeepPruner(Executable, nn.Module):
+    """DeepPruner (Duggal et al., ICCV 2019) for one :class:`DeepPrunerConfig`.
+
+    How it runs (kernels, threads, factored volumes) is ``self.execution``, an
+    :class:`~deeppruner.network.execution.ExecutionOptions` replaced by :meth:`with_execution`;
+    profilers attach with :meth:`register_stage_hook` (see :mod:`deeppruner.network.execution`).
+    """
+
+    def __init__(self, config: DeepPrunerConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = config or DeepPrunerConfig.preset("best-kitti")
+        pm = config.patch_match
+        c = config.feature_planes
+        crp_samples = pm.sample_count + 2
+        self.feature_extraction = FeatureExtractor(config)
+        if config.use_crp:
+            self.range_predictor = ConfidenceRangePredictor(2 * c + 1, config.hourglass_planes, crp_samples)
+            ca_samples = config.post_crp_sample_count + 2
+            ca_planes = 2 * c + 1 + 2 * crp_samples
+        else:
+            ca_samples, ca_planes = crp_samples, 2 * c + 1
+        self.aggregation = CostAggregator(ca_planes, config.hourglass_planes)
+        self.refinement = Refinement(config.refinement_planes, ca_samples) if config.use_refinement else None
+        self.weights_source = "random initialisation"
+        self._init_execution()
+
+    # ------------------------------------------------------------------ stages
+    def factored_volume_convs(self) -> list[tuple[nn.Module, str, int, int]]:
+        """(owner, attribute, left planes, sample-dependent planes) of each cost-volume network's first conv."""
+        c = self.config.feature_planes
+        stems = [self.aggregation.stem] + ([self.range_predictor.stem] if self.config.use_crp else [])
+        return [(stem[0][0], "0", c, c + 1) for stem in stems]
+
+    def _cost_volume(self, left: torch.Tensor, right: torch.Tensor, samples: torch.Tensor,
+                     *extras: torch.Tensor) -> Any:
+        return cost_volume(left, right, samples, *extras, factored=self.execution.factored_volumes,
+                           reference=self.execution.reference_kernels)
+
+    def _patch_match(self, left: torch.Tensor, right: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
+                     count: int, noise: torch.Tensor | None, scorer: Any) -> torch.Tensor:
+        pm = self.config.patch_match
+        return patch_match_1d(left, right, low, high, count, pm.iteration_count, pm.propagation_filter_size,
+                              pm.temperature, pm.propagation_axes, noise,
+                              reference=self.execution.reference_kernels, scorer=scorer)
+
+    def forward(self, left: torch.Tensor, right: torch.Tensor,
+                patch_match_noise: Sequence[torch.Tensor] | None = None,
+                return_intermediates: bool = False) -> DeepPrunerOutput:
+        """Run the network on ImageNet-normalised (B, 3, H, W) images.
+
+        H and W must be multiples of ``config.size_multiple`` and at least ``config.min_size``
+        (:meth:`predict` pads any size).  ``patch_match_noise`` replaces the random particle
+        offsets: one (B, K, H/s, W/s) tensor in [0, 1) per PatchMatch call, in call order.
+        With ``return_intermediates`` the output's ``intermediates`` holds the level-resolution
+        tensors that the reference fixtures record.
+        """
+        cfg = self.config
+        self._check_input(left, right)
+        noise = list(patch_match_noise) if patch_match_noise is not None else []
+        expected_calls = 1 + int(cfg.use_crp and cfg.post_crp_sampler == "patch_match")
+        if noise and len(noise) != expected_calls:
+            raise ValueError(f"patch_match_noise needs {expected_calls} tensor(s), got {len(noise)}")
+        noise_iter = iter(noise)
+        inter: dict[str, Any] = {}
+
+        # Shared weights for both views.  At inference one batched pass is cheaper; in training
+        # separate passes keep per-view batch-norm statistics, as the released models used.
+        b = left.shape[0]
+        reference = self.execution.reference_kernels
+        with self._stage("feature_extraction"):
+            if self.training:
+                features = tuple(torch.cat(pair, dim=0) for pair in
+                                 zip(self.feature_extraction(left), self.feature_extraction(right)))
+            else:
+                features = self.feature_extraction(torch.cat((left, right), dim=0))
+        matching_left, matching_right = features[0][:b], features[0][b:]
+        if return_intermediates:
+            inter["features_left"] = [f[:b] for f in features]
+            inter["features_right"] = [f[b:] for f in features]
+        # Refinement needs the left guidance only: at inference, copies let the right halves go.
+        guidance = [f[:b] if self.training or return_intermediates else f[:b].clone() for f in features[1:]]
+        del features
+
+        # PatchMatch-1 over the full range.  Every later search lies inside it, so one
+        # correlation volume over the full range serves all PatchMatch evaluations.
+        with self._stage("patch_match_1"), self._patch_match_threads():
+            full_low = torch.zeros_like(matching_left[:, :1])
+            full_high = full_low + cfg.level_max_disp
+            scorer = None if reference else CorrelationVolume(
+                matching_left, matching_right, cfg.level_max_disp,
+                method="matmul" if self.execution.matmul_correlation else "exact")
+            pm_count = cfg.patch_match.sample_count
+            particles = self._patch_match(matching_left, matching_right, full_low, full_high, pm_count,
+                                          next(noise_iter, None), scorer)
+            pm_outputs = [particles]
+            samples = with_range_ends(particles, full_low, full_high)
+
+        # Confidence range prediction, then the post-CRP samples inside the pruned range.
+        if cfg.use_crp:
+            with self._stage("confidence_range"):
+                volume = self._cost_volume(matching_left, matching_right, samples)
+                (low, low_feats, raw_low, raw_low_feats), (high, high_feats, raw_high, raw_high_feats) = \
+                    self.range_predictor(volume, samples.to(volume.dtype))
+                del volume
+            if return_intermediates:
+                inter["min_disparity_predictor_output"] = (raw_low, raw_low_feats)
+                inter["max_disparity_predictor_output"] = (raw_high, raw_high_feats)
+            with self._stage("patch_match_2"), self._patch_match_threads():
+                count = cfg.post_crp_sample_count
+                s_low, s_high = stretch_range(low, high, count, cfg.level_max_disp)
+                if cfg.post_crp_sampler == "patch_match":
+                    post = self._patch_match(matching_left, matching_right, s_low, s_high, count,
+                                             next(noise_iter, None), scorer)
+                    pm_outputs.append(post)
+                else:
+                    post = uniform_samples(s_low, s_high, count)
+                samples = with_range_ends(post, s_low, s_high)
+            extras: tuple[torch.Tensor, ...] = (low_feats, high_feats)
+        else:
+            low, high = full_low, full_high
+            extras = ()
+        del scorer
+        if return_intermediates:
+            inter["patch_match_outputs"] = pm_outputs
+
+        with self._stage("cost_aggregation"):
+            volume = self._cost_volume(matching_left, matching_right, samples, *extras)
+            ca_disparity, ca_logits = self.aggregation(volume, samples)
+            del volume
+        if return_intermediates:
+            inter["cost_aggregator_output"] = (ca_disparity, ca_logits)
+
+        scale = cfg.scale
+        with self._stage("refinement"):
+            if self.refinement is not None:
+                coarse, stages = self.refinement(ca_disparity, ca_logits, guidance)
+                if return_intermediates:
+                    inter["refinement_net_output"] = stages[0]
+                ca_full = upsample_disparity(coarse, scale // 2)
+                refined_full = [self._to_full_resolution(s, left.shape[-1]) for s in stages]
+            else:
+                ca_full = upsample_disparity(ca_disparity, scale)
+                refined_full = [ca_full]
+
+        final = refined_full[-1].squeeze(1)
+        return DeepPrunerOutput(
+            disparity=final,
+            refined_disparity=final if len(refined_full) == 1 else refined_full[0].squeeze(1),
+            ca_disparity=ca_full.squeeze(1),
+            min_disparity=upsample_disparity(low, scale).squeeze(1),
+            max_disparity=upsample_disparity(high, scale).squeeze(1),
+            intermediates=inter,
+        )
+
+    @staticmethod
+    def _to_full_resolution(disparity: torch.Tensor, width: int) -> torch.Tensor:
+        # Repeated x2 steps, not one large step: the released models were trained that way.
+        while disparity.shape[-1] < width:
+            disparity = upsample_disparity(disparity, 2)
+        return disparity
+
+    def _check_input(self, left: torch.Tensor, right: torch.Tensor) -> None:
+        cfg = self.config
+        if left.dim() != 4 or left.shape[1] != 3 or left.shape != right.shape:
+            raise ValueError(f"left and right must both be (B, 3, H, W) of one shape, got "
+                             f"{tuple(left.shape)} and {tuple(right.shape)}")
+        h, w = left.shape[-2:]
+        m = cfg.size_multiple
+        if h % m or w % m or h < cfg.min_size or w < cfg.min_size:
+            raise ValueError(f"DeepPruner-{cfg.variant} needs H and W that are multiples of {m} and at "
+                             f"least {cfg.min_size}, got {h}x{w}; use predict() to pad any size")
+
+    # ------------------------------------------------------------------ numpy API
+    def padded_size(self, height: int, width: int) -> tuple[int, int]:
+        """Network input size used by :meth:`predict` for an image of ``height`` x ``width``."""
+        m, lo = self.config.size_multiple, self.config.min_size
+        return max(lo, -(-height // m) * m), max(lo, -(-width // m) * m)
+
+    def prepare(self, image: np.ndarray) -> torch.Tensor:
+        """HxWx3 uint8 RGB -> ImageNet-normalised (1, 3, H, W) float tensor on the model's device."""
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"expected an HxWx3 uint8 RGB image, got shape {image.shape} dtype {image.dtype}")
+        device = next(self.parameters()).device
+        # np.array copies: decoded images may be read-only, which torch.from_numpy warns about.
+        tensor = torch.from_numpy(np.array(image)).to(device).permute(2, 0, 1).float().div_(255.0)
+        mean = torch.tensor(IMAGENET_MEAN, device=device).view(3, 1, 1)
+        std = torch.tensor(IMAGENET_STD, device=device).view(3, 1, 1)
+        return ((tensor - mean) / std).unsqueeze(0)
+
+    def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                patch_match_noise: Sequence[torch.Tensor] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Disparity and uncertainty (float32 HxW, input pixels) for uint8 HxWx3 images of any size.
+
+        The normalised images are zero-padded at the top and on the right up to
+        :meth:`padded_size` (so pixel rows and columns keep their x coordinates) and the
+        outputs are cropped back.  Runs under ``torch.inference_mode`` in eval mode.
+        """
+        if left_rgb.shape != right_rgb.shape:
+            raise ValueError(f"left and right images differ in size: {left_rgb.shape[:2]} vs {right_rgb.shape[:2]}")
+        h, w = left_rgb.shape[:2]
+        ph, pw = self.padded_size(h, w)
+        was_training = self.training
+        self.eval()
+        try:
+            with torch.inference_mode():
+                left = F.pad(self.prepare(left_rgb), (0, pw - w, ph - h, 0))
+                right = F.pad(self.prepare(right_rgb), (0, pw - w, ph - h, 0))
+                out = self(left, right, patch_match_noise=patch_match_noise)
+                disparity = out.disparity[0, ph - h:, :w]
+                uncertainty = out.uncertainty[0, ph - h:, :w]
+        finally:
+            self.train(was_training)
+        return (disparity.float().cpu().numpy().astype(np.float32),
+                uncertainty.float().cpu().numpy().astype(np.float32))
+
+
+DEFAULT_WEIGHTS = {"fast-kitti": "fast_kitti_synthetic.pt"}
+
+
+def default_weights_path(preset: str) -> Path | None:
+    """Path of the embedded trained weights for ``preset``, or None if none ship with the package."""
+    from importlib import resources
+
+    name = DEFAULT_WEIGHTS.get(preset)
+    if name is None:
+        return None
+    path = Path(str(resources.files("deeppruner") / "assets" / name))
+    return path if path.is_file() else None
+
+
+def load_model(preset: str, weights: str | os.PathLike[str] | None = None,
+               device: str | torch.device = "cpu") -> DeepPruner:
+    """Create a preset's model in eval mode, with weights from a file or the embedded default.
+
+    ``weights`` may be an official checkpoint (``{'state_dict': ...}``, ``module.`` prefixes) or
+    one saved by :func:`deeppruner.network.weights.save_weights`.  With ``weights=None`` the embedded
+    default is used where the package ships one (``fast-kitti``); otherwise the weights are
+    random and ``model.weights_source`` says so.  A wrong-variant or corrupt file raises a
+    ``ValueError`` naming the file.
+    """
+    from .weights import load_weights
+
+    model = DeepPruner(DeepPrunerConfig.preset(preset))
+    path = weights if weights is not None else default_weights_path(preset)
+    if path is not None:
+        load_weights(model, path)
+    return model.to(device).eval()

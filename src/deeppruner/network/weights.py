@@ -1,0 +1,156 @@
+"""Loading and saving weights: official DeepPruner checkpoints and our own format.
+
+Every file is read with ``torch.load(weights_only=True)``, so a checkpoint can never run code.
+Official checkpoints are ``{'state_dict': ...}`` saved from ``nn.DataParallel`` (``module.``
+prefixes, extra keys such as ``epoch`` ignored); their parameter names are mapped onto ours by
+:func:`from_official_names`.  Our format is
+``{'format': 'deeppruner', 'version': 1, 'config': {...}, 'state_dict': {...}, 'meta': {...}}``.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping
+
+import torch
+
+from .config import DeepPrunerConfig
+from ..errors import DeepPrunerInputError
+
+FORMAT_NAME = "deeppruner"
+FORMAT_VERSION = 1
+
+# Official prefix -> our prefix, most specific first.
+_OFFICIAL_PREFIXES: tuple[tuple[str, str], ...] = (
+    ("cost_aggregator.dres0.", "aggregation.stem.0."),
+    ("cost_aggregator.dres1.", "aggregation.stem.1."),
+    ("cost_aggregator.", "aggregation.hourglass."),
+    ("dres0.", "range_predictor.stem.0."),
+    ("dres1.", "range_predictor.stem.1."),
+    ("min_disparity_predictor.", "range_predictor.lower.hourglass."),
+    ("max_disparity_predictor.", "range_predictor.upper.hourglass."),
+    ("min_disparity_conv.", "range_predictor.lower.bound_conv."),
+    ("max_disparity_conv.", "range_predictor.upper.bound_conv."),
+    ("min_disparity_features_conv.", "range_predictor.lower.feature_conv."),
+    ("max_disparity_features_conv.", "range_predictor.upper.feature_conv."),
+    ("ca_disparity_conv.", "refinement.disparity_conv."),
+    ("ca_features_conv.", "refinement.feature_conv."),
+    ("refinement_net.conv1.", "refinement.stages.0.body."),
+    ("refinement_net.classif1.", "refinement.stages.0.head."),
+    ("refinement_net1.conv1.", "refinement.stages.1.body."),
+    ("refinement_net1.classif1.", "refinement.stages.1.head."),
+)
+
+
+def from_official_names(state_dict: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Rename an official state dict's keys to this package's module layout.
+
+    ``module.`` prefixes from ``nn.DataParallel`` are stripped; keys already in our layout
+    pass through unchanged.
+    """
+    renamed: dict[str, torch.Tensor] = {}
+    for key, value in state_dict.items():
+        if key.startswith("module."):
+            key = key[len("module."):]
+        for old, new in _OFFICIAL_PREFIXES:
+            if key.startswith(old):
+                key = new + key[len(old):]
+                break
+        renamed[key] = value
+    return renamed
+
+
+def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a checkpoint file safely; errors are one-line :class:`DeepPrunerInputError`s."""
+    path = Path(path)
+    if not path.is_file():
+        raise DeepPrunerInputError(f"{path}: no such checkpoint file")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "weights only" in str(exc).lower() or "weights_only" in str(exc).lower():
+            reason = "it contains pickled objects other than tensors (refused: a checkpoint must not run code)"
+        raise DeepPrunerInputError(f"{path}: not a loadable checkpoint: {reason}") from None
+    except Exception as exc:  # zip/EOF/format errors from a truncated or foreign file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DeepPrunerInputError(f"{path}: corrupt or not a PyTorch checkpoint ({first})") from None
+    if not isinstance(data, dict):
+        raise DeepPrunerInputError(f"{path}: checkpoint holds a {type(data).__name__}, not a dict of weights")
+    return data
+
+
+def extract_state_dict(data: Mapping[str, Any], path: str | os.PathLike[str]) -> dict[str, torch.Tensor]:
+    """The model weights of a checkpoint dict (official, ours, or a bare state dict), our names."""
+    state = data.get("state_dict", data) if isinstance(data.get("state_dict", None), Mapping) else data
+    tensors = {k: v for k, v in state.items() if isinstance(v, torch.Tensor)}
+    if not tensors:
+        raise DeepPrunerInputError(f"{path}: checkpoint contains no weight tensors")
+    return from_official_names(tensors)
+
+
+def guess_variant(state_dict: Mapping[str, torch.Tensor]) -> str | None:
+    """'best' or 'fast' from the weights' structure, or None if it cannot be told."""
+    if any(k.startswith("refinement.stages.1.") for k in state_dict):
+        return "fast"
+    if any(k.startswith("feature_extraction.branch1.") for k in state_dict):
+        return "best"
+    return None
+
+
+def load_weights(model: torch.nn.Module, path: str | os.PathLike[str]) -> None:
+    """Load a checkpoint file into ``model`` (strictly: every key and shape must match).
+
+    Raises :class:`DeepPrunerInputError` (a ``ValueError``) naming the file and the first
+    mismatching keys for a wrong-variant, foreign or corrupt checkpoint.
+    """
+    data = read_checkpoint(path)
+    state = extract_state_dict(data, path)
+    config: DeepPrunerConfig = model.config  # type: ignore[assignment]
+    variant = guess_variant(state)
+    if variant is not None and variant != config.variant:
+        raise DeepPrunerInputError(
+            f"{path}: this is a DeepPruner-{variant} checkpoint, but the model is DeepPruner-{config.variant}")
+    own = model.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    wrong_shape = [k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or wrong_shape:
+        parts = []
+        for label, keys in (("missing", missing), ("unexpected", unexpected), ("wrong shape", wrong_shape)):
+            if keys:
+                parts.append(f"{label}: {', '.join(keys[:3])}{' ...' if len(keys) > 3 else ''} ({len(keys)} keys)")
+        raise DeepPrunerInputError(f"{path}: weights do not fit DeepPruner-{config.variant}: " + "; ".join(parts))
+    model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
+    model.weights_source = str(path)
+
+
+def save_weights(model: torch.nn.Module, path: str | os.PathLike[str], half: bool = False,
+                 meta: Mapping[str, Any] | None = None) -> None:
+    """Save ``model`` in our format, atomically (temporary file, then rename).
+
+    ``half`` stores floating-point tensors as float16 (they are cast back on loading).
+    """
+    state = {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().clone()
+             for k, v in model.state_dict().items()}
+    payload = {"format": FORMAT_NAME, "version": FORMAT_VERSION,
+               "config": model.config.to_dict(), "state_dict": state, "meta": dict(meta or {})}
+    atomic_torch_save(payload, path)
+
+
+def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> None:
+    """``torch.save`` to a temporary file in the same folder, then rename over ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

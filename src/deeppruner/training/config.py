@@ -1,0 +1,219 @@
+"""Training configuration and learning-rate schedules.
+
+Recipe (defaults of :class:`TrainConfig`, paper section 4 and the released training scripts)
+-------------------------------------------------------------------------------------------
+* Adam, beta = (0.9, 0.999); random 256x512 crops; ImageNet normalisation; the paper's loss
+  (``deeppruner.losses``, lambda 0.315, gamma 2.4) over pixels with 0 < d < 192; batch 16.
+* ``schedule="sceneflow"``: base lr 1e-3 for 64 epochs.  The paper says the rate is
+  "decayed by 0.0003 after every 20 epochs"; we read that literally as a *subtractive* step:
+  ``lr = base - 0.3 * base * floor(epoch / 20)`` -> 1e-3, 7e-4, 4e-4, 1e-4, and never below
+  ``0.1 * base`` (the last value, which a fourth decrement would otherwise drive negative).
+  (The released script uses 1e-3, 7e-4, 3e-4, 1e-4, i.e. a different third step.)
+* ``schedule="kitti"`` (fine-tuning): base lr 1e-4, halved (5e-5) after 500 epochs, 1040
+  epochs, batch-norm layers in eval mode (frozen running statistics) after 800 epochs.
+* Augmentations come from :class:`deeppruner.data.StereoTorchDataset`: random crop,
+  asymmetric colour jitter (brightness / contrast / saturation / gamma) and the right-image
+  occlusion patch, all on by default (``augment``, ``color_jitter``, ``occlusion_patch``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from ..errors import DeepPrunerInputError
+from ..network.config import PRESETS, DeepPrunerConfig
+from ..network.losses import LOSSES
+
+SCHEDULES: tuple[str, ...] = ("sceneflow", "kitti")
+_SCHEDULE_DEFAULTS = {  # base lr, epochs, epoch after which batch norm is frozen
+    "sceneflow": (1e-3, 64, None),
+    "kitti": (1e-4, 1040, 800),
+}
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite; the last good checkpoint was kept."""
+
+
+# --------------------------------------------------------------------------- configuration
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (the paper's recipe by default).
+
+    ``model`` overrides fields of the ``preset``'s :class:`DeepPrunerConfig` (a plain dict, as
+    in a JSON config file).  ``lr``, ``epochs`` and ``freeze_bn_after`` of ``None`` take the
+    ``schedule``'s values.  ``max_steps`` stops earlier than ``epochs``.  ``synthetic_*`` only
+    apply to ``dataset="synthetic"`` without a ``root`` (pairs generated on the fly).
+    """
+
+    preset: str = "best-sceneflow"
+    model: Mapping[str, Any] = field(default_factory=dict)
+    dataset: str = "sceneflow"
+    root: str | None = None
+    split: str | None = None
+    val_dataset: str | None = None
+    val_root: str | None = None
+    val_split: str | None = None
+    val_limit: int | None = 50
+    val_every: int = 0
+    out: str = "runs/train"
+    schedule: str = "sceneflow"
+    epochs: int | None = None
+    max_steps: int | None = None
+    batch_size: int = 16
+    lr: float | None = None
+    betas: tuple[float, float] = (0.9, 0.999)
+    crop: tuple[int, int] = (256, 512)
+    loss: str = "paper"
+    max_disp: float = 192.0
+    augment: bool = True
+    color_jitter: bool = True
+    occlusion_patch: bool = True
+    freeze_bn: bool = False
+    freeze_bn_after: int | None = None
+    sync_bn: bool = False
+    amp: bool = True
+    checkpoint_every: int = 500
+    log_every: int = 10
+    num_workers: int = 4
+    seed: int = 1
+    init: str | None = None
+    synthetic_count: int = 2000
+    synthetic_size: tuple[int, int] = (256, 512)
+    synthetic_seed: int = 1
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise DeepPrunerInputError(f"unknown preset {self.preset!r}; choose one of {', '.join(PRESETS)}")
+        if self.schedule not in SCHEDULES:
+            raise DeepPrunerInputError(f"unknown schedule {self.schedule!r}; choose one of {', '.join(SCHEDULES)}")
+        if self.loss not in LOSSES:
+            raise DeepPrunerInputError(f"unknown loss {self.loss!r}; choose one of {', '.join(LOSSES)}")
+        for name in ("batch_size", "checkpoint_every", "log_every"):
+            if getattr(self, name) <= 0:
+                raise DeepPrunerInputError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("epochs", "max_steps"):
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise DeepPrunerInputError(f"{name} must be positive, got {value}")
+        if self.lr is not None and not self.lr > 0:
+            raise DeepPrunerInputError(f"lr must be positive, got {self.lr}")
+        if self.num_workers < 0:
+            raise DeepPrunerInputError(f"num_workers must be >= 0, got {self.num_workers}")
+        if len(self.crop) != 2 or min(self.crop) <= 0:
+            raise DeepPrunerInputError(f"crop must be two positive sizes (H W), got {self.crop}")
+        # Normalise JSON lists to tuples so configs compare equal after a round trip.
+        object.__setattr__(self, "crop", tuple(int(v) for v in self.crop))
+        object.__setattr__(self, "synthetic_size", tuple(int(v) for v in self.synthetic_size))
+        object.__setattr__(self, "betas", tuple(float(v) for v in self.betas))
+        object.__setattr__(self, "model", dict(self.model))
+        model_config = self.model_config()
+        m, lo = model_config.size_multiple, model_config.min_size
+        h, w = self.crop
+        if h % m or w % m or h < lo or w < lo:
+            raise DeepPrunerInputError(
+                f"crop {h}x{w} does not fit DeepPruner-{model_config.variant}: H and W must be "
+                f"multiples of {m} and at least {lo}")
+
+    def model_config(self) -> DeepPrunerConfig:
+        """The network configuration: the preset with ``model`` overrides applied."""
+        base = DeepPrunerConfig.preset(self.preset).to_dict()
+        extra = dict(self.model)
+        if "patch_match" in extra:
+            base["patch_match"] = {**base["patch_match"], **dict(extra.pop("patch_match"))}
+        try:
+            return DeepPrunerConfig.from_dict({**base, **extra})
+        except (TypeError, ValueError) as exc:
+            raise DeepPrunerInputError(f"model configuration: {exc}") from None
+
+    @property
+    def base_lr(self) -> float:
+        """The learning rate before the schedule's decay."""
+        return self.lr if self.lr is not None else _SCHEDULE_DEFAULTS[self.schedule][0]
+
+    @property
+    def total_epochs(self) -> int:
+        """Number of epochs (the schedule's default unless ``epochs`` is set)."""
+        return self.epochs if self.epochs is not None else _SCHEDULE_DEFAULTS[self.schedule][1]
+
+    @property
+    def bn_frozen_after(self) -> int | None:
+        """Epoch from which batch norm runs in eval mode (None: never, unless ``freeze_bn``)."""
+        if self.freeze_bn_after is not None:
+            return self.freeze_bn_after
+        return _SCHEDULE_DEFAULTS[self.schedule][2]
+
+    def replace(self, **changes: Any) -> "TrainConfig":
+        """A copy with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able data (also what checkpoints store)."""
+        d = dataclasses.asdict(self)
+        for key in ("crop", "synthetic_size", "betas"):
+            d[key] = list(d[key])
+        d["model"] = json.loads(json.dumps(dict(self.model)))
+        return d
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "TrainConfig":
+        """Build from a dict of TrainConfig fields and, loose or under ``model``, model fields."""
+        own = {f.name for f in dataclasses.fields(cls)}
+        model_fields = {f.name for f in dataclasses.fields(DeepPrunerConfig)}
+        kwargs: dict[str, Any] = {}
+        model = dict(data.get("model") or {})
+        for key, value in data.items():
+            if key == "model":
+                continue
+            if key in own:
+                kwargs[key] = value
+            elif key in model_fields:
+                model[key] = value
+            else:
+                raise DeepPrunerInputError(f"unknown training/model configuration field {key!r}")
+        kwargs["model"] = model
+        return cls(**kwargs)
+
+
+def load_train_config(spec: str, **overrides: Any) -> TrainConfig:
+    """A :class:`TrainConfig` from a preset name or a JSON file, with ``overrides`` applied.
+
+    A preset name gives the paper's recipe for it (``*-kitti``: the KITTI fine-tuning schedule).
+    A JSON file holds TrainConfig fields and/or DeepPrunerConfig fields (``"preset"`` selects the
+    base network, default ``best-sceneflow``).  ``None`` overrides are ignored.
+    """
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if spec in PRESETS:
+        data: dict[str, Any] = {"preset": spec, "schedule": "kitti" if spec.endswith("kitti") else "sceneflow"}
+    else:
+        path = Path(spec)
+        if not path.is_file():
+            raise DeepPrunerInputError(f"{spec}: neither a preset ({', '.join(PRESETS)}) nor a JSON config file")
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DeepPrunerInputError(f"{path}: not a readable JSON config ({exc})") from None
+        if not isinstance(data, dict):
+            raise DeepPrunerInputError(f"{path}: a JSON config must be an object of fields")
+    try:
+        return TrainConfig.from_dict({**data, **overrides})
+    except TypeError as exc:
+        raise DeepPrunerInputError(f"{spec}: {exc}") from None
+
+
+def sceneflow_lr_factor(epoch: int) -> float:
+    """Multiplier of the base lr in the SceneFlow schedule: 1, 0.7, 0.4, then 0.1 (see module doc)."""
+    return max(1.0 - 0.3 * (epoch // 20), 0.1)
+
+
+def kitti_lr_factor(epoch: int) -> float:
+    """Multiplier of the base lr in the KITTI fine-tuning schedule: 1, then 0.5 after 500 epochs."""
+    return 1.0 if epoch < 500 else 0.5
+
+
+LR_FACTORS: dict[str, Callable[[int], float]] = {"sceneflow": sceneflow_lr_factor, "kitti": kitti_lr_factor}

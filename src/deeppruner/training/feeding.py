@@ -1,0 +1,100 @@
+"""Data feeding: per-item seeded randomness and a resumable distributed sampler.
+
+Determinism and resuming
+------------------------
+Every random choice of a sample - its crop and augmentation and the PatchMatch particle noise
+the network uses for it - is a pure function of ``(seed, epoch, dataset index)``: the sampler
+yields ``(epoch, index)`` keys and :class:`SeededItems` seeds torch's generator per item.  So
+the batches do not depend on the number of DataLoader workers, on how a global batch is split
+over processes, or on whether the run was interrupted: a checkpoint stores the step, the epoch
+and the position inside the epoch, and a resumed run continues with exactly the batches the
+uninterrupted run would have seen.  The process RNG states (python, numpy, torch, CUDA) are
+stored too, as tensors and plain lists (checkpoints load with ``weights_only=True``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterator
+
+import numpy as np
+import torch
+
+from ..errors import DeepPrunerInputError
+from ..network.config import DeepPrunerConfig
+from ..network.patchmatch import make_patch_match_noise
+from .config import TrainConfig
+
+def item_seed(seed: int, epoch: int, index: int) -> int:
+    """A 63-bit seed that is a pure function of ``(seed, epoch, index)``."""
+    state = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(epoch), int(index)]).generate_state(2, np.uint64)
+    return int(state[0] >> np.uint64(1))
+
+
+class SeededItems(torch.utils.data.Dataset):
+    """Items of ``base`` keyed ``(epoch, index)``, with per-item seeded randomness.
+
+    The adapter's crops and augmentations draw from torch's generator, so it is seeded from
+    ``(seed, epoch, index)`` around each item (the caller's generator state is restored).  The
+    item also gets ``noise``: the PatchMatch particle offsets for its crop (one (K, h, w) tensor
+    per PatchMatch call of ``model_config``) and ``index``.
+    """
+
+    def __init__(self, base: torch.utils.data.Dataset, seed: int, model_config: DeepPrunerConfig) -> None:
+        self.base = base
+        self.seed = int(seed)
+        self.model_config = model_config
+
+    def __len__(self) -> int:
+        return len(self.base)  # type: ignore[arg-type]
+
+    def __getitem__(self, key: tuple[int, int]) -> dict[str, Any]:
+        epoch, index = key
+        s = item_seed(self.seed, epoch, index)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(s)
+            item = dict(self.base[index])
+        h, w = item["left"].shape[-2:]
+        noise = make_patch_match_noise(self.model_config, h, w, seed=s ^ 0x5EED)
+        item["noise"] = [n[0] for n in noise]
+        item["index"] = int(index)
+        return item
+
+
+class EpochSampler(torch.utils.data.Sampler):
+    """:class:`DistributedSampler` order, yielding ``(epoch, index)`` keys, resumable mid-epoch.
+
+    ``set_epoch(epoch, start)`` selects the epoch's permutation (seeded by ``seed + epoch``) and
+    skips this process's first ``start`` samples (those already trained on).
+    """
+
+    def __init__(self, dataset: torch.utils.data.Dataset, world_size: int, rank: int, seed: int,
+                 shuffle: bool = True) -> None:
+        self.inner = torch.utils.data.distributed.DistributedSampler(
+            dataset, num_replicas=world_size, rank=rank, shuffle=shuffle, seed=seed, drop_last=True)
+        self.epoch = 0
+        self.start = 0
+
+    def set_epoch(self, epoch: int, start: int = 0) -> None:
+        """Select the epoch and how many of its samples to skip."""
+        self.epoch, self.start = int(epoch), int(start)
+        self.inner.set_epoch(self.epoch)
+
+    def __len__(self) -> int:
+        return max(len(self.inner) - self.start, 0)
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        order = list(iter(self.inner))[self.start:]
+        return iter([(self.epoch, int(i)) for i in order])
+
+
+def open_reader(name: str, root: str | None, split: str | None, config: TrainConfig, seed_offset: int = 0):
+    from ..data import open_dataset
+
+    kwargs: dict[str, Any] = {}
+    if name == "synthetic" and root is None:
+        kwargs = {"count": config.synthetic_count, "size": tuple(config.synthetic_size),
+                  "seed": config.synthetic_seed + seed_offset}
+    reader = open_dataset(name, root, split, **kwargs)
+    if len(reader) == 0:
+        raise DeepPrunerInputError(f"{root or name}: no {name} pairs found" + (f" in split {split!r}" if split else ""))
+    return reader

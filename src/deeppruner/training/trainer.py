@@ -1,0 +1,363 @@
+"""The training loop: :class:`Trainer` (one process of a run) and :func:`train`.
+
+The recipe is in :mod:`deeppruner.training.config`, the batches in
+:mod:`deeppruner.training.feeding`, DDP in :mod:`deeppruner.training.distributed`.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import sys
+import time
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from ..errors import DeepPrunerInputError
+from ..network.losses import compute_loss
+from ..network.model import DeepPruner
+from ..network.patchmatch import make_patch_match_noise
+from ..network.weights import atomic_torch_save, load_weights, read_checkpoint, save_weights
+from .checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_NAME, FINAL_WEIGHTS_NAME, rng_state, set_rng_state
+from .config import LR_FACTORS, TrainConfig, TrainingDiverged
+from .distributed import all_reduce_sum, setup_distributed
+from .feeding import EpochSampler, SeededItems, open_reader
+from .runlog import RunLog
+
+def _set_bn_eval(model: nn.Module) -> None:
+    for module in model.modules():
+        if isinstance(module, nn.modules.batchnorm._BatchNorm):
+            module.eval()
+
+
+# --------------------------------------------------------------------------- trainer
+
+class Trainer:
+    """One training run (one process of it under DDP); :meth:`fit` trains to the end.
+
+    ``train_data`` / ``val_data`` replace the datasets named in the config: a stereo reader
+    (a sequence of :class:`deeppruner.data.StereoSample`) for training is wrapped in the
+    augmenting adapter; a torch dataset of adapter-style dict items is used as is.
+    ``progress`` shows a tqdm bar on rank 0.
+    """
+
+    def __init__(self, config: TrainConfig, resume: bool = False, train_data: Any = None,
+                 val_data: Any = None, progress: bool = True, device: str | None = None,
+                 stream: Any = None) -> None:
+        self.config = config
+        self.resume = resume
+        self.progress = progress
+        self.stream = stream if stream is not None else sys.stderr
+        self.dist = setup_distributed(device)
+        self.out = Path(config.out)
+        self.model_config = config.model_config()
+        self._train_data = train_data
+        self._val_data = val_data
+        self.step = 0
+        self.epoch = 0
+        self.epoch_step = 0
+        self.history: list[dict[str, Any]] = []
+
+    # ----------------------------------------------------------------- set-up
+    def _say(self, text: str) -> None:
+        if self.dist.is_main:
+            print(text, file=self.stream, flush=True)
+
+    def _build_data(self) -> None:
+        from ..data import StereoTorchDataset
+        from ..data.base import StereoDataset
+
+        cfg = self.config
+        base = self._train_data if self._train_data is not None else open_reader(cfg.dataset, cfg.root, cfg.split, cfg)
+        if isinstance(base, StereoDataset) or not isinstance(base, torch.utils.data.Dataset):
+            base = StereoTorchDataset(base, crop_size=tuple(cfg.crop), augment=cfg.augment,
+                                      color_jitter=cfg.color_jitter, occlusion_patch=cfg.occlusion_patch,
+                                      max_disp=cfg.max_disp)
+        self.train_set = SeededItems(base, cfg.seed, self.model_config)
+        self.sampler = EpochSampler(self.train_set, self.dist.world_size, self.dist.rank, cfg.seed)
+        self.steps_per_epoch = len(self.sampler.inner) // cfg.batch_size
+        if self.steps_per_epoch == 0:
+            raise DeepPrunerInputError(
+                f"training set of {len(self.train_set)} pairs is smaller than one global batch "
+                f"({cfg.batch_size} x {self.dist.world_size} processes)")
+        if self._val_data is not None:
+            self.val_set = self._val_data
+        elif cfg.val_dataset is not None:
+            # A generated validation set gets a different seed than the training pairs.
+            self.val_set = open_reader(cfg.val_dataset, cfg.val_root, cfg.val_split, cfg, seed_offset=1000)
+        else:
+            self.val_set = None
+
+    def _build_model(self) -> None:
+        cfg, d = self.config, self.dist
+        # Seeded initial weights: every process (and every rerun) starts from the same network.
+        random.seed(cfg.seed)
+        np.random.seed(cfg.seed)
+        torch.manual_seed(cfg.seed)
+        model = DeepPruner(self.model_config)
+        if cfg.init is not None:
+            load_weights(model, cfg.init)
+            self._say(f"initialised from {cfg.init}")
+        if cfg.sync_bn and d.enabled:
+            model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
+        self.model = model.to(d.device)
+        device_ids = [d.device.index] if d.device.type == "cuda" else None
+        self.ddp = nn.parallel.DistributedDataParallel(self.model, device_ids=device_ids) if d.enabled else self.model
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.base_lr, betas=tuple(cfg.betas))
+        factor = LR_FACTORS[cfg.schedule]
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda e: factor(e))
+        self.use_amp = bool(cfg.amp and d.device.type == "cuda")
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
+
+    def checkpoint_path(self) -> Path:
+        """Where the resumable checkpoint lives (``<out>/last.pt``)."""
+        return self.out / CHECKPOINT_NAME
+
+    def _load_checkpoint(self) -> None:
+        path = self.checkpoint_path()
+        if not path.is_file():
+            self._say(f"--resume: no checkpoint at {path}; starting from scratch")
+            self.resume = False
+            return
+        data = read_checkpoint(path)
+        if data.get("format") != CHECKPOINT_FORMAT:
+            raise DeepPrunerInputError(f"{path}: not a deeppruner training checkpoint")
+        saved = TrainConfig.from_dict(data["train_config"])
+        if saved.model_config() != self.model_config:
+            raise DeepPrunerInputError(f"{path}: checkpoint was trained with a different network configuration")
+        self.model.load_state_dict(data["state_dict"])
+        self.optimizer.load_state_dict(data["optimizer"])
+        self.scheduler.load_state_dict(data["scheduler"])
+        if data.get("scaler"):
+            self.scaler.load_state_dict(data["scaler"])
+        self.step, self.epoch, self.epoch_step = int(data["step"]), int(data["epoch"]), int(data["epoch_step"])
+        set_rng_state(data["rng"])
+        self._say(f"resumed from {path} at step {self.step} (epoch {self.epoch}, batch {self.epoch_step})")
+
+    def save_checkpoint(self) -> None:
+        """Write the resumable checkpoint atomically (rank 0 only)."""
+        if not self.dist.is_main:
+            return
+        payload = {
+            "format": CHECKPOINT_FORMAT, "version": 1,
+            "config": self.model_config.to_dict(), "train_config": self.config.to_dict(),
+            "state_dict": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
+            "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict() if self.use_amp else {},
+            "step": self.step, "epoch": self.epoch, "epoch_step": self.epoch_step,
+            "world_size": self.dist.world_size, "rng": rng_state(),
+        }
+        atomic_torch_save(payload, self.checkpoint_path())
+
+    # ----------------------------------------------------------------- steps
+    def _set_train_mode(self) -> None:
+        self.ddp.train()
+        after = self.config.bn_frozen_after
+        if self.config.freeze_bn or (after is not None and self.epoch >= after):
+            _set_bn_eval(self.ddp)
+
+    def _loader(self) -> torch.utils.data.DataLoader:
+        cfg = self.config
+        self.sampler.set_epoch(self.epoch, self.epoch_step * cfg.batch_size)
+        return torch.utils.data.DataLoader(
+            self.train_set, batch_size=cfg.batch_size, sampler=self.sampler, drop_last=True,
+            num_workers=cfg.num_workers, pin_memory=self.dist.device.type == "cuda",
+            # The items seed themselves; a fixed generator keeps the loader off the global RNG.
+            generator=torch.Generator().manual_seed(cfg.seed + self.epoch),
+            persistent_workers=False)
+
+    def _train_step(self, batch: Mapping[str, Any]) -> dict[str, float]:
+        cfg, d = self.config, self.dist
+        dev = d.device
+        left = batch["left"].to(dev, non_blocking=True)
+        right = batch["right"].to(dev, non_blocking=True)
+        target = batch["disparity"].to(dev, non_blocking=True)
+        valid = batch["valid"].to(dev, non_blocking=True)
+        noise = [n.to(dev, non_blocking=True) for n in batch["noise"]]
+        target = torch.where(valid, target, torch.zeros_like(target))
+        n_local = ((target > 0) & (target < cfg.max_disp)).sum().to(torch.float64)
+        n_global = all_reduce_sum(n_local.clone(), d)
+        autocast = torch.autocast("cuda", dtype=torch.float16) if self.use_amp else nullcontext()
+        with autocast:
+            out = self.ddp(left, right, patch_match_noise=noise)
+        if float(n_local) > 0:
+            total, terms = compute_loss(cfg.loss, out, target.float(), cfg.max_disp)
+            # Share of this process in the global batch's valid pixels; DDP divides by world size.
+            weight = float(n_local) * d.world_size / max(float(n_global), 1.0)
+        else:
+            total = out.disparity.sum() * 0.0
+            terms = {}
+            weight = 0.0
+        loss = total * weight
+        names = sorted(terms)
+        stats = torch.tensor([float(total.detach()) * weight / d.world_size]
+                             + [float(terms[k].detach()) * weight / d.world_size for k in names],
+                             dtype=torch.float64)
+        stats = all_reduce_sum(stats, d)
+        if not bool(torch.isfinite(stats).all()):
+            raise TrainingDiverged(
+                f"loss is {float(stats[0])} at step {self.step + 1} (epoch {self.epoch}); stopped. "
+                f"The last good checkpoint is kept: {self.checkpoint_path()}")
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        # Without AMP nothing else stops a non-finite gradient from poisoning the weights (the
+        # GradScaler skips such steps by itself).  DDP has already averaged the gradients, so
+        # every process reaches the same verdict.
+        if not self.use_amp and not all(bool(torch.isfinite(p.grad).all())
+                                        for p in self.model.parameters() if p.grad is not None):
+            self.optimizer.zero_grad(set_to_none=True)
+            raise TrainingDiverged(
+                f"gradient is not finite at step {self.step + 1} (epoch {self.epoch}); stopped. "
+                f"The last good checkpoint is kept: {self.checkpoint_path()}")
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        result = {"loss": float(stats[0])}
+        result.update({k: float(v) for k, v in zip(names, stats[1:])})
+        return result
+
+    # ----------------------------------------------------------------- validation
+    @torch.no_grad()
+    def validate(self) -> dict[str, float] | None:
+        """EPE / D1 over the validation set (split over processes), or None without one."""
+        if self.val_set is None:
+            return None
+        from ..evaluation.metrics import d1, epe
+        from ..inference.outputs import colorize_disparity, colorize_uncertainty
+        from ..evaluation.metrics import error_map_image
+
+        model, cfg, d = self.model, self.config, self.dist
+        n = len(self.val_set) if cfg.val_limit is None else min(cfg.val_limit, len(self.val_set))
+        sums = torch.zeros(3, dtype=torch.float64)
+        images: dict[str, np.ndarray] = {}
+        was_training = model.training
+        model.eval()
+        try:
+            for i in range(d.rank, n, d.world_size):
+                sample = self.val_set[i]
+                ph, pw = model.padded_size(*sample.left.shape[:2])
+                noise = [t.to(d.device) for t in make_patch_match_noise(self.model_config, ph, pw, seed=i)]
+                disp, unc = model.predict(sample.left, sample.right, patch_match_noise=noise)
+                valid = np.asarray(sample.valid, bool) & np.isfinite(sample.disparity) & \
+                    (sample.disparity > 0) & (sample.disparity < cfg.max_disp)
+                if not valid.any():
+                    continue
+                sums += torch.tensor([epe(disp, sample.disparity, valid), d1(disp, sample.disparity, valid), 1.0],
+                                     dtype=torch.float64)
+                if i == 0:
+                    images = {"val/disparity": colorize_disparity(disp, cfg.max_disp),
+                              "val/error": error_map_image(disp, sample.disparity, valid),
+                              "val/uncertainty": colorize_uncertainty(unc, cfg.max_disp)}
+        finally:
+            model.train(was_training)
+            self._set_train_mode()
+        sums = all_reduce_sum(sums, d)
+        if sums[2] == 0:
+            return None
+        metrics = {"epe": float(sums[0] / sums[2]), "d1": float(sums[1] / sums[2]), "pairs": int(sums[2])}
+        self.log.images(self.step, images)
+        return metrics
+
+    # ----------------------------------------------------------------- loop
+    def total_steps(self) -> int:
+        """Steps of the whole run: ``max_steps`` or the configured epochs, whichever is fewer."""
+        by_epochs = self.steps_per_epoch * self.config.total_epochs
+        return min(by_epochs, self.config.max_steps) if self.config.max_steps else by_epochs
+
+    def fit(self) -> dict[str, Any]:
+        """Train to the end (resuming if asked); return a summary. Raises TrainingDiverged."""
+        cfg, d = self.config, self.dist
+        self._build_data()
+        self._build_model()
+        if self.resume:
+            self._load_checkpoint()
+        self.log = RunLog(self.out, d.is_main, self.step if self.resume else None)
+        if self.log.note:
+            self._say(self.log.note)
+        if d.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n", encoding="utf-8")
+        total = self.total_steps()
+        self._say(f"training DeepPruner-{self.model_config.variant} ({cfg.preset}) on {len(self.train_set)} pairs: "
+                  f"{self.steps_per_epoch} steps/epoch, {total} steps, global batch "
+                  f"{cfg.batch_size * d.world_size} on {d.world_size} process(es), device {d.device}, "
+                  f"amp {'on' if self.use_amp else 'off'}")
+        bar = None
+        if self.progress and d.is_main:
+            from tqdm import tqdm
+            bar = tqdm(total=total, initial=self.step, unit="step", dynamic_ncols=True, file=self.stream)
+        pairs = cfg.batch_size * d.world_size
+        last_saved = self.step
+        try:
+            while self.step < total:
+                self._set_train_mode()
+                tick = time.perf_counter()
+                for batch in self._loader():
+                    stats = self._train_step(batch)
+                    self.step += 1
+                    self.epoch_step += 1
+                    now = time.perf_counter()
+                    rate = pairs / max(now - tick, 1e-9)
+                    tick = now
+                    entry = {"kind": "train", "step": self.step, "epoch": self.epoch,
+                             "lr": self.optimizer.param_groups[0]["lr"], "pairs_per_s": rate, **stats}
+                    self.history.append(entry)
+                    if self.step % cfg.log_every == 0 or self.step == total:
+                        self.log.record(entry)
+                    if bar is not None:
+                        bar.set_postfix(loss=f"{stats['loss']:.3f}", pairs_s=f"{rate:.2f}", epoch=self.epoch)
+                        bar.update(1)
+                    epoch_done = self.epoch_step >= self.steps_per_epoch
+                    if epoch_done:
+                        self.epoch += 1
+                        self.epoch_step = 0
+                        self.scheduler.step()
+                    if cfg.val_every and self.step % cfg.val_every == 0:
+                        self._validate_and_log()
+                    if self.step % cfg.checkpoint_every == 0 or self.step == total:
+                        self.save_checkpoint()
+                        last_saved = self.step
+                    if self.step >= total or epoch_done:
+                        break
+            if not cfg.val_every or self.step % cfg.val_every:
+                self._validate_and_log()
+            if last_saved != self.step:
+                self.save_checkpoint()
+            if d.is_main:
+                save_weights(self.model, self.out / FINAL_WEIGHTS_NAME,
+                             meta={"steps": self.step, "epochs": self.epoch, "train_config": cfg.to_dict()})
+        finally:
+            if bar is not None:
+                bar.close()
+            self.log.close()
+        return {"steps": self.step, "epoch": self.epoch, "checkpoint": str(self.checkpoint_path()),
+                "weights": str(self.out / FINAL_WEIGHTS_NAME),
+                "final_loss": self.history[-1]["loss"] if self.history else None}
+
+    def _validate_and_log(self) -> None:
+        metrics = self.validate()
+        if metrics is not None:
+            self.log.record({"kind": "val", "step": self.step, "epoch": self.epoch, **metrics})
+            self._say(f"step {self.step}: validation EPE {metrics['epe']:.3f} px, D1 {metrics['d1']:.2f} % "
+                      f"({metrics['pairs']} pairs)")
+
+    def close(self) -> None:
+        """Leave the process group if this trainer created it."""
+        if self.dist.initialised_here and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def train(config: TrainConfig, resume: bool = False, train_data: Any = None, val_data: Any = None,
+          progress: bool = True, device: str | None = None) -> dict[str, Any]:
+    """Run (or resume) a training run described by ``config``; returns :meth:`Trainer.fit`'s summary."""
+    trainer = Trainer(config, resume=resume, train_data=train_data, val_data=val_data,
+                      progress=progress, device=device)
+    try:
+        return trainer.fit()
+    finally:
+        trainer.close()

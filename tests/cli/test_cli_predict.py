@@ -1,0 +1,337 @@
+"""``deeppruner predict`` end to end: formats, options, pair modes, sizes and every error case."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from deeppruner import cli
+from deeppruner.network.model import load_model
+from deeppruner.network.patchmatch import make_patch_match_noise
+from deeppruner.io import read_image, read_kitti_disparity, read_pfm
+from deeppruner.network.weights import save_weights
+
+
+def _pair(h: int, w: int, shift: int = 6, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    left = rng.integers(0, 256, (h, w + shift, 3), dtype=np.uint8)
+    return np.ascontiguousarray(left[:, shift:]), np.ascontiguousarray(left[:, :w])
+
+
+def _save_pair(folder: Path, name: str, h: int, w: int, seed: int = 0) -> tuple[Path, Path]:
+    left, right = _pair(h, w, seed=seed)
+    (folder / "L").mkdir(parents=True, exist_ok=True)
+    (folder / "R").mkdir(parents=True, exist_ok=True)
+    lp, rp = folder / "L" / name, folder / "R" / name
+    Image.fromarray(left).save(lp)
+    Image.fromarray(right).save(rp)
+    return lp, rp
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A fast-kitti checkpoint with fixed (seeded) weights, so every load gives one model."""
+    torch.manual_seed(1234)
+    path = tmp_path_factory.mktemp("ckpt") / "fast_kitti.pt"
+    save_weights(load_model("fast-kitti"), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def model(ckpt: Path):
+    return load_model("fast-kitti", ckpt)
+
+
+def _reference(model, left_path: Path, right_path: Path, seed: int = 0):
+    left, right = read_image(left_path), read_image(right_path)
+    ph, pw = model.padded_size(*left.shape[:2])
+    noise = make_patch_match_noise(model.config, ph, pw, seed)
+    return model.predict(left.copy(), right.copy(), patch_match_noise=noise)
+
+
+def _main(*argv: str) -> int:
+    return cli.main([str(a) for a in argv])
+
+
+def _files(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.rglob("*") if p.is_file()) if folder.exists() else []
+
+
+# --------------------------------------------------------------------------- outputs
+
+def test_every_format_and_option_matches_model_predict(tmp_path, ckpt, model, capsys):
+    lp, rp = _save_pair(tmp_path, "scene.png", 256, 256)
+    out = tmp_path / "out"
+    rc = _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "png16,pfm,npy",
+               "--color", "--uncertainty", "--depth", "--focal", "500", "--baseline", "0.25",
+               "--ply", "--quiet", "--precision", "exact")
+    assert rc == 0, capsys.readouterr().err
+    assert _files(out) == sorted([
+        "scene.ply", "scene_depth.npy", "scene_depth.pfm", "scene_depth.png", "scene_disp.npy",
+        "scene_disp.pfm", "scene_disp.png", "scene_disp_color.png", "scene_unc.npy", "scene_unc.pfm",
+        "scene_unc.png", "scene_unc_color.png"])
+    disp, unc = _reference(model, lp, rp)
+    np.testing.assert_array_equal(np.load(out / "scene_disp.npy"), disp)
+    np.testing.assert_array_equal(read_pfm(out / "scene_disp.pfm"), disp)
+    png, valid = read_kitti_disparity(out / "scene_disp.png")
+    ok = disp > 0
+    assert np.array_equal(valid, np.round(disp.astype(np.float64) * 256) >= 1)  # KITTI: 0 = invalid
+    # Random weights can exceed the format's 65535/256 px ceiling, where it saturates.
+    top = 65535 / 256
+    assert np.abs(png - np.minimum(disp, top)).max() <= 1 / 512 + 1e-5
+    np.testing.assert_array_equal(read_pfm(out / "scene_unc.pfm"), unc)
+    depth = np.load(out / "scene_depth.npy")
+    np.testing.assert_allclose(depth[ok], 500 * 0.25 / disp[ok], rtol=1e-5)
+    assert (depth[~ok] == 0).all()
+    colour = read_image(out / "scene_disp_color.png")
+    assert colour.shape == (256, 256, 3)
+    head = (out / "scene.ply").read_bytes()[:300].decode("ascii", "replace")
+    assert "binary_little_endian" in head and f"element vertex {int(ok.sum())}" in head
+
+
+def test_default_is_png16_only_and_seed_changes_noise(tmp_path, ckpt, model):
+    lp, rp = _save_pair(tmp_path, "a.png", 256, 256)
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt, "--quiet",
+                 "--seed", "3", "--format", "npy", "--precision", "exact") == 0
+    assert _files(tmp_path / "o") == ["a_disp.npy"]
+    disp3, _ = _reference(model, lp, rp, seed=3)
+    np.testing.assert_array_equal(np.load(tmp_path / "o" / "a_disp.npy"), disp3)
+
+
+def test_precision_modes(tmp_path, ckpt, model):
+    """Default fp32 kernels give the exact model's map up to rounding; bf16 runs and stays close."""
+    lp, rp = _save_pair(tmp_path, "p.png", 256, 320)
+    exact, _ = _reference(model, lp, rp)
+    maps = {}
+    for precision in ("default", "bf16"):
+        extra = () if precision == "default" else ("--precision", precision)
+        out = tmp_path / precision
+        assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy", "--quiet", *extra) == 0
+        maps[precision] = np.load(out / "p_disp.npy")
+    fp32_diff = np.abs(maps["default"] - exact)
+    # Summation order only: no pixel moves by more than a few hundredths here (an integer
+    # sample flip would, and is allowed for at most a tiny share of pixels).
+    assert fp32_diff.mean() < 0.01 and (fp32_diff > 0.05).mean() < 0.01
+    assert not np.array_equal(maps["bf16"], exact) and np.isfinite(maps["bf16"]).all()
+    assert np.abs(maps["bf16"] - exact).mean() < 1.0
+
+
+def test_folder_mode_matches_by_name_with_progress(tmp_path, ckpt, capsys):
+    for i, name in enumerate(["000001.png", "000002.png"]):
+        _save_pair(tmp_path, name, 100, 120, seed=i)
+    rc = _main("predict", tmp_path / "L", tmp_path / "R", "-o", tmp_path / "o", "--model", ckpt)
+    captured = capsys.readouterr()
+    assert rc == 0, captured.err
+    assert _files(tmp_path / "o") == ["000001_disp.png", "000002_disp.png"]
+    assert "2/2" in captured.err  # tqdm bar
+    assert "2 pair(s)" in captured.out
+
+
+def test_glob_mode(tmp_path, ckpt):
+    for i, name in enumerate(["x_0.png", "x_1.png"]):
+        _save_pair(tmp_path, name, 100, 100, seed=i)
+    rc = _main("predict", f"{tmp_path}/L/x_*.png", f"{tmp_path}/R/x_*.png", "-o", tmp_path / "o",
+               "--model", ckpt, "--quiet")
+    assert rc == 0
+    assert _files(tmp_path / "o") == ["x_0_disp.png", "x_1_disp.png"]
+
+
+def test_missing_partner_in_folder_is_named(tmp_path, ckpt, capsys):
+    _save_pair(tmp_path, "a.png", 64, 64)
+    lp, _ = _save_pair(tmp_path, "b.png", 64, 64)
+    (tmp_path / "R" / "b.png").unlink()
+    assert _main("predict", tmp_path / "L", tmp_path / "R", "-o", tmp_path / "o", "--model", ckpt) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and str(lp) in err and "no right image" in err
+    assert _files(tmp_path / "o") == []
+
+
+@pytest.mark.parametrize("size", [(260, 300), (100, 100), (17, 333)])
+def test_odd_sizes_are_padded_and_cropped(tmp_path, ckpt, model, size):
+    lp, rp = _save_pair(tmp_path, "odd.png", *size)
+    assert _main("predict", lp, rp, "-o", tmp_path, "--model", ckpt, "--format", "npy", "--quiet",
+                 "--precision", "exact") == 0
+    disp = np.load(tmp_path / "odd_disp.npy")
+    assert disp.shape == size
+    if size == (260, 300):  # one reference run is enough: cropping is the same code for all
+        np.testing.assert_array_equal(disp, _reference(model, lp, rp)[0])
+
+
+@pytest.mark.slow
+def test_kitti_size(tmp_path, ckpt):
+    lp, rp = _save_pair(tmp_path, "k.png", 375, 1242)
+    assert _main("predict", lp, rp, "-o", tmp_path, "--model", ckpt, "--format", "npy", "--quiet") == 0
+    assert np.load(tmp_path / "k_disp.npy").shape == (375, 1242)
+
+
+def test_gray_rgba_and_16bit_inputs(tmp_path, ckpt):
+    left, right = _pair(64, 80)
+    grey_l = Image.fromarray(left[:, :, 0]).convert("I;16")
+    grey_r = Image.fromarray(right).convert("RGBA")
+    grey_l.save(tmp_path / "l.png")
+    grey_r.save(tmp_path / "r.png")
+    assert _main("predict", tmp_path / "l.png", tmp_path / "r.png", "-o", tmp_path / "o",
+                 "--model", ckpt, "--quiet") == 0
+    assert read_kitti_disparity(tmp_path / "o" / "l_disp.png")[0].shape == (64, 80)
+
+
+def test_calibration_file_depth(tmp_path, ckpt):
+    lp, rp = _save_pair(tmp_path, "c.png", 64, 64)
+    calib = tmp_path / "calib.txt"
+    calib.write_text("cam0=[1000 0 30; 0 1000 31; 0 0 1]\ncam1=[1000 0 32; 0 1000 31; 0 0 1]\n"
+                     "doffs=2\nbaseline=200\nwidth=64\nheight=64\n")
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt, "--depth", "--calib",
+                 calib, "--format", "npy", "--ply", "--ply-ascii", "--quiet") == 0
+    disp = np.load(tmp_path / "o" / "c_disp.npy")
+    depth = np.load(tmp_path / "o" / "c_depth.npy")
+    np.testing.assert_allclose(depth, 1000 * 0.2 / (disp + 2), rtol=1e-5)
+    assert (tmp_path / "o" / "c.ply").read_text().startswith("ply\nformat ascii 1.0")
+
+
+def test_video_two_views_and_side_by_side(tmp_path, ckpt):
+    iio = pytest.importorskip("imageio.v2", reason="video extra (imageio) not installed")
+    pytest.importorskip("imageio_ffmpeg", reason="video extra (imageio-ffmpeg) not installed")
+    frames = [_pair(48, 64, seed=i) for i in range(2)]
+    for name, view in (("left.mp4", 0), ("right.mp4", 1)):
+        with iio.get_writer(tmp_path / name, format="FFMPEG", fps=4, macro_block_size=1,
+                            ffmpeg_log_level="error") as w:
+            for f in frames:
+                w.append_data(f[view])
+    with iio.get_writer(tmp_path / "sbs.mp4", format="FFMPEG", fps=4, macro_block_size=1,
+                        ffmpeg_log_level="error") as w:
+        for f in frames:
+            w.append_data(np.concatenate(f, axis=1))
+    assert _main("predict", "--video", tmp_path / "left.mp4", tmp_path / "right.mp4", "-o",
+                 tmp_path / "o", "--model", ckpt, "--uncertainty", "--quiet") == 0
+    assert _main("predict", "--video", tmp_path / "sbs.mp4", "--side-by-side", "-o",
+                 tmp_path / "o", "--model", ckpt, "--quiet") == 0
+    for name in ("left_disp.mp4", "left_unc.mp4", "sbs_disp.mp4"):
+        with iio.get_reader(tmp_path / "o" / name, format="FFMPEG") as r:
+            got = [frame for frame in r]  # list(r) fails: the reader's length is inf
+        assert len(got) == 2 and got[0].shape == (48, 64, 3)
+    assert not [p for p in (tmp_path / "o").iterdir() if ".tmp" in p.name]
+
+
+def test_console_script_subprocess(tmp_path, ckpt):
+    lp, rp = _save_pair(tmp_path, "s.png", 64, 64)
+    exe = shutil.which("deeppruner", path=str(Path(sys.executable).parent)) or "deeppruner"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    done = subprocess.run([exe, "predict", str(lp), str(rp), "-o", str(tmp_path / "o"), "--model",
+                           str(ckpt), "--quiet"], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "o" / "s_disp.png").is_file()
+    bad = subprocess.run([exe, "predict", str(tmp_path / "nope.png"), str(rp)], capture_output=True,
+                         text=True, env=env, timeout=300)
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == f"deeppruner predict: error: {tmp_path / 'nope.png'}: file not found"
+
+
+# --------------------------------------------------------------------------- errors
+
+class _Marker:
+    """Unpickling this would create a file: what a malicious checkpoint does."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def _bad_inputs(tmp_path: Path, ckpt: Path) -> dict[str, tuple[list, str]]:
+    lp, rp = _save_pair(tmp_path, "ok.png", 64, 64)
+    big_l, _ = _save_pair(tmp_path, "big.png", 80, 64)
+    trunc = tmp_path / "trunc.png"
+    trunc.write_bytes(lp.read_bytes()[: len(lp.read_bytes()) // 2])
+    text = tmp_path / "notes.png"
+    text.write_text("this is not an image\n")
+    thin = tmp_path / "thin.png"
+    Image.fromarray(np.zeros((1, 300, 3), np.uint8)).save(thin)
+    thin_r = tmp_path / "thin_r.png"
+    shutil.copy(thin, thin_r)
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(ckpt.read_bytes()[:5000])
+    evil = tmp_path / "evil.pt"
+    torch.save({"state_dict": {"w": torch.zeros(1)}, "payload": _Marker(str(tmp_path / "PWNED"))}, evil)
+    return {
+        "missing": ([tmp_path / "missing.png", rp], f"{tmp_path / 'missing.png'}: file not found"),
+        "truncated": ([trunc, rp], f"{trunc}: not a readable image"),
+        "non-image": ([text, rp], f"{text}: not a readable image"),
+        "sizes": ([big_l, rp], f"{big_l} is 64x80 but {rp} is 64x64"),
+        "thin": ([thin, thin_r], f"{thin}: image is 300x1"),
+        "wrong-variant": ([lp, rp, "--model", ckpt, "--preset", "best-kitti"],
+                          f"{ckpt}: this is a DeepPruner-fast checkpoint"),
+        "corrupt": ([lp, rp, "--model", corrupt], f"{corrupt}: corrupt or not a PyTorch checkpoint"),
+        "pickled-code": ([lp, rp, "--model", evil, "--preset", "fast-kitti"],
+                         f"{evil}: not a loadable checkpoint"),
+        "ply-no-depth": ([lp, rp, "--ply"], "--ply: needs depth"),
+        "format": ([lp, rp, "--format", "png16,tiff"], "--format: unknown format tiff"),
+        "no-model": ([lp, rp, "--model", tmp_path / "none.pt"], f"{tmp_path / 'none.pt'}: no such checkpoint"),
+    }
+
+
+CASES = ["missing", "truncated", "non-image", "sizes", "thin", "wrong-variant", "corrupt",
+         "pickled-code", "ply-no-depth", "format", "no-model"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_errors_are_one_line_exit_2_no_output(tmp_path, ckpt, capsys, case):
+    argv, expected = _bad_inputs(tmp_path, ckpt)[case]
+    if "--model" not in argv:
+        argv = argv + ["--model", ckpt]
+    out = tmp_path / "out"
+    extra = [] if "--format" in argv else ["--format", "png16,pfm,npy"]
+    rc = _main("predict", *argv, "-o", out, *extra)
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.startswith("deeppruner predict: error: ") and err.count("\n") == 1, err
+    assert expected in err, err
+    assert "Traceback" not in err
+    assert _files(out) == []
+    assert not (tmp_path / "PWNED").exists()
+
+
+def test_too_large_for_memory_is_refused(tmp_path, ckpt, capsys, monkeypatch):
+    import deeppruner.inference.memory as memory
+
+    lp, rp = _save_pair(tmp_path, "huge.png", 64, 64)
+    monkeypatch.setattr(memory, "available_memory_bytes", lambda device="cpu": 100 * 2 ** 20)
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt) == 2
+    err = capsys.readouterr().err
+    assert f"{lp}: image of 64x64 needs about" in err and "0.1 GiB is available" in err
+    assert _files(tmp_path / "o") == []
+
+
+def test_memory_estimate_grows_with_size():
+    from deeppruner.network.config import DeepPrunerConfig
+    from deeppruner.inference.memory import available_memory_bytes, estimate_memory_bytes
+
+    fast = DeepPrunerConfig.preset("fast-kitti")
+    best = DeepPrunerConfig.preset("best-kitti")
+    assert estimate_memory_bytes(fast, 10, 10) == estimate_memory_bytes(fast, 256, 256)
+    assert estimate_memory_bytes(fast, 375, 1242) < estimate_memory_bytes(best, 375, 1242)
+    assert estimate_memory_bytes(fast, 20000, 40000) > 2 ** 40
+    have = available_memory_bytes()
+    assert have is None or have > 0
+
+
+def test_pickle_payload_really_would_run(tmp_path):
+    # Guards the test above: the crafted object does create the marker when unpickled.
+    pickle.loads(pickle.dumps(_Marker(str(tmp_path / "marker")))).close()
+    assert (tmp_path / "marker").exists()
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on machines without CUDA")
+def test_cuda_requested_without_cuda(tmp_path, capsys):
+    lp, rp = _save_pair(tmp_path, "g.png", 32, 32)
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--device", "cuda") == 2
+    assert "--device cuda: CUDA is not available" in capsys.readouterr().err

@@ -1,0 +1,109 @@
+"""Tests of deeppruner.evaluation.metrics against hand-computed values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from deeppruner.errors import DeepPrunerInputError
+from deeppruner.evaluation.metrics import (aggregate, bad_pixel, compute_metrics, d1, epe,
+                                           error_map_image, sparsification, write_error_map)
+
+GT = np.array([[10.0, 100.0, 20.0, 50.0]], np.float32)
+PRED = np.array([[10.5, 104.0, 24.0, 50.0]], np.float32)
+#  errors: 0.5, 4 (< 5 % of 100, not D1), 4 (> 3 and > 1 px = 5 % of 20: D1), 0
+
+
+def test_basic_metrics_by_hand():
+    assert epe(PRED, GT) == pytest.approx((0.5 + 4 + 4 + 0) / 4)
+    assert d1(PRED, GT) == pytest.approx(25.0)
+    assert bad_pixel(PRED, GT, threshold=0.5) == pytest.approx(50.0)  # strictly greater
+    assert bad_pixel(PRED, GT, threshold=3) == pytest.approx(50.0)
+    valid = np.array([[True, False, True, False]])
+    assert epe(PRED, GT, valid) == pytest.approx(2.25)
+    assert d1(PRED, GT, valid) == pytest.approx(50.0)
+
+
+def test_compute_metrics_regions():
+    noc = np.array([[True, True, False, True]])
+    fg = np.array([[False, False, True, True]])
+    m = compute_metrics(PRED, GT, np.ones_like(noc), noc=noc, fg=fg)
+    assert m["epe_all"] == pytest.approx(2.125) and m["d1_all"] == pytest.approx(25.0)
+    assert m["epe_noc"] == pytest.approx(1.5) and m["d1_noc"] == pytest.approx(0.0)
+    assert m["d1_fg"] == pytest.approx(50.0) and m["d1_bg"] == pytest.approx(0.0)
+    assert m["bad0.5_all"] == 50.0 and m["bad1_all"] == 50.0 and m["bad4_all"] == 0.0
+    assert m["bad2_fg"] == 50.0 and m["n_noc"] == 3 and m["n_fg"] == 2
+    m = compute_metrics(PRED, GT, max_disp=60)
+    assert m["n_all"] == 3 and m["epe_all"] == pytest.approx(1.5)
+    # an empty sub-region is left out rather than reported as NaN
+    m = compute_metrics(PRED, GT, fg=np.zeros((1, 4), bool))
+    assert "d1_fg" not in m and m["d1_bg"] == pytest.approx(25.0)
+    assert all(np.isfinite(v) for v in m.values())
+
+
+def test_all_invalid_raises():
+    for fn in (epe, d1, bad_pixel):
+        with pytest.raises(DeepPrunerInputError, match="no valid"):
+            fn(PRED, GT, np.zeros((1, 4), bool))
+    with pytest.raises(DeepPrunerInputError, match="no valid"):
+        compute_metrics(PRED, np.full((1, 4), np.nan, np.float32))
+    with pytest.raises(ValueError):  # DeepPrunerInputError is a ValueError
+        sparsification(PRED, GT, PRED, np.zeros((1, 4), bool))
+    with pytest.raises(DeepPrunerInputError):
+        epe(PRED[:, :3], GT)
+
+
+def test_non_finite_prediction_counts_as_error():
+    pred = PRED.copy()
+    pred[0, 0] = np.nan
+    assert d1(pred, GT) == pytest.approx(50.0)
+    assert np.isfinite(epe(pred, GT))
+
+
+def test_sparsification_by_hand():
+    gt = np.zeros((1, 4), np.float32)
+    pred = np.array([[1.0, 2.0, 3.0, 4.0]], np.float32)  # errors 1, 2, 3, 4
+    good = sparsification(pred, gt, uncertainty=pred, fractions=[0, 0.25, 0.5, 0.75])
+    np.testing.assert_allclose(good.curve, [2.5, 2.0, 1.5, 1.0])
+    np.testing.assert_allclose(good.oracle, good.curve)
+    assert good.ause == pytest.approx(0.0)
+    bad = sparsification(pred, gt, uncertainty=-pred, fractions=[0, 0.25, 0.5, 0.75])
+    np.testing.assert_allclose(bad.curve, [2.5, 3.0, 3.5, 4.0])
+    # trapezoid of (0, 1, 2, 3) over step 0.25 = 1.125, divided by the span 0.75
+    assert bad.ause == pytest.approx(1.5)
+    assert good.reduction_at(0.25) == pytest.approx(20.0)
+    assert good.reduction_at(0.125) == pytest.approx(10.0)  # interpolated
+    gt = np.array([[10.0, 10.0, 10.0, 10.0]], np.float32)
+    pred = np.array([[10.0, 14.0, 10.5, 20.0]], np.float32)  # D1 outliers: 2nd and 4th
+    s = sparsification(pred, gt, np.array([[0.1, 0.9, 0.3, 0.2]]), metric="d1",
+                       fractions=[0, 0.25, 0.5])
+    np.testing.assert_allclose(s.curve, [50.0, 100.0 / 3, 50.0])
+    np.testing.assert_allclose(s.oracle, [50.0, 100.0 / 3, 0.0])
+    assert len(sparsification(pred, gt, pred).fractions) == 50
+
+
+def test_aggregate_mean_and_pooled():
+    a = {"epe_all": 1.0, "n_all": 1}
+    b = {"epe_all": 3.0, "n_all": 3, "d1_fg": 10.0, "n_fg": 2}
+    out = aggregate([a, b])
+    assert out["mean"]["epe_all"] == 2.0 and out["pooled"]["epe_all"] == 2.5
+    assert out["mean"]["d1_fg"] == 10.0
+    with pytest.raises(DeepPrunerInputError):
+        aggregate([])
+
+
+def test_error_map(tmp_path):
+    img = error_map_image(PRED, GT, np.array([[True, True, True, False]]))
+    assert img.shape == (1, 4, 3) and img.dtype == np.uint8
+    assert (img[0, 3] == 0).all() and not np.array_equal(img[0, 0], img[0, 1])
+    write_error_map(tmp_path / "e.png", PRED, GT)
+    assert (tmp_path / "e.png").stat().st_size > 0
+
+
+def test_plot_sparsification(tmp_path):
+    pytest.importorskip("matplotlib")
+    from deeppruner.evaluation.metrics import plot_sparsification
+
+    s = sparsification(PRED, GT, np.abs(PRED - GT))
+    plot_sparsification(s, tmp_path / "sp.png")
+    assert (tmp_path / "sp.png").read_bytes()[:4] == b"\x89PNG"

@@ -1,0 +1,128 @@
+"""ONNX / TorchScript export reproduces the PyTorch model on the same inputs and noise."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from deeppruner import cli
+from deeppruner.network.model import load_model
+from deeppruner.inference.export import ExportWrapper, example_inputs, export_torchscript
+from deeppruner.network.weights import save_weights
+
+try:
+    import onnxruntime  # noqa: F401
+    import onnx  # noqa: F401
+    HAVE_ORT = True
+except ImportError:  # the onnx extra is optional
+    HAVE_ORT = False
+
+needs_ort = pytest.mark.skipif(not HAVE_ORT, reason="onnx/onnxruntime not installed "
+                               "(pip install 'deeppruner[onnx]')")
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    # fast-sceneflow: its graph has both PatchMatch noise inputs.
+    torch.manual_seed(99)
+    path = tmp_path_factory.mktemp("export") / "fast_sceneflow.pt"
+    save_weights(load_model("fast-sceneflow"), path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def onnx_file(ckpt, tmp_path_factory):
+    if not HAVE_ORT:
+        pytest.skip("onnx/onnxruntime not installed (pip install 'deeppruner[onnx]')")
+    path = tmp_path_factory.mktemp("onnx") / "model.onnx"
+    assert cli.main(["export", "--model", str(ckpt), "--format", "onnx", "-o", str(path),
+                     "--height", "256", "--width", "256"]) == 0
+    return path
+
+
+def _rel(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-6))
+
+
+@needs_ort
+def test_onnxruntime_matches_pytorch(ckpt, onnx_file):
+    import onnxruntime as ort
+
+    model = load_model("fast-sceneflow", ckpt)
+    inputs = example_inputs(model.config, 256, 256, seed=5)
+    assert [tuple(t.shape) for t in inputs[2:]] == [(1, 12, 32, 32), (1, 7, 32, 32)]
+    with torch.no_grad():
+        disp, unc = ExportWrapper(model)(*inputs)
+    session = ort.InferenceSession(str(onnx_file), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == ["left", "right", "noise1", "noise2"]
+    got = session.run(None, {i.name: t.numpy() for i, t in zip(session.get_inputs(), inputs)})
+    assert _rel(got[0], disp.numpy()) < 1e-4
+    assert _rel(got[1], unc.numpy()) < 1e-4
+
+
+@needs_ort
+def test_predict_with_onnxruntime_backend_matches_torch(tmp_path, ckpt, onnx_file, capsys):
+    rng = np.random.default_rng(0)
+    img = rng.integers(0, 256, (100, 130, 3), dtype=np.uint8)
+    Image.fromarray(img[:, 4:]).save(tmp_path / "l.png")
+    Image.fromarray(img[:, :-4]).save(tmp_path / "r.png")
+    common = [str(tmp_path / "l.png"), str(tmp_path / "r.png"), "--format", "npy", "--quiet"]
+    assert cli.main(["predict", *common, "-o", str(tmp_path / "ort"), "--backend", "onnxruntime",
+                     "--onnx", str(onnx_file)]) == 0
+    assert cli.main(["predict", *common, "-o", str(tmp_path / "pt"), "--model", str(ckpt)]) == 0
+    a, b = np.load(tmp_path / "ort" / "l_disp.npy"), np.load(tmp_path / "pt" / "l_disp.npy")
+    assert a.shape == (100, 126)
+    assert _rel(a, b) < 1e-4
+
+    big = rng.integers(0, 256, (300, 20, 3), dtype=np.uint8)
+    Image.fromarray(big).save(tmp_path / "big.png")
+    capsys.readouterr()
+    assert cli.main(["predict", str(tmp_path / "big.png"), str(tmp_path / "big.png"), "-o",
+                     str(tmp_path / "x"), "--backend", "onnxruntime", "--onnx", str(onnx_file)]) == 2
+    err = capsys.readouterr().err
+    assert "exported model takes at most 256x256" in err and err.count("\n") == 1
+    assert cli.main(["predict", *common, "--backend", "onnxruntime", "--onnx",
+                     str(tmp_path / "none.onnx")]) == 2
+    assert "none.onnx: ONNX file not found" in capsys.readouterr().err
+
+
+def test_torchscript_matches_pytorch(tmp_path):
+    torch.manual_seed(3)
+    model = load_model("fast-kitti")
+    path = export_torchscript(model, tmp_path / "m.pt", 256, 256)
+    traced = torch.jit.load(str(path))
+    inputs = example_inputs(model.config, 256, 256, seed=1)
+    assert len(inputs) == 3  # kitti presets: one PatchMatch call, one noise tensor
+    with torch.no_grad():
+        want = ExportWrapper(model)(*inputs)
+        got = traced(*inputs)
+    for g, w in zip(got, want):
+        assert _rel(g.numpy(), w.numpy()) < 1e-5
+
+
+def test_export_without_onnx_is_a_clear_error(tmp_path, monkeypatch, capsys):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_onnx(name, *args, **kwargs):
+        if name == "onnx":
+            raise ImportError("No module named 'onnx'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_onnx)
+    assert cli.main(["export", "--format", "onnx", "-o", str(tmp_path / "m.onnx"),
+                     "--height", "256", "--width", "256"]) == 2
+    assert "pip install 'deeppruner[onnx]'" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+def test_export_size_is_rounded_up_to_the_network_size():
+    from deeppruner.network.config import DeepPrunerConfig
+    from deeppruner.inference.export import _check_size
+
+    with pytest.warns(UserWarning, match="rounded up"):
+        assert _check_size(DeepPrunerConfig.preset("fast-kitti"), 100, 300) == (256, 320)
+    assert _check_size(DeepPrunerConfig.preset("best-kitti"), 384, 1248) == (384, 1248)

@@ -1,0 +1,188 @@
+"""Model behaviour beyond the fixtures: presets, ablations, predict(), gradients, losses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deeppruner import PRESETS, DeepPruner, DeepPrunerConfig
+from deeppruner.network.model import load_model
+from deeppruner.network.losses import LOSSES, compute_loss, lower_bound_loss, smooth_l1, upper_bound_loss
+from deeppruner.network.pruning import stretch_range, uniform_samples, with_range_ends
+
+
+def _inputs(h: int = 256, w: int = 256, b: int = 1, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    left = torch.randn(b, 3, h, w, generator=g)
+    right = torch.roll(left, shifts=-4, dims=3) + 0.05 * torch.randn(b, 3, h, w, generator=g)
+    return left, right
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_presets_shapes_finite_and_stretched_bounds(preset):
+    torch.manual_seed(0)
+    model = DeepPruner(DeepPrunerConfig.preset(preset)).eval()
+    left, right = _inputs()
+    with torch.no_grad():
+        out = model(left, right, return_intermediates=True)
+    for name in ("disparity", "refined_disparity", "ca_disparity", "min_disparity", "max_disparity"):
+        t = getattr(out, name)
+        assert t.shape == (1, 256, 256), name
+        assert torch.isfinite(t).all(), name
+    assert (out.disparity >= 0).all()
+    cfg = model.config
+    low, high = out.intermediates["min_disparity_predictor_output"][0], out.intermediates["max_disparity_predictor_output"][0]
+    s_low, s_high = stretch_range(low, high, cfg.post_crp_sample_count, cfg.level_max_disp)
+    assert (s_low <= s_high).all()
+    assert (s_low >= 0).all() and (s_high <= cfg.level_max_disp).all()
+    # Stretched ranges span at least the sample count wherever the clamp allows it.
+    free = (s_low > 0) & (s_high < cfg.level_max_disp)
+    assert ((s_high - s_low)[free] >= cfg.post_crp_sample_count - 1e-4).all()
+    pm = out.intermediates["patch_match_outputs"]
+    assert len(pm) == (2 if preset.endswith("sceneflow") else 1)
+
+
+def test_stretch_range_examples():
+    low = torch.tensor([[[[10.0]]], [[[0.5]]], [[[44.0]]], [[[5.0]]]])
+    high = torch.tensor([[[[12.0]]], [[[1.0]]], [[[47.9]]], [[[30.0]]]])
+    s_low, s_high = stretch_range(low, high, 7, 48)
+    # (10, 12): missing 5 -> low 7.5, high = 12 + (7 - 12 + 7.5) = 14.5
+    assert s_low.flatten().tolist()[0] == pytest.approx(7.5) and s_high.flatten().tolist()[0] == pytest.approx(14.5)
+    # Clamped at zero: low 0, then high = 1 + (7 - 1 + 0) = 7
+    assert s_low.flatten().tolist()[1] == 0.0 and s_high.flatten().tolist()[1] == pytest.approx(7.0)
+    # Clamped at the top
+    assert s_high.flatten().tolist()[2] == 48.0
+    # Wide ranges are kept; swapped bounds are ordered
+    s_low2, s_high2 = stretch_range(high[3:], low[3:], 7, 48)
+    assert (s_low2.item(), s_high2.item()) == (5.0, 30.0)
+
+
+def test_uniform_samples_and_range_ends():
+    low, high = torch.full((1, 1, 1, 1), 2.5), torch.full((1, 1, 1, 1), 10.5)
+    s = uniform_samples(low, high, 7)
+    assert s.flatten().tolist() == pytest.approx([3.5, 4.5, 5.5, 6.5, 7.5, 8.5, 9.5])
+    ends = with_range_ends(s, low, high)
+    assert ends.dtype == torch.int64
+    assert ends.flatten().tolist() == [2, 3, 4, 5, 6, 7, 8, 9, 11]
+
+
+@pytest.mark.parametrize("change", [{"use_crp": False}, {"use_refinement": False},
+                                    {"use_crp": False, "use_refinement": False}])
+def test_ablations_run(change):
+    model = DeepPruner(DeepPrunerConfig.preset("fast-kitti").replace(**change)).eval()
+    left, right = _inputs()
+    with torch.no_grad():
+        out = model(left, right)
+    assert out.disparity.shape == (1, 256, 256) and torch.isfinite(out.disparity).all()
+    if not change.get("use_refinement", True):
+        assert torch.equal(out.disparity, out.ca_disparity)
+
+
+def test_bad_sizes_and_noise_rejected():
+    model = DeepPruner(DeepPrunerConfig.preset("fast-kitti")).eval()
+    with pytest.raises(ValueError, match="multiples of 64"):
+        model(*_inputs(256, 288))
+    with pytest.raises(ValueError, match="at least 256"):
+        model(*_inputs(192, 256))
+    with pytest.raises(ValueError, match="noise"):
+        model(*_inputs(), patch_match_noise=[torch.rand(1, 12, 32, 32), torch.rand(1, 7, 32, 32)])
+    with pytest.raises(ValueError, match="shape"):
+        model(*_inputs(), patch_match_noise=[torch.rand(1, 12, 16, 16)])
+
+
+def test_injected_noise_makes_forward_deterministic():
+    model = DeepPruner(DeepPrunerConfig.preset("fast-sceneflow")).eval()
+    left, right = _inputs()
+    noise = [torch.rand(1, 12, 32, 32), torch.rand(1, 7, 32, 32)]
+    with torch.no_grad():
+        a = model(left, right, patch_match_noise=noise).disparity
+        torch.manual_seed(123)
+        b = model(left, right, patch_match_noise=noise).disparity
+    assert torch.equal(a, b)
+
+
+@pytest.mark.parametrize("size", [(100, 100), (260, 300), (257, 513)])
+def test_predict_pads_and_crops_any_size(size):
+    h, w = size
+    model = load_model("best-kitti")
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    right = np.roll(left, -3, axis=1)
+    disparity, uncertainty = model.predict(left, right)
+    assert disparity.shape == (h, w) and uncertainty.shape == (h, w)
+    assert disparity.dtype == np.float32 and uncertainty.dtype == np.float32
+    assert np.isfinite(disparity).all() and (uncertainty >= 0).all()
+    assert not model.training
+
+
+def test_predict_crop_matches_padded_forward():
+    """predict() on a padded-size image equals the forward pass on the normalised tensors."""
+    torch.manual_seed(0)
+    model = load_model("fast-kitti")
+    rng = np.random.default_rng(1)
+    left = rng.integers(0, 256, (256, 256, 3), dtype=np.uint8)
+    right = np.roll(left, -2, axis=1)
+    noise = [torch.rand(1, 12, 32, 32)]
+    disparity, _ = model.predict(left, right, patch_match_noise=noise)
+    with torch.no_grad():
+        ref = model(model.prepare(left), model.prepare(right), patch_match_noise=noise).disparity[0].numpy()
+    np.testing.assert_allclose(disparity, ref, rtol=0, atol=1e-5)
+
+
+def test_predict_rejects_mismatched_sizes():
+    model = load_model("fast-kitti")
+    with pytest.raises(ValueError, match="differ in size"):
+        model.predict(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 65, 3), np.uint8))
+
+
+@pytest.mark.parametrize("loss_name", sorted(LOSSES))
+@pytest.mark.parametrize("preset", ["best-sceneflow", "fast-kitti"])
+def test_every_parameter_gets_a_gradient(loss_name, preset):
+    torch.manual_seed(0)
+    model = DeepPruner(DeepPrunerConfig.preset(preset)).train()
+    # Batch 2: at 256x256 the coarsest SPP cell is 1x1, and train-mode batch norm needs > 1 value.
+    left, right = _inputs(b=2, seed=3)
+    target = torch.rand(2, 256, 256) * 40 + 1
+    out = model(left, right)
+    total, terms = compute_loss(loss_name, out, target)
+    assert torch.isfinite(total)
+    total.backward()
+    no_grad = [n for n, p in model.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert not no_grad, no_grad[:5]
+
+
+def test_loss_shapes_match_paper():
+    x = torch.tensor([-2.0, -0.5, 0.5, 2.0])
+    assert smooth_l1(x).tolist() == pytest.approx([1.5, 0.125, 0.125, 1.5])
+    lam = 0.315
+    # Lower bound above the truth (x > 0) is penalised more than below it.
+    assert lower_bound_loss(x, lam).tolist() == pytest.approx([lam * 1.5, lam * 0.125, (1 - lam) * 0.125, (1 - lam) * 1.5])
+    assert upper_bound_loss(x, lam).tolist() == pytest.approx([(1 - lam) * 1.5, (1 - lam) * 0.125, lam * 0.125, lam * 1.5])
+
+
+def test_loss_masks_and_rejects_empty():
+    model = DeepPruner(DeepPrunerConfig.preset("fast-kitti")).eval()
+    with torch.no_grad():
+        out = model(*_inputs())
+    target = torch.zeros(1, 256, 256)
+    with pytest.raises(ValueError, match="no ground-truth pixel"):
+        compute_loss("paper", out, target)
+    target[0, :10, :10] = 5.0
+    target[0, 10:20, :10] = 500.0  # beyond max_disp: ignored
+    total, terms = compute_loss("paper", out, target)
+    mask = target == 5.0
+    expected_ca = smooth_l1(out.ca_disparity[mask] - 5.0).mean()
+    assert terms["ca"].item() == pytest.approx(expected_ca.item())
+    with pytest.raises(ValueError, match="unknown loss"):
+        compute_loss("nope", out, target)
+
+
+def test_unknown_preset():
+    with pytest.raises(ValueError, match="unknown preset"):
+        DeepPrunerConfig.preset("medium-kitti")
+
+
+def test_config_roundtrip():
+    cfg = DeepPrunerConfig.preset("best-sceneflow").replace(use_refinement=False)
+    assert DeepPrunerConfig.from_dict(cfg.to_dict()) == cfg

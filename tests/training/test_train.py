@@ -1,0 +1,235 @@
+"""Training engine: learning, DDP equivalence, kill-and-resume, NaN stop, command line.
+
+Everything runs DeepPruner-Fast on 256x256 synthetic pairs with batch norm frozen (batch 1 at
+256x256 is too small for training-mode batch norm, and frozen statistics make one process with
+the whole batch comparable with DDP).  Subprocesses use one torch thread.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from deeppruner import DeepPruner
+from deeppruner.cli import build_parser, main
+from deeppruner.data import SyntheticStereo
+from deeppruner.network.patchmatch import make_patch_match_noise
+from deeppruner.network.losses import compute_loss
+from deeppruner.training.checkpoints import CHECKPOINT_NAME, FINAL_WEIGHTS_NAME
+from deeppruner.training.config import (TrainConfig, TrainingDiverged, kitti_lr_factor, load_train_config,
+                                        sceneflow_lr_factor)
+from deeppruner.training.trainer import train
+from deeppruner.network.weights import load_weights
+
+SIZE = (256, 256)
+STEPS = 2
+
+
+def _base_config(out: Path, **changes) -> TrainConfig:
+    fields = dict(preset="fast-kitti", schedule="kitti", dataset="synthetic", out=str(out), lr=1e-3,
+                  crop=SIZE, batch_size=1, freeze_bn=True, num_workers=0, checkpoint_every=1, log_every=1,
+                  synthetic_count=4, synthetic_size=SIZE, synthetic_seed=3, seed=5, max_steps=STEPS)
+    fields.update(changes)
+    return TrainConfig(**fields)
+
+
+def _write_config(path: Path, config: TrainConfig) -> Path:
+    path.write_text(json.dumps(config.to_dict()), encoding="utf-8")
+    return path
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+def _cli(*args: str) -> list[str]:
+    return [sys.executable, "-m", "deeppruner", "train", "--quiet", "--threads", "1", *args]
+
+
+def _state(path: Path) -> dict[str, torch.Tensor]:
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    return {k: v.float() for k, v in data["state_dict"].items() if v.is_floating_point()}
+
+
+def _max_diff(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
+    assert a.keys() == b.keys()
+    return max(float((a[k] - b[k]).abs().max()) if a[k].numel() else 0.0 for k in a)
+
+
+def _losses(run: Path) -> dict[int, float]:
+    lines = (run / "log.jsonl").read_text(encoding="utf-8").splitlines()
+    return {e["step"]: e["loss"] for e in map(json.loads, lines) if e["kind"] == "train"}
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory) -> tuple[Path, TrainConfig]:
+    """One process, global batch 2, STEPS steps, one thread (as the subprocesses use)."""
+    root = tmp_path_factory.mktemp("reference")
+    config = _base_config(root / "run", batch_size=2)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        summary = train(config, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    assert summary["steps"] == STEPS
+    return root / "run", config
+
+
+def test_schedules_follow_the_paper() -> None:
+    assert [round(sceneflow_lr_factor(e), 6) for e in (0, 19, 20, 40, 60, 80, 200)] == \
+        [1.0, 1.0, 0.7, 0.4, 0.1, 0.1, 0.1]
+    assert (kitti_lr_factor(499), kitti_lr_factor(500)) == (1.0, 0.5)
+    kitti = load_train_config("fast-kitti")
+    assert (kitti.schedule, kitti.base_lr, kitti.total_epochs, kitti.bn_frozen_after) == ("kitti", 1e-4, 1040, 800)
+    paper = TrainConfig()
+    assert (paper.base_lr, paper.betas, paper.crop, paper.loss, paper.max_disp) == \
+        (1e-3, (0.9, 0.999), (256, 512), "paper", 192.0)
+
+
+def test_config_file_round_trip(tmp_path: Path) -> None:
+    config = _base_config(tmp_path, model={"hourglass_planes": 8})
+    path = _write_config(tmp_path / "c.json", config)
+    assert load_train_config(str(path)) == config
+    loose = tmp_path / "loose.json"
+    loose.write_text(json.dumps({"preset": "fast-kitti", "crop": [256, 512], "hourglass_planes": 8}))
+    assert load_train_config(str(loose)).model_config().hourglass_planes == 8
+    with pytest.raises(ValueError, match="unknown training/model configuration field"):
+        TrainConfig.from_dict({"no_such_field": 1})
+    with pytest.raises(ValueError, match="multiples of 64"):
+        TrainConfig(preset="fast-kitti", crop=(256, 300))
+
+
+def test_training_lowers_the_loss_on_a_fixed_batch(reference_run) -> None:
+    ref_dir, config = reference_run
+    torch.manual_seed(config.seed)
+    model = DeepPruner(config.model_config())  # the trainer seeds its initial weights the same way
+    sample = SyntheticStereo(count=1, size=SIZE, seed=11)[0]  # a pair the run never saw
+    left, right = model.prepare(sample.left), model.prepare(sample.right)
+    target = torch.from_numpy(sample.disparity)[None]
+    noise = make_patch_match_noise(model.config, *SIZE, seed=0)
+
+    def fixed_batch_loss(net: DeepPruner) -> float:
+        net.eval()
+        with torch.no_grad():
+            return float(compute_loss("paper", net(left, right, patch_match_noise=noise), target)[0])
+
+    before = fixed_batch_loss(model)
+    load_weights(model, ref_dir / FINAL_WEIGHTS_NAME)
+    after = fixed_batch_loss(model)
+    assert after < 0.9 * before, (before, after)
+
+
+def test_ddp_matches_one_process_with_the_same_global_batch(tmp_path: Path, reference_run) -> None:
+    ref_dir, ref_config = reference_run
+    config = ref_config.replace(out=str(tmp_path / "ddp"), batch_size=1)
+    cfg_file = _write_config(tmp_path / "ddp.json", config)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-addr", "127.0.0.1",
+           "--master-port", str(port), "-m", "deeppruner", "train", "--quiet", "--threads", "1",
+           "--config", str(cfg_file), "--out", config.out]
+    result = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    ckpt = torch.load(tmp_path / "ddp" / CHECKPOINT_NAME, map_location="cpu", weights_only=True)
+    assert (ckpt["step"], ckpt["world_size"]) == (STEPS, 2)
+    torch.manual_seed(config.seed)  # the trainer's seeded initial weights
+    start = {k: v.float() for k, v in DeepPruner(config.model_config()).state_dict().items() if v.is_floating_point()}
+    ddp, ref = _state(tmp_path / "ddp" / CHECKPOINT_NAME), _state(ref_dir / CHECKPOINT_NAME)
+    # Gradients agree to float rounding (~1e-5 relative), but Adam divides each gradient by its
+    # own magnitude, so weights whose gradient is ~0 take a rounding-decided step of ~lr either
+    # way.  Hence: the total update must agree closely and almost every weight exactly.
+    gap = sum(float(((ddp[k] - ref[k]) ** 2).sum()) for k in ref) ** 0.5
+    update = sum(float(((ref[k] - start[k]) ** 2).sum()) for k in ref) ** 0.5
+    assert gap < 0.05 * update, (gap, update)
+    off = sum(int(((ddp[k] - ref[k]).abs() > 1e-4).sum()) for k in ref)
+    assert off < 0.01 * sum(v.numel() for v in ref.values()), off
+    ddp_losses, ref_losses = _losses(tmp_path / "ddp"), _losses(ref_dir)
+    assert ddp_losses.keys() == ref_losses.keys() == set(range(1, STEPS + 1))
+    assert abs(ddp_losses[1] - ref_losses[1]) < 1e-5 * ref_losses[1]  # same weights, same batch
+    assert all(abs(ddp_losses[k] - ref_losses[k]) < 1e-3 * ref_losses[k] for k in ref_losses)
+
+
+def test_sigkill_then_resume_reproduces_the_uninterrupted_run(tmp_path: Path, reference_run) -> None:
+    ref_dir, ref_config = reference_run
+    config = ref_config.replace(out=str(tmp_path / "run"))
+    cfg_file = _write_config(tmp_path / "run.json", config)
+    ckpt_path = tmp_path / "run" / CHECKPOINT_NAME
+    proc = subprocess.Popen(_cli("--config", str(cfg_file)), env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 240
+        while not ckpt_path.exists() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert ckpt_path.exists(), proc.stderr.read().decode() if proc.poll() is not None else "no checkpoint"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.wait()
+    killed = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    assert 1 <= killed["step"] <= STEPS
+    assert isinstance(killed["rng"]["torch"], torch.Tensor)
+    assert (tmp_path / "run" / FINAL_WEIGHTS_NAME).exists() == (killed["step"] == STEPS)
+
+    result = subprocess.run(_cli("--config", str(cfg_file), "--resume"), env=_env(), capture_output=True,
+                            text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    resumed = torch.load(ckpt_path, map_location="cpu", weights_only=True)
+    assert resumed["step"] == STEPS
+    assert _max_diff(_state(ckpt_path), _state(ref_dir / CHECKPOINT_NAME)) < 1e-6
+    resumed_losses, ref_losses = _losses(tmp_path / "run"), _losses(ref_dir)
+    assert resumed_losses.keys() == ref_losses.keys()
+    assert all(abs(resumed_losses[k] - ref_losses[k]) <= 1e-6 * abs(ref_losses[k]) for k in ref_losses)
+
+
+def test_cli_trains_and_stops_cleanly_on_a_nan_loss(tmp_path: Path, monkeypatch, capsys) -> None:
+    from deeppruner.cli.train import config_from_args
+    import deeppruner.training.trainer as train_module
+
+    args = build_parser().parse_args(
+        ["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(tmp_path / "x"),
+         "--max-steps", "1", "--batch-size", "1", "--crop", "256", "256", "--lr", "2e-4", "--loss", "quantile",
+         "--schedule", "sceneflow", "--checkpoint-every", "7", "--num-workers", "0", "--seed", "3", "--freeze-bn",
+         "--synthetic-count", "2", "--synthetic-size", "256", "256", "--epochs", "9", "--resume"])
+    config = config_from_args(args)
+    assert (config.crop, config.lr, config.loss, config.checkpoint_every, config.seed, config.freeze_bn,
+            config.schedule, config.total_epochs, args.resume) == \
+        ((256, 256), 2e-4, "quantile", 7, 3, True, "sceneflow", 9, True)
+    assert main(["train", "--config", "nope"]) == 2
+
+    calls = []
+
+    def loss_that_turns_nan(*a, **k):
+        total, terms = compute_loss(*a, **k)
+        calls.append(1)
+        return (total * float("nan"), terms) if len(calls) >= 2 else (total, terms)
+
+    monkeypatch.setattr(train_module, "compute_loss", loss_that_turns_nan)
+    run = tmp_path / "run"
+    argv = ["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(run), "--max-steps", "3",
+            "--batch-size", "1", "--crop", "256", "256", "--freeze-bn", "--num-workers", "0",
+            "--checkpoint-every", "1", "--synthetic-count", "2", "--synthetic-size", "256", "256", "--quiet"]
+    assert main(argv) == 3
+    err = capsys.readouterr().err
+    assert "loss is nan at step 2" in err and "last good checkpoint is kept" in err, err
+    ckpt = torch.load(run / CHECKPOINT_NAME, map_location="cpu", weights_only=True)
+    assert ckpt["step"] == 1
+    assert all(bool(torch.isfinite(v).all()) for v in ckpt["state_dict"].values() if v.is_floating_point())
+    assert not (run / FINAL_WEIGHTS_NAME).exists()
+    with pytest.raises(TrainingDiverged, match="loss is nan at step 2"):  # and resuming meets it again
+        train(load_train_config("fast-kitti", out=str(run), dataset="synthetic", max_steps=3, batch_size=1,
+                                crop=(256, 256), freeze_bn=True, num_workers=0, synthetic_count=2,
+                                synthetic_size=(256, 256)), resume=True, progress=False)
