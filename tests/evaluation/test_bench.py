@@ -21,8 +21,12 @@ def test_benchmark_command_writes_json(tmp_path, capsys):
     report = json.loads(out.read_text())
     summary = report["summary"]
     assert summary["input"] == [256, 256]
-    for key in ("speedup_vs_full_range", "memory_vs_full_range", "speedup_vs_plain"):
+    for key in ("speedup_vs_full_range", "speedup_vs_plain"):
         assert summary[key] > 0
+    # In-process peak memory is growth over the process's resident set: after earlier tests in
+    # the same process the heap may already hold enough freed memory (ratio 0.0).  Real peaks
+    # are measured in fresh processes (test_isolated_worker_measures_memory).
+    assert summary["memory_vs_full_range"] >= 0
     main_result, plain, baseline = report["results"]
     assert main_result["spec"]["network"] == "deeppruner" and not main_result["spec"]["plain"]
     assert plain["spec"]["plain"] and baseline["spec"]["network"] == "full-range"
