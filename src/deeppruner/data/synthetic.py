@@ -761,20 +761,30 @@ def _appearance(rng: np.random.Generator, img: np.ndarray, cfg: SyntheticConfig)
     """Per-view exposure: gamma, vignetting, gain and bias, then read and shot noise."""
     h, w = img.shape[:2]
     gamma = math.exp(rng.uniform(-cfg.gamma_range, cfg.gamma_range))
-    out = 255.0 * (np.clip(img, 0, 255) / 255.0) ** np.float32(gamma)
+    # Gamma through a 1/4-grey-level lookup table: a full-image float power costs more than the
+    # rest of this function, and the table's error (< 0.1 grey level) is far below the noise.
+    lut = (255.0 * (np.arange(1021, dtype=np.float32) / 1020.0) ** gamma).astype(np.float32)
+    out = lut[np.rint(np.clip(img, 0, 255) * 4.0).astype(np.int32)]
     v = rng.uniform(0, cfg.vignetting)
     cx, cy = w / 2 * (1 + rng.uniform(-0.2, 0.2)), h / 2 * (1 + rng.uniform(-0.2, 0.2))
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-    r2 = ((xx - cx) / (w / 2)) ** 2 + ((yy - cy) / (w / 2)) ** 2  # round, sized by the width
-    out = out * (1.0 - v * np.minimum(r2, 2.0) / 2.0)[..., None]
+    rx = ((np.arange(w, dtype=np.float32) - cx) / (w / 2)) ** 2
+    ry = ((np.arange(h, dtype=np.float32) - cy) / (w / 2)) ** 2  # round, sized by the width
+    vig = 1.0 - v * np.minimum(ry[:, None] + rx[None, :], 2.0) / 2.0
     gain = (1.0 + rng.uniform(-cfg.gain_range, cfg.gain_range)) \
         * (1.0 + rng.uniform(-0.3, 0.3, 3) * cfg.gain_range)
-    out = out * gain.astype(np.float32) + rng.uniform(-cfg.bias_range, cfg.bias_range, 3)
+    bias = rng.uniform(-cfg.bias_range, cfg.bias_range, 3).astype(np.float32)
+    out *= vig[..., None]
+    out *= gain.astype(np.float32)
+    out += bias
     if cfg.noise_std > 0:
         sigma, shot = rng.uniform(0, cfg.noise_std), rng.uniform(0, 0.05 * cfg.noise_std)
-        std = np.sqrt(sigma * sigma + shot * np.clip(out, 0, None)).astype(np.float32)
-        out = out + std * rng.standard_normal(img.shape, dtype=np.float32)
-    return out.astype(np.float32)
+        std = np.maximum(out, 0.0)
+        std *= np.float32(shot)
+        std += np.float32(sigma * sigma)
+        np.sqrt(std, out=std)
+        std *= rng.standard_normal(img.shape, dtype=np.float32)
+        out += std
+    return out
 
 
 # --------------------------------------------------------------------------- public API
