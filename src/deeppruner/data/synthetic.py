@@ -1,12 +1,45 @@
 """Synthetic stereo pairs with exact disparity and occlusion ground truth.
 
+Versions (``SyntheticConfig.version``)
+---------------------------------------
+* ``version=2`` (the default, for new training): an indoor-like room.  A back wall (fronto-
+  parallel or slanted) with an optional floor and side wall meeting it along exact creases; an
+  optional table (slanted top on thin legs standing on the floor) and boxes standing on the
+  floor; free objects (ellipses, rectangles, superellipses, blobs; planar or curved), half of
+  them placed in front of an earlier object so that occlusion boundaries also fall inside
+  foreground regions; thin poles, cables and rails 1-7 px wide (``extra["thin"]``).  Textures:
+  photographs (``texture_sources``, ``texture_dirs``, see :mod:`deeppruner.data.textures`),
+  multi-octave noise, repeated patterns (stripes, checkerboards, grids, tiles) and, on walls,
+  floors and table tops, weak smooth low-contrast paint (``extra["low_texture"]``).  The
+  disparity follows indoor scenes at quarter/half resolution: at 512 px width (max_disp 128)
+  about 99 % of pixels lie in 10-120 px, the wall mostly at 8-32 px, near objects up
+  to 128 px.
+  Every pair is a pure function of ``(seed, config)``: geometry (room, furniture, objects, thin
+  structures), each surface's texture, each view's exposure and each view's degradations draw
+  from separate streams ``SeedSequence(seed, spawn_key=(concern, part, ...))``, so a texture
+  choice or a switched-off feature never shifts the geometry or any other feature.
+* ``version=1``: the original generator - a slanted background plus ``min_objects`` to
+  ``max_objects`` textured objects, one random stream for everything.  It reproduces the data
+  generated before versions existed bit for bit (tested).  Its photo textures are matplotlib's
+  sample photographs; when they were missing it used to fall back silently to other data
+  (ground truth shifted by up to 28.8 px for seed 0), so now ``photo_textures=True`` without
+  matplotlib raises a one-line :class:`DeepPrunerInputError`; ``photo_textures=False``
+  reproduces what it generated without matplotlib.
+
+The README's held-out numbers (EPE 11.63 px / D1 67.0 % for the default model, 55.18 px /
+97.5 % untrained) and the shipped model's training data are **version 1**: the held-out set is
+``SyntheticStereo(count=20, size=(256, 512), seed=0, version=1)`` (matplotlib installed, as in
+the test environment; had it been missing, add ``photo_textures=False``), reachable as
+``open_dataset("synthetic", count=20, version=1)``.  The CLI has no version flag yet: write the
+set with ``write_sceneflow_layout(DIR, 20, (256, 512), seed=0, version=1)`` and run
+``deeppruner evaluate --dataset synthetic --root DIR``.  The shipped demo pair is version 1 too.
+
 Scene model
 -----------
-A scene is a slanted planar background plus a few foreground objects.  Every surface ``s`` is
-described in *left-image coordinates*: a support shape (ellipse, rotated rectangle,
-superellipse or a smooth blob) and a disparity function ``d_s(x, y)`` - a slanted plane, plus for
-curved objects a Gaussian bump.  Textures (crops of natural photographs shipped with installed
-packages, or procedural multi-octave noise) are painted on each surface in left coordinates.
+Every surface ``s`` is described in *left-image coordinates*: a support shape (ellipse,
+rotated rectangle, superellipse or a smooth blob; none for the background) and a disparity
+function ``d_s(x, y)`` - a slanted plane, plus for curved objects a Gaussian bump.  Textures are
+painted on each surface in left coordinates.
 
 Rendering (exact in the sense ``left(x) == right(x - d(x))``)
 --------------------------------------------------------------
@@ -22,8 +55,15 @@ Rendering (exact in the sense ``left(x) == right(x - d(x))``)
   outside the right image.  The ground truth disparity is dense and exact everywhere;
   ``extra["occluded"]`` marks occluded pixels and ``extra["noc"]`` the rest.
 
-Photometric differences (per-view, per-channel gain and bias, Gaussian noise) are applied
-after rendering when ``photometric=True``.  Every pair is a pure function of ``(seed, index)``.
+Image-level changes after rendering
+-----------------------------------
+They alter the images only, never the ground truth, which stays the exact horizontal
+disparity of the rendered scene.  ``photometric=True``: per-view, per-channel gain and bias and
+Gaussian noise (version 2 adds per-view gamma, vignetting and signal-dependent shot noise).
+Version 2 also blurs each view with its own Gaussian sigma in ``[0, blur_sigma]`` (slight
+defocus) and resamples the right view at rows ``y + dy``, ``|dy| <= vertical_shift`` (a
+sub-pixel vertical misalignment; ``extra["vertical_shift"]`` is ``dy``), both before the
+exposure changes.  ``SyntheticConfig().clean()`` switches all of them off.
 """
 
 from __future__ import annotations
@@ -789,7 +829,7 @@ def _appearance(rng: np.random.Generator, img: np.ndarray, cfg: SyntheticConfig)
 
 # --------------------------------------------------------------------------- public API
 
-def _resolve(seed: object, size: tuple[int, int] | None, config: SyntheticConfig | None,
+def _resolve(size: tuple[int, int] | None, config: SyntheticConfig | None,
              overrides: dict) -> SyntheticConfig:
     cfg = config or SyntheticConfig()
     if size is not None:
@@ -819,7 +859,7 @@ def generate_pair(seed: int | Sequence[int] = 0, size: tuple[int, int] | None = 
     applied ``"vertical_shift"`` in px) and is a pure function of ``seed`` and the config.
     Photo textures that are asked for but not installed raise :class:`DeepPrunerInputError`.
     """
-    cfg = _resolve(seed, size, config, overrides)
+    cfg = _resolve(size, config, overrides)
     to8 = lambda a: np.clip(np.rint(a), 0, 255).astype(np.uint8)  # noqa: E731
     label = name if name is not None else f"synthetic-{seed}"
     if cfg.version == 1:
@@ -857,7 +897,11 @@ def generate_pair(seed: int | Sequence[int] = 0, size: tuple[int, int] | None = 
 
 
 class SyntheticStereo(StereoDataset):
-    """``count`` generated pairs of ``size`` (height, width); pair ``i`` uses seed ``(seed, i)``."""
+    """``count`` generated pairs of ``size`` (height, width); pair ``i`` uses seed ``(seed, i)``.
+
+    ``overrides`` set :class:`SyntheticConfig` fields, e.g. ``version=1`` for the held-out set
+    behind the README's numbers or ``texture_dirs=("/usr/share/backgrounds",)``.
+    """
 
     name = "synthetic"
 
