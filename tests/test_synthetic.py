@@ -101,7 +101,7 @@ def test_sceneflow_layout_round_trip(tmp_path):
     assert len(open_dataset("synthetic", None, count=2, size=(32, 48))) == 2
 
 
-# --------------------------------------------------------------------------- versions, texture sources
+# ------------------------------------------------------------------ versions, texture sources
 
 def _md5(*arrays: np.ndarray) -> list[str]:
     return [hashlib.md5(np.ascontiguousarray(a).tobytes()).hexdigest() for a in arrays]

@@ -733,13 +733,17 @@ def _thin(rng: np.random.Generator, cfg: SyntheticConfig, canvas_w: int,
     out: list[_Surface] = []
     for j in range(int(rng.integers(1, 6))):
         kind = int(rng.integers(3))
-        cx, cy = rng.uniform(0, canvas_w), rng.uniform(0, h)
+        cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+        # (rotation of the long axis, length, width): widths are for 512-px-wide images.
         if kind == 0:    # pole: near-vertical, 2-7 px
-            rot, length, width = np.pi / 2 + rng.uniform(-0.08, 0.08), rng.uniform(0.4, 1.2) * h, rng.uniform(2, 7) * px
+            rot = np.pi / 2 + rng.uniform(-0.08, 0.08)
+            length, width = rng.uniform(0.4, 1.2) * h, rng.uniform(2, 7) * px
         elif kind == 1:  # cable: any direction, 1.2-3 px
-            rot, length, width = rng.uniform(0, np.pi), rng.uniform(0.3, 1.0) * w, rng.uniform(1.2, 3) * px
+            rot = rng.uniform(0, np.pi)
+            length, width = rng.uniform(0.3, 1.0) * w, rng.uniform(1.2, 3) * px
         else:            # rail / shelf edge: near-horizontal, 2-5 px
-            rot, length, width = rng.uniform(-0.1, 0.1), rng.uniform(0.2, 0.8) * w, rng.uniform(2, 5) * px
+            rot = rng.uniform(-0.1, 0.1)
+            length, width = rng.uniform(0.2, 0.8) * w, rng.uniform(2, 5) * px
         d0 = rng.uniform(d_wall + 2, md)
         along = rng.uniform(-0.15, 0.15)  # depth change along the structure
         shape = ("rect", cx, cy, length / 2, width / 2, float(rot), None)
