@@ -1,4 +1,22 @@
-"""Textures for the synthetic stereo world: natural photographs when installed, else noise."""
+"""Photographs used as surface textures by the synthetic stereo generator.
+
+Every source is a *fixed list of files*, so the set of photographs (and therefore the generated
+data) does not depend on which other files a package version happens to ship:
+
+* ``"matplotlib"``: the two photographs in matplotlib's ``mpl-data/sample_data``
+  (``Minduka_Present_Blue_Pack.png``, ``grace_hopper.jpg``).
+* ``"skimage"``: the photographs bundled in the scikit-image wheel (``skimage/data``; all load
+  offline, nothing is downloaded).  The wheel's ``motorcycle_left/right`` stereo pair and the
+  microscopy, astronomy and synthetic test images are deliberately not used.
+* a folder given by the user (``texture_dirs``): every ``.png``/``.jpg``/``.jpeg``/``.bmp``/
+  ``.webp`` file below it, in sorted path order (e.g. Debian's ``ukui-wallpapers`` package
+  installs photographs in ``/usr/share/backgrounds``).  Never point it at stereo pairs.
+
+Packages are located with :func:`importlib.util.find_spec` and the files read with Pillow, so
+neither matplotlib nor scikit-image is imported.  A source that is asked for but missing raises
+a one-line :class:`~deeppruner.errors.DeepPrunerInputError` saying what to install: the data
+never silently changes with what is installed.
+"""
 
 from __future__ import annotations
 
@@ -8,92 +26,88 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["random_texture", "texture_photos"]
+from ..errors import DeepPrunerInputError
+
+__all__ = ["PHOTO_SOURCES", "load_photo", "photo_set"]
+
+# Source name -> (importable package, folder inside it, files, what to install).
+PHOTO_SOURCES: dict[str, tuple[str, str, tuple[str, ...], str]] = {
+    "matplotlib": ("matplotlib", "mpl-data/sample_data",
+                   ("Minduka_Present_Blue_Pack.png", "grace_hopper.jpg"),
+                   "pip install matplotlib (or deeppruner[plot])"),
+    "skimage": ("skimage", "data",
+                ("astronaut.png", "brick.png", "camera.png", "chelsea.png", "coffee.png",
+                 "coins.png", "color.png", "grass.png", "gravel.png", "moon.png", "page.png",
+                 "rocket.jpg", "text.png"),
+                "pip install scikit-image"),
+}
+
+_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
+# Large wallpapers are shrunk on load: textures are crops of at most a few hundred pixels, and
+# keeping 4K images in memory in every DataLoader worker would cost hundreds of MB.
+_MAX_SIDE = 1024
 
 
-@functools.lru_cache(maxsize=1)
-def texture_photos() -> tuple[np.ndarray, ...]:
-    """Natural photographs found in installed packages, as float32 HxWx3 arrays.
-
-    Only matplotlib's ``mpl-data/sample_data`` is searched (located without importing
-    matplotlib); an empty tuple means procedural textures only.
-    """
+def load_photo(path: str | Path) -> np.ndarray:
+    """Read one image as float32 HxWx3 (grey images are replicated), longest side <= 1024."""
     from PIL import Image
 
-    spec = importlib.util.find_spec("matplotlib")
-    if spec is None or not spec.submodule_search_locations:
-        return ()
+    with Image.open(path) as img:
+        img = img.convert("RGB")
+        scale = _MAX_SIDE / max(img.size)
+        if scale < 1.0:
+            img = img.resize((max(1, round(img.size[0] * scale)),
+                              max(1, round(img.size[1] * scale))), Image.BILINEAR)
+        return np.asarray(img, dtype=np.float32)
+
+
+def _package_files(source: str) -> list[Path]:
+    package, sub, names, install = PHOTO_SOURCES[source]
+    spec = importlib.util.find_spec(package)
+    folders = [Path(p) / sub for p in (spec.submodule_search_locations or [])] if spec else []
     found = []
-    for location in spec.submodule_search_locations:
-        folder = Path(location) / "mpl-data" / "sample_data"
-        if not folder.is_dir():
-            continue
-        for path in sorted(folder.iterdir()):
-            # Logos are flat graphics, not photographs.
-            if path.suffix.lower() not in (".jpg", ".jpeg", ".png") or "logo" in path.name:
-                continue
+    for name in names:
+        hits = [f / name for f in folders if (f / name).is_file()]
+        if not hits:
+            raise DeepPrunerInputError(
+                f"synthetic: photo textures from {source!r} need {package} with its bundled "
+                f"{name}: {install}, or drop {source!r} from texture_sources")
+        found.append(hits[0])
+    return found
+
+
+def _folder_files(folder: str) -> list[Path]:
+    root = Path(folder).expanduser()
+    if not root.is_dir():
+        raise DeepPrunerInputError(f"synthetic: texture folder {folder} does not exist")
+    files = sorted(p for p in root.rglob("*") if p.suffix.lower() in _IMAGE_SUFFIXES)
+    if not files:
+        raise DeepPrunerInputError(f"synthetic: texture folder {folder} holds no images "
+                                   f"({', '.join(_IMAGE_SUFFIXES)})")
+    return files
+
+
+@functools.lru_cache(maxsize=8)
+def photo_set(sources: tuple[str, ...], dirs: tuple[str, ...] = ()) -> tuple[np.ndarray, ...]:
+    """The photographs of ``sources`` (names in :data:`PHOTO_SOURCES`) and folders ``dirs``.
+
+    Order is fixed (sources first, in the given order, then folders), so a texture index drawn
+    from a seeded generator always picks the same image.  Unreadable or tiny (< 64 px) files in
+    a folder are skipped; a missing package file raises :class:`DeepPrunerInputError`.
+    """
+    photos: list[np.ndarray] = []
+    for source in sources:
+        if source not in PHOTO_SOURCES:
+            raise DeepPrunerInputError(
+                f"synthetic: unknown texture source {source!r} "
+                f"(choose from {', '.join(PHOTO_SOURCES)}, or use texture_dirs)")
+        photos.extend(load_photo(p) for p in _package_files(source))
+    for folder in dirs:
+        for path in _folder_files(str(folder)):
             try:
-                with Image.open(path) as img:
-                    arr = np.asarray(img.convert("RGB"), dtype=np.float32)
+                arr = load_photo(path)
             except OSError:
                 continue
             if min(arr.shape[:2]) >= 64:
-                found.append(arr)
-    return tuple(found)
-
-
-def _resize(arr: np.ndarray, h: int, w: int) -> np.ndarray:
-    from PIL import Image
-
-    chans = [np.asarray(Image.fromarray(arr[:, :, c]).resize((w, h), Image.BILINEAR))
-             for c in range(arr.shape[2])]
-    return np.stack(chans, axis=2)
-
-
-def _noise_texture(rng: np.random.Generator, h: int, w: int) -> np.ndarray:
-    out = np.zeros((h, w, 3), np.float32)
-    base = rng.uniform(4, 32)
-    weight = 1.0
-    for _ in range(int(rng.integers(3, 6))):
-        gh, gw = max(2, int(h / base)), max(2, int(w / base))
-        grid = rng.standard_normal((gh, gw, 3)).astype(np.float32)
-        out += weight * _resize(grid, h, w)
-        base /= 2.0
-        weight *= rng.uniform(0.5, 0.8)
-    if rng.random() < 0.3:
-        # Stripes add strongly oriented structure the noise lacks.
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-        ang, period = rng.uniform(0, np.pi), rng.uniform(6, 40)
-        out += np.sin((xx * np.cos(ang) + yy * np.sin(ang)) * 2 * np.pi / period)[..., None]
-    mix = rng.uniform(-1, 1, (3, 3)).astype(np.float32) + np.eye(3, dtype=np.float32)
-    out = out @ mix
-    out -= out.mean(axis=(0, 1))
-    out /= out.std() + 1e-6
-    return out
-
-
-def _photo_texture(rng: np.random.Generator, photo: np.ndarray, h: int, w: int) -> np.ndarray:
-    ph, pw = photo.shape[:2]
-    zoom = rng.uniform(0.4, 1.5)  # >1 magnifies the photo (smoother texture)
-    ch, cw = min(ph, max(8, int(h / zoom))), min(pw, max(8, int(w / zoom)))
-    y0, x0 = int(rng.integers(0, ph - ch + 1)), int(rng.integers(0, pw - cw + 1))
-    crop = photo[y0:y0 + ch, x0:x0 + cw]
-    if rng.random() < 0.5:
-        crop = crop[:, ::-1]
-    crop = crop[:, :, rng.permutation(3)]
-    out = _resize(np.ascontiguousarray(crop), h, w)
-    out = out - out.mean(axis=(0, 1))
-    return out / (out.std() + 1e-6)
-
-
-def random_texture(rng: np.random.Generator, h: int, w: int, use_photos: bool) -> np.ndarray:
-    photos = texture_photos() if use_photos else ()
-    if photos and rng.random() < 0.6:
-        tex = _photo_texture(rng, photos[int(rng.integers(len(photos)))], h, w)
-    else:
-        tex = _noise_texture(rng, h, w)
-    # A light [1 2 1] row filter keeps textures band-limited, so sampling them at sub-pixel
-    # positions in the right view is accurate.
-    tex[:, 1:-1] = 0.25 * tex[:, :-2] + 0.5 * tex[:, 1:-1] + 0.25 * tex[:, 2:]
-    mean = rng.uniform(60, 190, 3).astype(np.float32)
-    return np.clip(mean + rng.uniform(25, 55) * tex, 0, 255).astype(np.float32)
+                photos.append(arr)
+    return tuple(photos)

@@ -33,12 +33,16 @@ def demo_asset_paths() -> dict[str, Path]:
 
 def generate_demo_assets(folder: PathLike, seed: int = DEMO_SEED,
                          size: tuple[int, int] = DEMO_SIZE) -> dict[str, Path]:
-    """Write the demo pair and ground truth into ``folder`` (how the shipped files were made)."""
+    """Write the demo pair and ground truth into ``folder`` (how the shipped files were made).
+
+    The shipped pair is synthetic generator version 1; the version is pinned so that a newer
+    default generator does not change the demo.
+    """
     from ..data.synthetic import generate_pair
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    sample = generate_pair(seed=seed, size=size)
+    sample = generate_pair(seed=seed, size=size, version=1)
     paths = {k: folder / v for k, v in _NAMES.items()}
     write_image(paths["left"], sample.left)
     write_image(paths["right"], sample.right)
