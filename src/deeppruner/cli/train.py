@@ -52,6 +52,14 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init", default=None, metavar="CHECKPOINT",
                    help="start from these weights (official or our checkpoint)")
+    p.add_argument("--init-features", default=None, metavar="PSMNET_CKPT",
+                   help="copy a PSMNet checkpoint's feature extractor in (e.g. the released KITTI-2015 weights)")
+    p.add_argument("--freeze-features", action="store_true",
+                   help="keep the feature extractor fixed (no gradients, batch norm in eval mode)")
+    p.add_argument("--freeze-feature-bn", action="store_true",
+                   help="keep the feature extractor's batch-norm statistics fixed (eval mode)")
+    p.add_argument("--bf16", action="store_true",
+                   help="bfloat16 autocast on the CPU (AVX512-BF16 / AMX); disparities and loss stay float32")
     p.add_argument("--lr", type=float, default=None, help="base learning rate (default: the schedule's)")
     p.add_argument("--crop", type=int, nargs=2, default=None, metavar=("H", "W"),
                    help="random crop size (default 256 512)")
@@ -89,7 +97,7 @@ def config_from_args(args: argparse.Namespace):
         "val_dataset": args.val_dataset, "val_root": args.val_root, "val_split": args.val_split,
         "val_limit": args.val_limit, "val_every": args.val_every, "out": args.out,
         "max_steps": args.max_steps, "epochs": args.epochs, "batch_size": args.batch_size,
-        "init": args.init, "lr": args.lr, "crop": tuple(args.crop) if args.crop else None,
+        "init": args.init, "init_features": args.init_features, "lr": args.lr, "crop": tuple(args.crop) if args.crop else None,
         "loss": args.loss, "schedule": args.schedule, "checkpoint_every": args.checkpoint_every,
         "log_every": args.log_every, "num_workers": args.num_workers, "seed": args.seed,
         "synthetic_count": args.synthetic_count,
@@ -100,6 +108,9 @@ def config_from_args(args: argparse.Namespace):
         overrides["augment"] = False
     if args.freeze_bn:
         overrides["freeze_bn"] = True
+    for flag in ("freeze_features", "freeze_feature_bn", "bf16"):
+        if getattr(args, flag):
+            overrides[flag] = True
     if args.sync_bn:
         overrides["sync_bn"] = True
     if args.no_amp:

@@ -6,6 +6,8 @@ All blocks are ``nn.Sequential`` so that parameter names stay ``<block>.0`` (con
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from torch import nn
 
@@ -115,8 +117,24 @@ class Hourglass3d(nn.Module):
 
 
 def soft_argmax(logits: torch.Tensor, samples: torch.Tensor, dim: int = 1) -> torch.Tensor:
-    """Expected sample value under ``softmax(logits)`` along ``dim`` (paper eq. 1), keepdim."""
-    return torch.sum(torch.softmax(logits, dim=dim) * samples, dim=dim, keepdim=True)
+    """Expected sample value under ``softmax(logits)`` along ``dim`` (paper eq. 1), keepdim.
+
+    Computed in float32 whatever the logits' type: under bfloat16 autocast (CPU training) an
+    8-bit mantissa cannot hold a disparity to a pixel.  A no-op for float32 inputs.
+    """
+    return torch.sum(torch.softmax(logits.float(), dim=dim) * samples.float(), dim=dim, keepdim=True)
+
+
+def full_precision(reference: torch.Tensor) -> contextlib.AbstractContextManager:
+    """A context that switches autocast off on ``reference``'s device, if it is on.
+
+    Wraps the convolutions that map a disparity to a disparity, so that mixed-precision
+    training keeps disparities in float32 (bfloat16 steps by a whole pixel above 128).
+    """
+    device = reference.device.type
+    if torch.is_autocast_enabled(device):
+        return torch.autocast(device, enabled=False)
+    return contextlib.nullcontext()
 
 
 def init_weights(module: nn.Module) -> None:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from .layers import Hourglass3d, conv_bn, conv_bn_3d, conv_relu, soft_argmax
+from .layers import Hourglass3d, conv_bn, conv_bn_3d, conv_relu, full_precision, soft_argmax
 
 
 def bottleneck(in_planes: int, out_planes: int) -> nn.Sequential:
@@ -42,7 +42,9 @@ class BoundHead(nn.Module):
         """Bound and features from a bottleneck volume (B, C, S, H, W) and its samples (B, S, H, W)."""
         logits = self.hourglass(volume)
         raw_bound = soft_argmax(logits, samples)
-        return self.bound_conv(raw_bound), self.feature_conv(logits), raw_bound, logits
+        with full_precision(raw_bound):
+            bound = self.bound_conv(raw_bound)
+        return bound, self.feature_conv(logits), raw_bound, logits
 
 
 class ConfidenceRangePredictor(nn.Module):

@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .layers import conv_bn, conv_relu, init_weights
+from .layers import conv_bn, conv_relu, full_precision, init_weights
 
 
 def upsample_disparity(disparity: torch.Tensor, factor: int) -> torch.Tensor:
@@ -66,7 +66,8 @@ class Refinement(nn.Module):
             The upsampled, convolved aggregation disparity (B, 1, 2h, 2w) and the output of each
             stage at its own level.
         """
-        coarse = self.disparity_conv(upsample_disparity(disparity, 2))
+        with full_precision(disparity):
+            coarse = self.disparity_conv(upsample_disparity(disparity, 2))
         scores = self.feature_conv(F.interpolate(logits, scale_factor=(2, 2), mode="bilinear",
                                                  align_corners=False))
         current = coarse

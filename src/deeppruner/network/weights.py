@@ -154,3 +154,37 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def load_psmnet_features(model: torch.nn.Module, path: str | os.PathLike[str]) -> int:
+    """Copy a PSMNet checkpoint's feature-extractor tensors into ``model.feature_extraction``.
+
+    The two nets name their layers differently (PSMNet counts its ReLU modules inside each
+    ``Sequential``) but declare them in the same order, so tensors are paired by position
+    (``num_batches_tracked`` counters, which old PSMNet files lack, skipped on our side).
+    DeepPruner-Best's feature extractor is PSMNet's layer for layer: every pair must agree in
+    shape and kind (else :class:`DeepPrunerInputError`).  DeepPruner-Fast shares most layers but
+    not all; for it each pair that agrees is copied (an initialisation) and the rest keep their
+    values.  Returns the number of tensors copied.
+    """
+    data = read_checkpoint(path)
+    state = data.get("state_dict", data)
+    prefix = "feature_extraction."
+    theirs = [(k, v) for k, v in state.items() if isinstance(v, torch.Tensor)
+              and k.removeprefix("module.").startswith(prefix) and not k.endswith("num_batches_tracked")]
+    if not theirs:
+        raise DeepPrunerInputError(f"{path}: no PSMNet feature_extraction.* tensors in this checkpoint")
+    current = model.feature_extraction.state_dict()
+    own = [(k, v) for k, v in current.items() if not k.endswith("num_batches_tracked")]
+    pairs = [(ours, value) for (ours, mine), (name, value) in zip(own, theirs)
+             if tuple(mine.shape) == tuple(value.shape) and ours.rsplit(".", 1)[-1] == name.rsplit(".", 1)[-1]]
+    variant = model.config.variant  # type: ignore[union-attr]
+    if variant == "best" and (len(pairs) != len(own) or len(theirs) != len(own)):
+        raise DeepPrunerInputError(f"{path}: not PSMNet features for DeepPruner-best: {len(pairs)} of {len(own)} "
+                                   f"tensors agree in order and shape ({len(theirs)} in the file)")
+    if not pairs:
+        raise DeepPrunerInputError(f"{path}: no PSMNet feature tensor fits DeepPruner-{variant}")
+    with torch.no_grad():
+        for key, value in pairs:
+            current[key].copy_(value.to(current[key].dtype))
+    return len(pairs)

@@ -49,6 +49,13 @@ class TrainConfig:
     in a JSON config file).  ``lr``, ``epochs`` and ``freeze_bn_after`` of ``None`` take the
     ``schedule``'s values.  ``max_steps`` stops earlier than ``epochs``.  ``synthetic_*`` only
     apply to ``dataset="synthetic"`` without a ``root`` (pairs generated on the fly).
+
+    ``init_features`` copies a PSMNet checkpoint's feature extractor in
+    (:func:`deeppruner.network.weights.load_psmnet_features`, after ``init``);
+    ``freeze_features`` keeps the feature extractor fixed (no gradients, batch norm in eval
+    mode) and ``freeze_feature_bn`` only its batch-norm statistics, so pretrained statistics
+    survive small batches.  ``bf16`` trains under bfloat16 autocast on the CPU (needs
+    AVX512-BF16 or AMX); disparities, PatchMatch samples and the loss stay float32.
     """
 
     preset: str = "best-sceneflow"
@@ -83,6 +90,10 @@ class TrainConfig:
     num_workers: int = 4
     seed: int = 1
     init: str | None = None
+    init_features: str | None = None
+    freeze_features: bool = False
+    freeze_feature_bn: bool = False
+    bf16: bool = False
     synthetic_count: int = 2000
     synthetic_size: tuple[int, int] = (256, 512)
     synthetic_seed: int = 1

@@ -23,7 +23,7 @@ from ..errors import DeepPrunerInputError
 from ..network.losses import compute_loss
 from ..network.model import DeepPruner
 from ..network.patchmatch import make_patch_match_noise
-from ..network.weights import atomic_torch_save, load_weights, read_checkpoint, save_weights
+from ..network.weights import atomic_torch_save, load_psmnet_features, load_weights, read_checkpoint, save_weights
 from .checkpoints import CHECKPOINT_FORMAT, CHECKPOINT_NAME, FINAL_WEIGHTS_NAME, rng_state, set_rng_state
 from .config import LR_FACTORS, TrainConfig, TrainingDiverged
 from .distributed import all_reduce_sum, setup_distributed
@@ -104,15 +104,25 @@ class Trainer:
         if cfg.init is not None:
             load_weights(model, cfg.init)
             self._say(f"initialised from {cfg.init}")
+        if cfg.init_features is not None:
+            count = load_psmnet_features(model, cfg.init_features)
+            self._say(f"feature extractor initialised from {cfg.init_features} ({count} tensors)")
+        if cfg.freeze_features:
+            model.feature_extraction.requires_grad_(False)
         if cfg.sync_bn and d.enabled:
             model = nn.SyncBatchNorm.convert_sync_batchnorm(model)
         self.model = model.to(d.device)
         device_ids = [d.device.index] if d.device.type == "cuda" else None
         self.ddp = nn.parallel.DistributedDataParallel(self.model, device_ids=device_ids) if d.enabled else self.model
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.base_lr, betas=tuple(cfg.betas))
+        trainable = [p for p in self.model.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.Adam(trainable, lr=cfg.base_lr, betas=tuple(cfg.betas))
         factor = LR_FACTORS[cfg.schedule]
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, lambda e: factor(e))
         self.use_amp = bool(cfg.amp and d.device.type == "cuda")
+        if cfg.bf16 and d.device.type != "cpu":
+            raise DeepPrunerInputError("bf16 training is for the CPU; on CUDA mixed precision is the amp option")
+        if cfg.bf16 and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+            raise DeepPrunerInputError("bf16 training: this CPU has no bfloat16 support (needs AVX512-BF16 or AMX)")
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
 
     def checkpoint_path(self) -> Path:
@@ -161,6 +171,8 @@ class Trainer:
         after = self.config.bn_frozen_after
         if self.config.freeze_bn or (after is not None and self.epoch >= after):
             _set_bn_eval(self.ddp)
+        elif self.config.freeze_features or self.config.freeze_feature_bn:
+            _set_bn_eval(self.model.feature_extraction)
 
     def _loader(self) -> torch.utils.data.DataLoader:
         cfg = self.config
@@ -183,11 +195,17 @@ class Trainer:
         target = torch.where(valid, target, torch.zeros_like(target))
         n_local = ((target > 0) & (target < cfg.max_disp)).sum().to(torch.float64)
         n_global = all_reduce_sum(n_local.clone(), d)
-        autocast = torch.autocast("cuda", dtype=torch.float16) if self.use_amp else nullcontext()
+        if self.use_amp:
+            autocast: Any = torch.autocast("cuda", dtype=torch.float16)
+        elif cfg.bf16:
+            autocast = torch.autocast("cpu", dtype=torch.bfloat16)
+        else:
+            autocast = nullcontext()
         with autocast:
             out = self.ddp(left, right, patch_match_noise=noise)
         if float(n_local) > 0:
-            total, terms = compute_loss(cfg.loss, out, target.float(), cfg.max_disp)
+            with torch.autocast(dev.type, enabled=False):
+                total, terms = compute_loss(cfg.loss, out, target.float(), cfg.max_disp)
             # Share of this process in the global batch's valid pixels; DDP divides by world size.
             weight = float(n_local) * d.world_size / max(float(n_global), 1.0)
         else:
