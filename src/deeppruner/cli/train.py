@@ -77,6 +77,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="synthetic without --root: generated image size (default 256 512)")
     p.add_argument("--synthetic-seed", type=int, default=None,
                    help="synthetic without --root: generator seed (default 1)")
+    p.add_argument("--synthetic-version", type=int, default=None, metavar="V",
+                   help="synthetic without --root: generator version (default: the latest)")
+    p.add_argument("--synthetic-textures", nargs="+", default=None, metavar="SOURCE",
+                   help="synthetic without --root (version 2): photo sources, e.g. matplotlib skimage")
+    p.add_argument("--synthetic-texture-dir", action="append", default=None, metavar="DIR",
+                   help="synthetic without --root (version 2): a folder of photographs to use as textures "
+                        "(repeatable)")
     p.add_argument("--no-augment", action="store_true", help="switch colour jitter and occlusion patches off")
     p.add_argument("--freeze-bn", action="store_true", help="batch norm in eval mode throughout")
     p.add_argument("--sync-bn", action="store_true", help="SyncBatchNorm across processes (DDP)")
@@ -102,7 +109,9 @@ def config_from_args(args: argparse.Namespace):
         "log_every": args.log_every, "num_workers": args.num_workers, "seed": args.seed,
         "synthetic_count": args.synthetic_count,
         "synthetic_size": tuple(args.synthetic_size) if args.synthetic_size else None,
-        "synthetic_seed": args.synthetic_seed,
+        "synthetic_seed": args.synthetic_seed, "synthetic_version": args.synthetic_version,
+        "synthetic_textures": tuple(args.synthetic_textures) if args.synthetic_textures else None,
+        "synthetic_texture_dirs": tuple(args.synthetic_texture_dir) if args.synthetic_texture_dir else None,
     }
     if args.no_augment:
         overrides["augment"] = False

@@ -97,6 +97,9 @@ class TrainConfig:
     synthetic_count: int = 2000
     synthetic_size: tuple[int, int] = (256, 512)
     synthetic_seed: int = 1
+    synthetic_version: int | None = None
+    synthetic_textures: tuple[str, ...] = ()
+    synthetic_texture_dirs: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -122,6 +125,8 @@ class TrainConfig:
         object.__setattr__(self, "crop", tuple(int(v) for v in self.crop))
         object.__setattr__(self, "synthetic_size", tuple(int(v) for v in self.synthetic_size))
         object.__setattr__(self, "betas", tuple(float(v) for v in self.betas))
+        object.__setattr__(self, "synthetic_textures", tuple(str(v) for v in self.synthetic_textures))
+        object.__setattr__(self, "synthetic_texture_dirs", tuple(str(v) for v in self.synthetic_texture_dirs))
         object.__setattr__(self, "model", dict(self.model))
         model_config = self.model_config()
         m, lo = model_config.size_multiple, model_config.min_size
@@ -166,7 +171,7 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able data (also what checkpoints store)."""
         d = dataclasses.asdict(self)
-        for key in ("crop", "synthetic_size", "betas"):
+        for key in ("crop", "synthetic_size", "betas", "synthetic_textures", "synthetic_texture_dirs"):
             d[key] = list(d[key])
         d["model"] = json.loads(json.dumps(dict(self.model)))
         return d

@@ -94,6 +94,12 @@ def open_reader(name: str, root: str | None, split: str | None, config: TrainCon
     if name == "synthetic" and root is None:
         kwargs = {"count": config.synthetic_count, "size": tuple(config.synthetic_size),
                   "seed": config.synthetic_seed + seed_offset}
+        if config.synthetic_version is not None:
+            kwargs["version"] = config.synthetic_version
+        if config.synthetic_textures:
+            kwargs["texture_sources"] = tuple(config.synthetic_textures)
+        if config.synthetic_texture_dirs:
+            kwargs["texture_dirs"] = tuple(config.synthetic_texture_dirs)
     reader = open_dataset(name, root, split, **kwargs)
     if len(reader) == 0:
         raise DeepPrunerInputError(f"{root or name}: no {name} pairs found" + (f" in split {split!r}" if split else ""))
