@@ -32,7 +32,8 @@ ALLOWED: dict[str, set[str]] = {
     "inference": {"network", "data", "io", "errors"},
     "evaluation": {"inference", "network", "data", "io", "errors"},
     "training": {"evaluation", "inference", "network", "data", "io", "errors"},
-    "cli": {"training", "evaluation", "inference", "nnf", "network", "data", "io", "errors"},
+    "serve": {"inference", "network", "data", "io", "errors"},
+    "cli": {"serve", "training", "evaluation", "inference", "nnf", "network", "data", "io", "errors"},
     "deeppruner": {"network", "errors"},
     "__main__": {"cli"},
 }

@@ -43,6 +43,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="synthetic without --root: number of generated pairs (default 20)")
     p.add_argument("--size", type=int, nargs=2, default=(256, 512), metavar=("H", "W"),
                    help="synthetic without --root: image size (default 256 512)")
+    p.add_argument("--synthetic-version", type=int, default=1, metavar="V",
+                   help="synthetic without --root: generator version (default 1, the fixed held-out set "
+                        "of the README; 2 is the richer world the default model trains on)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default 0)")
     add_precision_option(p)
@@ -63,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(f"--max-disp must be positive, got {args.max_disp}")
     kwargs: dict[str, Any] = {}
     if args.dataset == "synthetic" and args.root is None:
-        kwargs = {"count": args.count, "size": tuple(args.size)}
+        kwargs = {"count": args.count, "size": tuple(args.size), "version": args.synthetic_version}
     dataset = open_dataset(args.dataset, args.root, args.split, **kwargs)
     if len(dataset) == 0:
         raise DeepPrunerInputError(

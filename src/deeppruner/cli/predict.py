@@ -60,6 +60,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
                    help="LEFT.mp4 RIGHT.mp4, or one SBS.mp4 with --side-by-side; writes <stem>_disp.mp4")
     p.add_argument("--side-by-side", action="store_true", help="--video is one side-by-side video")
+    p.add_argument("--skip-existing", action="store_true",
+                   help="skip pairs whose outputs all exist already (finish an interrupted run)")
+    p.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                   help="run on Ray Data: without ADDRESS a small local cluster, else join ADDRESS "
+                        "(auto, head:6379, ray://head:10001); needs the 'distributed' extra")
+    p.add_argument("--ray-workers", type=int, default=1, metavar="N",
+                   help="model-holding Ray actors (one GPU each with --device cuda; default: 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -108,9 +115,19 @@ def run(args: argparse.Namespace) -> int:
             raise DeepPrunerInputError("--video: LEFT/RIGHT images cannot be combined with --video")
         if len(args.video) > 2:
             raise DeepPrunerInputError("--video: takes LEFT.mp4 RIGHT.mp4 or one SBS.mp4")
+    if args.ray is not None and args.video is not None:
+        raise DeepPrunerInputError("--ray: not available with --video")
+    if args.ray is None and args.ray_workers != 1:
+        raise DeepPrunerInputError("--ray-workers: only used with --ray")
     # Options are checked before the (slow) model load so mistakes fail fast.
     options = _save_options(args, args.max_disp or 192.0)
-    predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx, args.precision)
+    if args.ray is not None:
+        # The driver needs only the config (pair checks, colour scale): the plain model on the CPU;
+        # the Ray actors load the real one.
+        predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact")
+    else:
+        predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
+                                   args.precision)
     max_disp = float(args.max_disp or predictor.config.max_disp)
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
@@ -131,8 +148,23 @@ def run(args: argparse.Namespace) -> int:
                   + ", ".join(str(p) for p in summary.paths))
         return 0
 
-    written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
-                        progress=progress)
+    skipped = 0
+    if args.skip_existing:
+        from ..inference.distributed import pending_pairs
+
+        todo = pending_pairs(pairs, out_dir, options)
+        skipped, pairs = len(pairs) - len(todo), todo
+    if args.ray is not None:
+        from ..inference.distributed import run_pairs_ray
+
+        written = run_pairs_ray(pairs, out_dir, options, predictor, model=args.model, preset=args.preset,
+                                device=args.device, backend=args.backend, onnx=args.onnx,
+                                precision=args.precision, seed=args.seed, workers=args.ray_workers,
+                                address=args.ray, progress=progress)
+    else:
+        written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
+                            progress=progress)
     if progress:
-        print(f"{len(pairs)} pair(s) -> {len(written)} file(s) in {out_dir}")
+        note = f" ({skipped} skipped: outputs exist)" if args.skip_existing else ""
+        print(f"{len(pairs)} pair(s) -> {len(written)} file(s) in {out_dir}{note}")
     return 0
