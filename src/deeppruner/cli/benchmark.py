@@ -13,6 +13,7 @@ import json
 from typing import Any
 
 from ..errors import DeepPrunerInputError
+from ..network.config import DEFAULT_PRESET
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -22,7 +23,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description="Time DeepPruner (random weights: speed does not depend on them) and a PSMNet-style "
                     "full-range baseline built from the same layers, side by side, with a per-stage "
                     "breakdown and peak memory.")
-    p.add_argument("--model", default="fast-kitti", metavar="PRESET", help="preset (default: fast-kitti)")
+    p.add_argument("--model", default=DEFAULT_PRESET, metavar="PRESET", help=f"preset (default: {DEFAULT_PRESET})")
     p.add_argument("--height", type=int, default=384, help="input height (rounded up to the network size)")
     p.add_argument("--width", type=int, default=1248, help="input width (rounded up to the network size)")
     p.add_argument("--threads", type=int, default=2, help="torch intra-op threads (default 2)")
@@ -49,8 +50,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner benchmark``; returns the exit code."""
     from ..evaluation.bench import BenchSpec, format_table, run_interleaved, run_isolated, run_spec
-    from ..network.config import PRESETS, DeepPrunerConfig
     from ..io import atomic_write
+    from ..network.config import PRESETS, DeepPrunerConfig
 
     if args.model not in PRESETS:
         raise DeepPrunerInputError(f"unknown preset {args.model!r}; choose one of {', '.join(PRESETS)}")

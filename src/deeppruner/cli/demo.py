@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from ..network.config import DEFAULT_PRESET
 from .options import add_precision_option
 
 DEFAULT_OUT_DIR = "deeppruner-demo"
@@ -14,7 +15,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``demo`` and its options."""
     p = subparsers.add_parser(
         "demo", help="run the default model on the bundled stereo pair",
-        description="Run the default model (fast-kitti) on the stereo pair shipped with the "
+        description=f"Run the default model ({DEFAULT_PRESET}) on the stereo pair shipped with the "
                     "package and write its disparity, colour map and uncertainty map.")
     p.add_argument("-o", "--output-dir", default=DEFAULT_OUT_DIR, metavar="OUT_DIR",
                    help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
@@ -28,9 +29,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner demo``; returns the exit code."""
     import torch
 
-    from ..inference.demo import run_demo
     from ..errors import DeepPrunerInputError
     from ..evaluation.metrics import d1, epe
+    from ..inference.demo import run_demo
     from ..io import read_kitti_disparity
 
     if str(args.device).startswith("cuda") and not torch.cuda.is_available():
@@ -38,9 +39,9 @@ def run(args: argparse.Namespace) -> int:
     report = run_demo(args.output_dir, device=args.device, precision=args.precision)
     h, w = report.size
     if report.trained:
-        print(f"model: fast-kitti, weights {report.weights_source}, precision {args.precision}")
+        print(f"model: {DEFAULT_PRESET}, weights {report.weights_source}, precision {args.precision}")
     else:
-        print("model: fast-kitti with UNTRAINED (randomly initialised) weights - no trained default "
+        print(f"model: {DEFAULT_PRESET} with UNTRAINED (randomly initialised) weights - no trained default "
               "ships with this installation, so the disparity below is meaningless; pass trained "
               "weights to 'deeppruner predict --model FILE'")
     t = report.timings

@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from ..errors import DeepPrunerInputError
+from ..network.config import DEFAULT_PRESET
 from .options import add_precision_option
 
 DATASET_CHOICES = ("sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "synthetic")
@@ -28,7 +29,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "combined; default: the whole set")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
                    help="preset (best-kitti, best-sceneflow, fast-kitti, fast-sceneflow) or a "
-                        "checkpoint file (default: fast-kitti)")
+                        "checkpoint file (default: " + DEFAULT_PRESET + ")")
     p.add_argument("--preset", default=None,
                    help="preset of a checkpoint given with --model (default: read from the "
                         "checkpoint, else guessed)")
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     report = evaluate(predict_fn, dataset, limit=args.limit, max_disp=args.max_disp,
                       progress=not args.quiet, error_map_dir=args.error_maps,
                       dataset_name=args.dataset)
-    report["model"] = {"spec": args.model or "fast-kitti", "preset": args.preset,
+    report["model"] = {"spec": args.model or DEFAULT_PRESET, "preset": args.preset,
                        "weights_source": getattr(predictor, "weights_source", "unknown"),
                        "precision": args.precision}
     report["split"] = args.split

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from ..network.config import DEFAULT_PRESET
+
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``export`` and its options."""
@@ -14,7 +16,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                     "images plus the PatchMatch noise tensors (noise1, and noise2 for *-sceneflow) "
                     "and returns disparity and uncertainty; see deeppruner.inference.export.")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
-                   help="preset name or checkpoint file (default: fast-kitti)")
+                   help="preset name or checkpoint file (default: " + DEFAULT_PRESET + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model")
     p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"),
                    help="onnx (default) or torchscript")
@@ -28,9 +30,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner export``; returns the exit code."""
     from ..inference.export import export_model
-    from ..inference.predictor import TorchPredictor
     from ..inference.loading import load_predictor
     from ..inference.memory import padded_size
+    from ..inference.predictor import TorchPredictor
 
     # Export traces the model with the reference float operations.
     predictor = load_predictor(args.model, args.preset, precision="exact")

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DeepPrunerInputError
+from ..network.config import DEFAULT_PRESET
 from .options import add_precision_option
 
 DEFAULT_OUT_DIR = "deeppruner-output"
@@ -32,7 +33,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output-dir", default=DEFAULT_OUT_DIR, metavar="OUT_DIR",
                    help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
-                   help="preset name (default weights) or checkpoint file (default: fast-kitti)")
+                   help="preset name (default weights) or checkpoint file (default: " + DEFAULT_PRESET + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model "
                    "(default: read from the checkpoint)")
     p.add_argument("--format", default="png16", metavar="FORMATS",
@@ -73,8 +74,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _save_options(args: argparse.Namespace, max_disp: float) -> Any:
-    from ..inference.running import SaveOptions
     from ..inference.outputs import Calibration, parse_formats, read_calibration
+    from ..inference.running import SaveOptions
 
     formats = parse_formats(args.format)
     calibration = None
@@ -100,8 +101,8 @@ def _save_options(args: argparse.Namespace, max_disp: float) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner predict``; returns the exit code."""
-    from ..inference.pairs import find_pairs
     from ..inference.loading import load_predictor
+    from ..inference.pairs import find_pairs
     from ..inference.running import run_pairs
 
     if args.max_disp is not None and not args.max_disp > 0:

@@ -7,6 +7,7 @@ import sys
 from typing import Any
 
 from ..errors import DeepPrunerInputError
+from ..network.config import DEFAULT_PRESET
 from .options import add_precision_option
 
 
@@ -20,7 +21,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port (default: 8000)")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
-                   help="preset name or checkpoint file (default: fast-kitti)")
+                   help="preset name or checkpoint file (default: " + DEFAULT_PRESET + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     add_precision_option(p)

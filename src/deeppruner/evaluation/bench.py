@@ -28,6 +28,8 @@ from typing import Any, Callable, Iterator, Sequence
 
 import torch
 
+from ..network.config import DEFAULT_PRESET
+
 STAGES: tuple[str, ...] = ("feature_extraction", "patch_match_1", "confidence_range", "patch_match_2",
                            "cost_aggregation", "refinement")
 
@@ -83,7 +85,7 @@ class BenchSpec:
     is applied with ``channels_last`` and ``precision`` (``"fp32"`` or ``"bf16"``).
     """
 
-    preset: str = "fast-kitti"
+    preset: str = DEFAULT_PRESET
     network: str = "deeppruner"
     height: int = 384
     width: int = 1248
@@ -124,10 +126,10 @@ def _reset_peak_rss() -> bool:
 
 def build_model(spec: BenchSpec) -> torch.nn.Module:
     """The (optionally optimised) eval-mode network a spec measures, on its device."""
+    from ..inference.optimize import optimize_for_inference
     from ..network.baseline import FullRangeBaseline
     from ..network.config import DeepPrunerConfig
     from ..network.model import DeepPruner
-    from ..inference.optimize import optimize_for_inference
 
     torch.manual_seed(spec.seed)
     config = DeepPrunerConfig.preset(spec.preset)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..io import PathLike, write_image, write_kitti_disparity
+from ..network.config import DEFAULT_PRESET
 
 __all__ = ["DEMO_SIZE", "DemoReport", "demo_asset_paths",
            "generate_demo_assets", "run_demo"]
@@ -70,7 +71,7 @@ class DemoReport:
     notes: list[str] = field(default_factory=list)
 
 
-def run_demo(out_dir: PathLike, preset: str = "fast-kitti", device: str = "cpu",
+def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu",
              precision: str = "fp32") -> DemoReport:
     """Run ``load_model(preset)`` on the shipped pair and write disparity, colour and uncertainty.
 
@@ -80,10 +81,10 @@ def run_demo(out_dir: PathLike, preset: str = "fast-kitti", device: str = "cpu",
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
     """
     from ..network.model import load_model
-    from .running import PairResult, SaveOptions, save_prediction
-    from .predictor import TorchPredictor
-    from .precision import apply_precision
     from .pairs import read_pair
+    from .precision import apply_precision
+    from .predictor import TorchPredictor
+    from .running import PairResult, SaveOptions, save_prediction
 
     assets = demo_asset_paths()
     timings: dict[str, float] = {}

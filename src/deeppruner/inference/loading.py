@@ -18,11 +18,12 @@ def resolve_model(spec: str | None, preset: str | None = None) -> tuple[str, Pat
     ``sceneflow`` if the file name says so, else ``kitti``).
     """
     from ..network.config import PRESETS
+    from ..network.model import DEFAULT_PRESET
 
     if preset is not None and preset not in PRESETS:
         raise DeepPrunerInputError(f"--preset: unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     if spec is None or spec in PRESETS:
-        return (spec or preset or "fast-kitti"), None
+        return (spec or preset or DEFAULT_PRESET), None
     path = Path(spec)
     if not path.exists():
         raise DeepPrunerInputError(

@@ -29,6 +29,10 @@ Axis = Literal["horizontal", "vertical"]
 PRESETS: tuple[str, ...] = ("best-kitti", "best-sceneflow", "fast-kitti", "fast-sceneflow")
 
 
+# The preset that demo, predict, evaluate, serve, benchmark and load_model() use when none is
+# named: the one whose embedded weights are the package's best (network/model.DEFAULT_WEIGHTS).
+DEFAULT_PRESET = "fast-kitti"
+
 @dataclass(frozen=True)
 class PatchMatchConfig:
     """Settings of the differentiable PatchMatch (paper section 3.2).

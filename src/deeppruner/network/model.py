@@ -18,7 +18,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .aggregation import CostAggregator
-from .config import DeepPrunerConfig
+from .config import DEFAULT_PRESET, DeepPrunerConfig
 from .costvolume import cost_volume
 from .execution import Executable
 from .features import FeatureExtractor
@@ -285,13 +285,13 @@ def default_weights_path(preset: str) -> Path | None:
     return path if path.is_file() else None
 
 
-def load_model(preset: str, weights: str | os.PathLike[str] | None = None,
+def load_model(preset: str = DEFAULT_PRESET, weights: str | os.PathLike[str] | None = None,
                device: str | torch.device = "cpu") -> DeepPruner:
     """Create a preset's model in eval mode, with weights from a file or the embedded default.
 
     ``weights`` may be an official checkpoint (``{'state_dict': ...}``, ``module.`` prefixes) or
     one saved by :func:`deeppruner.network.weights.save_weights`.  With ``weights=None`` the embedded
-    default is used where the package ships one (``fast-kitti``); otherwise the weights are
+    default is used where the package ships one (:data:`DEFAULT_WEIGHTS`); otherwise the weights are
     random and ``model.weights_source`` says so.  A wrong-variant or corrupt file raises a
     ``ValueError`` naming the file.
     """

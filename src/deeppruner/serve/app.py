@@ -54,9 +54,17 @@ from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
 from ..inference.predictor import Predictor
 from ..inference.running import PairResult, SaveOptions, save_prediction
+from ..network.config import DEFAULT_PRESET
 from .queue import InferenceQueue, QueueFull
-from .requests import (ServeError, _decode, _open_image, _query_calibration, _query_format, download_stem,
-                       parse_multipart)
+from .requests import (
+    ServeError,
+    _decode,
+    _open_image,
+    _query_calibration,
+    _query_format,
+    download_stem,
+    parse_multipart,
+)
 
 __all__ = ["ServeError", "ServeSettings", "create_app", "scratch_dir", "parse_multipart"]
 
@@ -75,7 +83,7 @@ _SUFFIX = {"png16": ".png", "pfm": ".pfm", "npy": ".npy"}
 class ServeSettings:
     """Server limits and what ``/healthz`` reports."""
 
-    model_name: str = "fast-kitti"
+    model_name: str = DEFAULT_PRESET
     precision: str = "fp32"
     device: str = "cpu"
     max_queue: int = 4
