@@ -10,8 +10,9 @@ from .errors import DeepPrunerInputError
 from .network.config import PRESETS, DeepPrunerConfig, PatchMatchConfig
 from .network.execution import ExecutionOptions
 from .network.model import DeepPruner, DeepPrunerOutput, load_model
+from .network.psmnet import PSMNet, PSMNetConfig
 
 __version__ = "0.1.0"
 
 __all__ = ["PRESETS", "DeepPruner", "DeepPrunerConfig", "DeepPrunerInputError", "DeepPrunerOutput",
-           "ExecutionOptions", "PatchMatchConfig", "load_model", "__version__"]
+           "ExecutionOptions", "PSMNet", "PSMNetConfig", "PatchMatchConfig", "load_model", "__version__"]

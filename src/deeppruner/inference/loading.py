@@ -20,6 +20,7 @@ def resolve_model(spec: str | None, preset: str | None = None) -> tuple[str, Pat
     from ..network.config import PRESETS
     from ..network.model import DEFAULT_PRESET
 
+    PRESETS = PRESETS + ("psmnet",)  # noqa: N806 - PSMNet (network.psmnet) takes the same options
     if preset is not None and preset not in PRESETS:
         raise DeepPrunerInputError(f"--preset: unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     if spec is None or spec in PRESETS:
@@ -42,13 +43,15 @@ def resolve_model(spec: str | None, preset: str | None = None) -> tuple[str, Pat
         except (TypeError, ValueError):
             pass  # a config we cannot read: fall back to guessing from the weights
     variant = guess_variant(extract_state_dict(data, path)) or "fast"
+    if variant == "psmnet":
+        return "psmnet", path
     dataset = "sceneflow" if "sceneflow" in path.name.lower() else "kitti"
     return f"{variant}-{dataset}", path
 
 
 def load_predictor(model: str | None = None, preset: str | None = None, device: str = "cpu",
                    backend: str = "torch", onnx_path: PathLike | None = None,
-                   precision: str = "fp32") -> Predictor:
+                   precision: str = "auto") -> Predictor:
     """A ready predictor for the options ``--model/--preset/--device/--backend/--onnx/--precision``.
 
     ``precision`` (torch backend only) is one of :data:`PRECISIONS`; see :func:`apply_precision`.

@@ -272,6 +272,7 @@ class DeepPruner(Executable, nn.Module):
 
 
 DEFAULT_WEIGHTS = {"fast-kitti": "fast_kitti_synthetic.pt"}
+DEFAULT_PRESET = "fast-kitti"  # what load_model() gives without a preset
 
 
 def default_weights_path(preset: str) -> Path | None:
@@ -293,10 +294,15 @@ def load_model(preset: str = DEFAULT_PRESET, weights: str | os.PathLike[str] | N
     one saved by :func:`deeppruner.network.weights.save_weights`.  With ``weights=None`` the embedded
     default is used where the package ships one (:data:`DEFAULT_WEIGHTS`); otherwise the weights are
     random and ``model.weights_source`` says so.  A wrong-variant or corrupt file raises a
-    ``ValueError`` naming the file.
+    ``ValueError`` naming the file.  ``preset="psmnet"`` gives a
+    :class:`~deeppruner.network.psmnet.PSMNet` (official PSMNet weights, or random without a file).
     """
     from .weights import load_weights
 
+    if preset == "psmnet":  # PSMNet (CVPR 2018), e.g. with the authors' released weights
+        from .psmnet_weights import load_psmnet
+
+        return load_psmnet(weights, device)  # type: ignore[return-value]
     model = DeepPruner(DeepPrunerConfig.preset(preset))
     path = weights if weights is not None else default_weights_path(preset)
     if path is not None:

@@ -157,7 +157,10 @@ def make_patch_match_noise(config: Any, height: int, width: int, seed: int = 0,
     One (B, K, H/s, W/s) float32 tensor in [0, 1) per PatchMatch call: K =
     ``patch_match.sample_count`` (12) for the first, and for the ``patch_match`` post-CRP
     sampler (the ``*-sceneflow`` presets) a second with K = ``post_crp_sample_count`` (7).
+    A config without ``patch_match`` (PSMNet) gets none: ``[]``.
     """
+    if getattr(config, "patch_match", None) is None:  # PSMNet: no PatchMatch, no noise
+        return []
     gen = torch.Generator().manual_seed(seed)
     s = config.scale
     counts = [config.patch_match.sample_count]

@@ -93,7 +93,9 @@ def extract_state_dict(data: Mapping[str, Any], path: str | os.PathLike[str]) ->
 
 
 def guess_variant(state_dict: Mapping[str, torch.Tensor]) -> str | None:
-    """'best' or 'fast' from the weights' structure, or None if it cannot be told."""
+    """'best', 'fast' or 'psmnet' from the weights' structure, or None if it cannot be told."""
+    if any(k.startswith(("classif3.", "hourglasses.2.")) for k in state_dict):
+        return "psmnet"
     if any(k.startswith("refinement.stages.1.") for k in state_dict):
         return "fast"
     if any(k.startswith("feature_extraction.branch1.") for k in state_dict):
