@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     report = run_demo(args.output_dir, device=args.device, precision=args.precision)
     h, w = report.size
     if report.trained:
-        print(f"model: {DEFAULT_PRESET}, weights {report.weights_source}, precision {args.precision}")
+        print(f"model: {DEFAULT_PRESET}, weights {report.weights_source}, precision {report.precision}")
     else:
         print(f"model: {DEFAULT_PRESET} with UNTRAINED (randomly initialised) weights - no trained default "
               "ships with this installation, so the disparity below is meaningless; pass trained "

@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
                       dataset_name=args.dataset)
     report["model"] = {"spec": args.model or DEFAULT_PRESET, "preset": args.preset,
                        "weights_source": getattr(predictor, "weights_source", "unknown"),
-                       "precision": args.precision}
+                       "precision": getattr(predictor, "precision", args.precision)}
     report["split"] = args.split
     if not args.quiet:
         print("\n".join(summary_lines(report)))

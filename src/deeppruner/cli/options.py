@@ -5,9 +5,11 @@ from typing import Any
 
 def add_precision_option(parser: Any) -> None:
     """The ``--precision`` option shared by predict, evaluate and demo."""
-    parser.add_argument("--precision", default="fp32", choices=("exact", "fp32", "bf16"),
-                        help="exact: the official code's float operations (equal to the reference "
-                             "fixtures); fp32 (default): optimised float32 kernels, the same up to "
+    parser.add_argument("--precision", default="auto", choices=("auto", "exact", "fp32", "bf16"),
+                        help="auto (default): bf16 on CPUs with AVX512-BF16 / AMX, else fp32 "
+                             "(deeppruner.inference.DEFAULT_PRECISION); "
+                             "exact: the official code's float operations (equal to the reference "
+                             "fixtures); fp32: optimised float32 kernels, the same up to "
                              "rounding (about 1.7-2x faster on a CPU); bf16: bfloat16 convolutions, "
                              "about 3x faster again on CPUs with AMX / AVX512-BF16, slightly "
                              "different outputs")

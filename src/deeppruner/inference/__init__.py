@@ -7,4 +7,12 @@ memory check), ``running`` (predict and save), ``outputs`` (maps, depth, PLY), `
 
 May import: ``network``, ``data``, ``io``, ``errors``; never ``evaluation``, ``training``,
 ``cli``.
+
+:data:`DEFAULT_PRECISION` is what ``--precision auto`` (the default) means on this machine's
+CPU: ``"bf16"`` with AVX512-BF16 / AMX, else ``"fp32"`` (see :mod:`.precision`;
+:func:`resolve_precision` resolves it for any device).
 """
+
+from .precision import DEFAULT_PRECISION, PRECISIONS, resolve_precision
+
+__all__ = ["DEFAULT_PRECISION", "PRECISIONS", "resolve_precision"]

@@ -69,13 +69,15 @@ class DemoReport:
     ground_truth: Path | None = None
     size: tuple[int, int] = DEMO_SIZE
     notes: list[str] = field(default_factory=list)
+    precision: str = "exact"
 
 
 def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu",
-             precision: str = "fp32") -> DemoReport:
+             precision: str = "auto") -> DemoReport:
     """Run ``load_model(preset)`` on the shipped pair and write disparity, colour and uncertainty.
 
-    ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS`.
+    ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS` (``auto``:
+    :func:`~deeppruner.inference.precision.resolve_precision`; the report says which ran).
 
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
@@ -106,5 +108,5 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     source = predictor.weights_source
     return DemoReport(timings, paths, source, trained=source != "random initialisation",
                       disparity=disparity, ground_truth=assets["gt"] if assets["gt"].is_file() else None,
-                      size=left.shape[:2])
+                      size=left.shape[:2], precision=predictor.precision)
 

@@ -40,6 +40,7 @@ class TorchPredictor(Predictor):
         self.model = model
         self.config = model.config
         self.weights_source = getattr(model, "weights_source", "unknown")
+        self.precision: str = getattr(model, "precision", "exact")  # set by apply_precision
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

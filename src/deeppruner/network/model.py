@@ -272,7 +272,6 @@ class DeepPruner(Executable, nn.Module):
 
 
 DEFAULT_WEIGHTS = {"fast-kitti": "fast_kitti_synthetic.pt"}
-DEFAULT_PRESET = "fast-kitti"  # what load_model() gives without a preset
 
 
 def default_weights_path(preset: str) -> Path | None:

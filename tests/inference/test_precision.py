@@ -1,0 +1,113 @@
+"""``--precision auto``: bf16 where the CPU computes it natively, and how far bf16 is from fp32.
+
+The bounds are measured on the trained default model (the embedded weights) and fast-kitti;
+on a CPU without native bfloat16 the tests check that ``auto`` means ``fp32`` instead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import deeppruner
+from deeppruner.data import SyntheticStereo
+from deeppruner.evaluation.metrics import d1, epe
+from deeppruner.inference import DEFAULT_PRECISION, resolve_precision
+from deeppruner.inference import precision as precision_module
+from deeppruner.inference.demo import demo_asset_paths
+from deeppruner.inference.pairs import read_pair
+from deeppruner.inference.precision import apply_precision, cpu_has_native_bf16
+from deeppruner.inference.predictor import TorchPredictor
+
+# Measured 2026-12-15 on a Xeon with AMX, fast-kitti embedded weights (the default):
+#   demo pair mean |bf16 - fp32| = 0.2298 px; 5 held-out synthetic pairs (256x512, seed 0,
+#   version 1): EPE fp32 12.3110 / bf16 12.3042 px (delta 0.0068), D1 fp32 69.886 / bf16
+#   69.868 % (delta 0.018 points).  Bounds are about 2-3x the measured differences.
+DEMO_MEAN_DIFF_BOUND_PX = 0.5
+EPE_DELTA_BOUND_PX = 0.02
+D1_DELTA_BOUND_POINTS = 0.05  # d1() is in percent
+
+NATIVE = cpu_has_native_bf16()
+
+
+def test_default_precision_is_auto_resolved():
+    assert DEFAULT_PRECISION in ("bf16", "fp32")
+    assert DEFAULT_PRECISION == resolve_precision("auto") == ("bf16" if NATIVE else "fp32")
+    assert resolve_precision("exact") == "exact" and resolve_precision("bf16", "cuda") == "bf16"
+    assert resolve_precision("auto", "cuda") == "fp32"  # CUDA: fp32 unless told
+
+
+def test_auto_is_fp32_without_native_bf16(monkeypatch):
+    monkeypatch.setattr(precision_module, "cpu_flags", lambda path="/proc/cpuinfo": {"avx512f", "avx2"})
+    precision_module.cpu_has_native_bf16.cache_clear()
+    try:
+        assert precision_module.resolve_precision("auto") == "fp32"
+    finally:
+        precision_module.cpu_has_native_bf16.cache_clear()
+
+
+def test_cpu_flags_parses_cpuinfo(tmp_path):
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nflags\t\t: fpu avx512f avx512_bf16 amx_bf16\n")
+    assert {"avx512_bf16", "amx_bf16"} <= precision_module.cpu_flags(str(info))
+    assert precision_module.cpu_flags(str(tmp_path / "missing")) == set()
+
+
+def _presets() -> list[str]:
+    names = [deeppruner.network.model.DEFAULT_PRESET, "fast-kitti"]
+    return list(dict.fromkeys(names))
+
+
+@pytest.fixture(scope="module", params=_presets())
+def models(request):
+    model = deeppruner.load_model() if request.param == deeppruner.network.model.DEFAULT_PRESET \
+        else deeppruner.load_model(request.param)
+    if model.weights_source == "random initialisation":
+        pytest.skip(f"{request.param}: no trained weights ship with the package")
+    auto = apply_precision(model, "auto")
+    assert auto.precision == DEFAULT_PRECISION
+    if not NATIVE:
+        return None
+    return TorchPredictor(apply_precision(model, "fp32")), TorchPredictor(auto)
+
+
+def test_auto_on_demo_pair_is_close_to_fp32(models):
+    if models is None:
+        assert DEFAULT_PRECISION == "fp32"
+        return
+    fp32, bf16 = models
+    assert bf16.precision == "bf16"
+    paths = demo_asset_paths()
+    left, right = read_pair(paths["left"], paths["right"])
+    a, _ = fp32.predict(left, right)
+    b, _ = bf16.predict(left, right)
+    diff = float(np.abs(a - b).mean())
+    print(f"demo mean |bf16 - fp32| {diff:.4f} px")
+    assert diff <= DEMO_MEAN_DIFF_BOUND_PX, diff
+
+
+def test_auto_on_held_out_synthetic_keeps_accuracy(models):
+    if models is None:
+        assert DEFAULT_PRECISION == "fp32"
+        return
+    fp32, bf16 = models
+    data = SyntheticStereo(5, (256, 512), seed=0, version=1)
+    scores = {"fp32": [], "bf16": []}
+    for i in range(len(data)):
+        sample = data[i]
+        for name, predictor in (("fp32", fp32), ("bf16", bf16)):
+            disparity, _ = predictor.predict(sample.left, sample.right)
+            scores[name].append((epe(disparity, sample.disparity, sample.valid),
+                                 d1(disparity, sample.disparity, sample.valid)))
+    e32, d32 = np.mean(scores["fp32"], axis=0)
+    e16, d16 = np.mean(scores["bf16"], axis=0)
+    print(f"EPE fp32 {e32:.4f} bf16 {e16:.4f}; D1 fp32 {d32:.4f} bf16 {d16:.4f}")
+    assert abs(e16 - e32) <= EPE_DELTA_BOUND_PX
+    assert abs(d16 - d32) <= D1_DELTA_BOUND_POINTS
+
+
+def test_bf16_unsupported_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False, raising=False)
+    with pytest.raises(deeppruner.DeepPrunerInputError, match="no bfloat16"):
+        apply_precision(deeppruner.DeepPruner(deeppruner.DeepPrunerConfig.preset("fast-kitti")), "bf16")
