@@ -32,6 +32,8 @@ from ..network.config import DEFAULT_PRESET
 
 STAGES: tuple[str, ...] = ("feature_extraction", "patch_match_1", "confidence_range", "patch_match_2",
                            "cost_aggregation", "refinement")
+# Table order of every stage name (DeepPruner's, then PSMNet's own: cost_volume, regression).
+STAGE_ORDER: tuple[str, ...] = STAGES[:4] + ("cost_volume",) + STAGES[4:] + ("regression",)
 
 
 class StageTimer:
@@ -79,8 +81,9 @@ class StageTimer:
 class BenchSpec:
     """One benchmark measurement.
 
-    ``network`` is ``"deeppruner"`` or ``"full-range"`` (:class:`~deeppruner.network.baseline.FullRangeBaseline`
-    on the preset's features and scale).  ``plain`` measures the unmodified model with the
+    ``network`` is ``"deeppruner"``, ``"full-range"`` (:class:`~deeppruner.network.baseline.FullRangeBaseline`
+    on the preset's features and scale) or ``"psmnet"`` (:class:`~deeppruner.network.psmnet.PSMNet`,
+    the preset is ignored).  ``plain`` measures the unmodified model with the
     reference warping kernels; otherwise :func:`~deeppruner.inference.optimize.optimize_for_inference`
     is applied with ``channels_last`` and ``precision`` (``"fp32"`` or ``"bf16"``).
     """
@@ -97,11 +100,16 @@ class BenchSpec:
     precision: str = "fp32"
     channels_last: bool = True
     seed: int = 0
+    roofline: bool = False
+
+    def name(self) -> str:
+        """The network measured: ``PRESET NETWORK``, or ``psmnet``."""
+        return "psmnet" if self.network == "psmnet" else f"{self.preset} {self.network}"
 
     def label(self) -> str:
         """Short name for tables."""
         mode = "plain" if self.plain else f"opt-{self.precision}" + ("" if self.channels_last else "-nchw")
-        return f"{self.preset} {self.network} {mode}"
+        return f"{self.name()} {mode}"
 
 
 def _read_status_kb(field: str) -> int | None:
@@ -130,13 +138,15 @@ def build_model(spec: BenchSpec) -> torch.nn.Module:
     from ..network.baseline import FullRangeBaseline
     from ..network.config import DeepPrunerConfig
     from ..network.model import DeepPruner
+    from ..network.psmnet import PSMNet
 
     torch.manual_seed(spec.seed)
-    config = DeepPrunerConfig.preset(spec.preset)
-    if spec.network == "deeppruner":
-        model: torch.nn.Module = DeepPruner(config)
+    if spec.network == "psmnet":
+        model: torch.nn.Module = PSMNet()
+    elif spec.network == "deeppruner":
+        model = DeepPruner(DeepPrunerConfig.preset(spec.preset))
     elif spec.network == "full-range":
-        model = FullRangeBaseline(config)
+        model = FullRangeBaseline(DeepPrunerConfig.preset(spec.preset))
     else:
         raise ValueError(f"unknown network {spec.network!r}")
     model = model.to(spec.device).eval()
@@ -188,6 +198,11 @@ def run_spec(spec: BenchSpec) -> dict[str, Any]:
         peak_mib = (hwm - rss_before) / 1024 if hwm and rss_before is not None else float("nan")
         memory_method = "VmHWM - VmRSS" + (" (reset via clear_refs)" if reset_ok else " (fresh process)")
     ordered = sorted(totals)
+    flops: dict[str, int] = {}
+    if spec.roofline:
+        from .roofline import count_stage_flops
+
+        flops = count_stage_flops(build_model(dataclasses.replace(spec, plain=True)), left, right)
     return {
         "spec": dataclasses.asdict(spec),
         "label": spec.label(),
@@ -200,6 +215,7 @@ def run_spec(spec: BenchSpec) -> dict[str, Any]:
         "stage_peak_memory_mib": {k: (v - rss_before) / 1024 for k, v in timer.peak_kib.items()}
         if not cuda and rss_before is not None else {},
         "memory_method": memory_method,
+        "stage_flops": flops,
     }
 
 
@@ -224,7 +240,7 @@ def run_isolated(spec: BenchSpec, memory_pass: bool = True) -> dict[str, Any]:
     result = _worker(spec)
     if memory_pass and not spec.device.startswith("cuda"):
         env = dict(os.environ, MALLOC_MMAP_THRESHOLD_="65536")
-        memory = _worker(dataclasses.replace(spec, repeat=1, warmup=0), env)
+        memory = _worker(dataclasses.replace(spec, repeat=1, warmup=0, roofline=False), env)
         result["peak_rss_timing_mib"] = result["peak_memory_mib"]
         result["peak_memory_mib"] = memory["peak_memory_mib"]
         result["stage_peak_memory_mib"] = memory["stage_peak_memory_mib"]
@@ -263,7 +279,7 @@ def format_table(results: Sequence[dict[str, Any]], reference: dict[str, Any] | 
     ``speed/ref`` is how many times faster than ``reference`` a row is, ``mem/ref`` its peak
     memory as a fraction of the reference's.
     """
-    lines = [f"{'measurement':<38} {'median s':>9} {'min-max s':>13} {'peak MiB':>9} {'speed/ref':>9} "
+    lines = [f"{'measurement':<40} {'median s':>9} {'min-max s':>13} {'peak MiB':>9} {'speed/ref':>9} "
              f"{'mem/ref':>9}"]
     for r in results:
         speed = mem = ""
@@ -271,15 +287,18 @@ def format_table(results: Sequence[dict[str, Any]], reference: dict[str, Any] | 
             speed = f"{reference['median_s'] / r['median_s']:.2f}"
             if reference["peak_memory_mib"] > 0:
                 mem = f"{r['peak_memory_mib'] / reference['peak_memory_mib']:.3f}"
-        lines.append(f"{r['label']:<38} {r['median_s']:>9.3f} {r['min_s']:>6.2f}-{r['max_s']:<6.2f} "
+        lines.append(f"{r['label']:<40} {r['median_s']:>9.3f} {r['min_s']:>6.2f}-{r['max_s']:<6.2f} "
                      f"{r['peak_memory_mib']:>9.1f} {speed:>9} {mem:>9}")
     lines.append("")
-    names = [s for s in STAGES if any(s in r["stages_s"] for r in results)]
-    short = [r["label"].split(" ", 1)[-1].replace("deeppruner", "pruned").replace("full-range", "full")
-             for r in results]
-    lines.append(f"{'stage (median ms)':<22} " + " ".join(f"{label:>17}" for label in short))
+    names = [s for s in STAGE_ORDER if any(s in r["stages_s"] for r in results)]
+    names += sorted({s for r in results for s in r["stages_s"]} - set(names))
+    short = [r["label"].replace("deeppruner", "pruned").replace("full-range", "full").replace("-kitti", "")
+             .replace("-sceneflow", "-sf") for r in results]
+    width = max(17, *(len(label) for label in short))
+    lines.append(f"{'stage (median ms)':<22} " + " ".join(f"{label:>{width}}" for label in short))
     for name in names:
-        cells = [f"{1000 * r['stages_s'][name]:>17.1f}" if name in r["stages_s"] else f"{'-':>17}" for r in results]
+        cells = [f"{1000 * r['stages_s'][name]:>{width}.1f}" if name in r["stages_s"] else f"{'-':>{width}}"
+                 for r in results]
         lines.append(f"{name:<22} " + " ".join(cells))
     return "\n".join(lines)
 
