@@ -57,3 +57,50 @@ def test_stage_timer_and_baseline_shapes():
     assert set(timer.medians()) == {"feature_extraction", "cost_aggregation"}
     with pytest.raises(ValueError):
         build_model(BenchSpec(network="other"))
+
+
+def test_benchmark_compares_psmnet_with_roofline_and_precision(tmp_path, capsys):
+    from deeppruner.inference import DEFAULT_PRECISION
+
+    out = tmp_path / "bench.json"
+    code = main(["benchmark", "--model", "fast-kitti", "--compare", "psmnet", "--height", "256", "--width", "256",
+                 "--repeat", "1", "--warmup", "0", "--no-baseline", "--in-process", "--roofline",
+                 "--json", str(out)])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert f"precision: auto -> {DEFAULT_PRECISION}" in text and "measured peaks" in text
+    report = json.loads(out.read_text())
+    summary = report["summary"]
+    assert summary["precision"] == summary["default_precision"] == DEFAULT_PRECISION
+    assert summary["per_network"]["fast-kitti"]["speedup_vs_psmnet"] > 0
+    assert {"gemm_fp32", "conv3x3_fp32"} <= set(summary["peaks_flops"])
+    fast, psmnet = report["results"]
+    assert psmnet["label"] == f"psmnet opt-{DEFAULT_PRECISION}"
+    assert set(psmnet["stages_s"]) == {"feature_extraction", "cost_volume", "cost_aggregation", "regression"}
+    assert psmnet["stage_flops"]["cost_aggregation"] > fast["stage_flops"]["cost_aggregation"] > 0
+    assert [row["stage"] for row in fast["roofline"]][-1] == "total"
+
+
+def test_stage_flops_are_the_convolution_shapes():
+    from deeppruner.evaluation.roofline import count_stage_flops
+
+    model = FullRangeBaseline(DeepPrunerConfig.preset("fast-kitti")).eval()
+    total = 0
+
+    def hook(module, inputs, output):
+        nonlocal total
+        if isinstance(module, torch.nn.Conv2d):
+            total += 2 * output.numel() * module.in_channels // module.groups * module.kernel_size[0] \
+                * module.kernel_size[1]
+
+    handles = [m.register_forward_hook(hook) for m in model.feature_extraction.modules()]
+    x = torch.randn(1, 3, 256, 256)
+    flops = count_stage_flops(model, x, x)
+    for h in handles:
+        h.remove()
+    assert flops["feature_extraction"] == total > 0
+
+
+def test_bad_compare_is_an_input_error(capsys):
+    assert main(["benchmark", "--compare", "nope"]) == 2
+    assert "unknown preset" in capsys.readouterr().err

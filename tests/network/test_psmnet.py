@@ -238,3 +238,16 @@ def test_bf16_optimised_is_close_to_official(model, golden):
         out = fast(torch.from_numpy(golden["left"]), torch.from_numpy(golden["right"]))
     diff = np.abs(out.disparity.float().numpy() - golden["outputs/disparity"])
     assert float(diff.mean()) <= BF16_MEAN_BOUND_PX
+
+
+def test_evaluate_command_scores_psmnet(tmp_path):
+    from deeppruner import cli
+
+    out = tmp_path / "report.json"
+    code = cli.main(["evaluate", "--dataset", "synthetic", "--count", "1", "--size", "256", "512",
+                     "--model", str(WEIGHTS), "--preset", "psmnet", "--quiet", "--json", str(out)])
+    assert code == 0
+    report = json.loads(out.read_text())
+    assert report["model"]["weights_source"] == str(WEIGHTS)
+    assert report["model"]["precision"] in ("bf16", "fp32")
+    assert json.dumps(report).count("epe") >= 1
