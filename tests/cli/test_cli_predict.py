@@ -108,21 +108,25 @@ def test_default_is_png16_only_and_seed_changes_noise(tmp_path, ckpt, model):
 
 
 def test_precision_modes(tmp_path, ckpt, model):
-    """Default fp32 kernels give the exact model's map up to rounding; bf16 runs and stays close."""
+    """fp32 kernels give the exact model's map up to rounding; bf16 runs and stays close; the
+    default (auto) is DEFAULT_PRECISION's map."""
+    from deeppruner.inference import DEFAULT_PRECISION
+
     lp, rp = _save_pair(tmp_path, "p.png", 256, 320)
     exact, _ = _reference(model, lp, rp)
     maps = {}
-    for precision in ("default", "bf16"):
+    for precision in ("fp32", "bf16", "default"):
         extra = () if precision == "default" else ("--precision", precision)
         out = tmp_path / precision
         assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy", "--quiet", *extra) == 0
         maps[precision] = np.load(out / "p_disp.npy")
-    fp32_diff = np.abs(maps["default"] - exact)
+    fp32_diff = np.abs(maps["fp32"] - exact)
     # Summation order only: no pixel moves by more than a few hundredths here (an integer
     # sample flip would, and is allowed for at most a tiny share of pixels).
     assert fp32_diff.mean() < 0.01 and (fp32_diff > 0.05).mean() < 0.01
     assert not np.array_equal(maps["bf16"], exact) and np.isfinite(maps["bf16"]).all()
     assert np.abs(maps["bf16"] - exact).mean() < 1.0
+    np.testing.assert_array_equal(maps["default"], maps[DEFAULT_PRECISION])
 
 
 def test_folder_mode_matches_by_name_with_progress(tmp_path, ckpt, capsys):
