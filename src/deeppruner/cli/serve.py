@@ -58,11 +58,12 @@ def run(args: argparse.Namespace) -> int:
 
     predictor = load_predictor(args.model, args.preset, args.device, "torch", None, args.precision)
     name, weights = resolve_model(args.model, args.preset)
-    settings = ServeSettings(model_name=str(weights or name), precision=args.precision, device=args.device,
+    precision = getattr(predictor, "precision", args.precision)  # auto resolved: bf16 or fp32
+    settings = ServeSettings(model_name=str(weights or name), precision=precision, device=args.device,
                              max_queue=args.max_queue, max_pixels=args.max_pixels,
                              max_body_bytes=int(args.max_body_mb * 2 ** 20), seed=args.seed)
     app = create_app(predictor, settings)
-    print(f"deeppruner serve: {settings.model_name} ({args.precision}) on http://{args.host}:{args.port}/",
+    print(f"deeppruner serve: {settings.model_name} ({settings.precision}) on http://{args.host}:{args.port}/",
           file=sys.stderr)
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning")
     return 0
