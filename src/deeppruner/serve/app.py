@@ -52,6 +52,7 @@ from ..errors import DeepPrunerInputError
 from ..inference.memory import check_memory
 from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
+from ..inference.precision import DEFAULT_PRECISION
 from ..inference.predictor import Predictor
 from ..inference.running import PairResult, SaveOptions, save_prediction
 from ..network.config import DEFAULT_PRESET
@@ -84,7 +85,7 @@ class ServeSettings:
     """Server limits and what ``/healthz`` reports."""
 
     model_name: str = DEFAULT_PRESET
-    precision: str = "fp32"
+    precision: str = DEFAULT_PRECISION  # what --precision auto means on this CPU
     device: str = "cpu"
     max_queue: int = 4
     max_pixels: int = 2_000_000
