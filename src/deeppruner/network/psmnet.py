@@ -5,7 +5,7 @@ their released weights (``psmnet_kitti2015.tar``, MIT licence) load into it and 
 official code's eval-mode output (to float32 rounding):
 
 1. **Features** (1/4 resolution, 32 channels): DeepPrunerBest's feature extractor *is* PSMNet's,
-   layer for layer, so :class:`deeppruner.features.FeatureExtractor` with the ``best`` config is
+   layer for layer, so :class:`deeppruner.network.features.FeatureExtractor` with the ``best`` config is
    reused (only its first output, the matching features, is used).
 2. **Concatenation cost volume** (B, 64, D/4, H/4, W/4) with D = ``max_disp``: for each level
    disparity ``d`` the left features and the right features shifted right by ``d``, both zero in
@@ -25,7 +25,7 @@ the standard deviation, in pixels, of that final softmax distribution over the 1
 is the natural spread measure of its output (0 for a one-hot distribution).
 
 Parameter names of the official checkpoint map onto this module layout by
-:data:`OFFICIAL_NAME_MAP` (see :func:`from_official_psmnet_names`); loading is strict.
+:data:`~deeppruner.network.psmnet_weights.OFFICIAL_NAME_MAP` (:mod:`.psmnet_weights`); loading is strict.
 
 What the command-line tools (``predict``, ``evaluate``, ``benchmark`` via
 :mod:`deeppruner.inference`) use, as for a DeepPruner: ``config.variant`` / ``max_disp`` /
