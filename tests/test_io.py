@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
+import errno
+import os
+
 from deeppruner.errors import DeepPrunerInputError
+from deeppruner.io import (DEPTH_PNG_SCALE, OutputRangeWarning, check_output_dir, check_output_file,
+                           write_depth_png)
 from deeppruner.io import (atomic_write, read_disparity, read_image, read_kitti_disparity, read_pfm,
                            write_image, write_kitti_disparity, write_pfm)
 
@@ -59,7 +64,8 @@ def test_pfm_errors(tmp_path):
 def test_kitti_disparity_round_trip(tmp_path):
     d = np.array([[0.0, 1.0, 2.5, np.nan], [-3.0, 255.99609375, 300.0, np.inf]], np.float32)
     p = tmp_path / "d.png"
-    write_kitti_disparity(p, d)
+    with pytest.warns(OutputRangeWarning, match="1 pixel"):  # 300 px does not fit: said, not silent
+        write_kitti_disparity(p, d)
     raw = np.asarray(Image.open(p))
     assert raw.dtype == np.uint16
     np.testing.assert_array_equal(raw, [[0, 256, 640, 0], [0, 65535, 65535, 0]])
@@ -134,3 +140,68 @@ def test_write_image_and_atomic_write(tmp_path):
         tmp.write_text("done")
     assert target.read_text() == "done"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.png", "t.txt"]
+
+
+def test_eight_bit_png_is_not_a_kitti_disparity(tmp_path):
+    """An 8-bit PNG / 256 would be a sub-pixel 'disparity' everywhere: refused, naming the file."""
+    path = tmp_path / "gt8.png"
+    Image.fromarray(np.full((4, 5), 200, np.uint8)).save(path)
+    with pytest.raises(DeepPrunerInputError, match=r"gt8\.png: 8-bit image, not a KITTI disparity"):
+        read_kitti_disparity(path)
+    Image.fromarray(np.full((4, 5), 200 * 256, np.uint16)).save(path)
+    disp, valid = read_kitti_disparity(path)
+    assert valid.all() and np.allclose(disp, 200.0)
+
+
+def test_depth_png_is_millimetres_and_never_saturates_silently(tmp_path):
+    path = tmp_path / "depth.png"
+    depth = np.array([[0.0, 1.234, 65.535], [70.0, np.inf, -1.0]], np.float32)
+    with pytest.warns(OutputRangeWarning, match="1 pixel.*deeper than 65.535 written as 0"):
+        assert write_depth_png(path, depth) == 1
+    raw = np.asarray(Image.open(path))
+    assert DEPTH_PNG_SCALE == 1000.0
+    # 70 m does not fit: "no depth" (0), not a wrong 65.535 m.
+    np.testing.assert_array_equal(raw, [[0, 1234, 65535], [0, 0, 0]])
+
+
+def test_atomic_write_turns_disk_full_into_one_line_and_leaves_nothing(tmp_path):
+    target = tmp_path / "x.png"
+
+    def fill_disk(tmp):
+        tmp.write_bytes(b"partial")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    with pytest.raises(DeepPrunerInputError) as info:
+        with atomic_write(target) as tmp:
+            fill_disk(tmp)
+    assert str(info.value) == f"{target}: cannot write (No space left on device)"
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(DeepPrunerInputError, match="cannot write"):
+        with atomic_write(tmp_path / "missing" / "x.png") as tmp:
+            tmp.write_bytes(b"x")
+
+
+def test_output_checks_refuse_files_missing_and_unwritable_folders(tmp_path, monkeypatch):
+    a_file = tmp_path / "f.txt"
+    a_file.write_text("x")
+    with pytest.raises(DeepPrunerInputError, match="output folder is an existing file"):
+        check_output_dir(a_file)
+    with pytest.raises(DeepPrunerInputError, match="is a file"):
+        check_output_dir(a_file / "sub")
+    assert check_output_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+    assert not (tmp_path / "new").exists()  # checking creates nothing
+    with pytest.raises(DeepPrunerInputError, match="folder .*missing does not exist"):
+        check_output_file(tmp_path / "missing" / "x.json", "--json")
+    with pytest.raises(DeepPrunerInputError, match="must be a file name, not a folder"):
+        check_output_file(tmp_path, "-o")
+    import tempfile
+
+    def read_only(*args, **kwargs):
+        raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
+
+    monkeypatch.setattr(tempfile, "mkstemp", read_only)
+    with pytest.raises(DeepPrunerInputError, match="not writable .Permission denied."):
+        check_output_dir(tmp_path)
+    with pytest.raises(DeepPrunerInputError, match="not writable"):
+        check_output_file(tmp_path / "x.json")
+    assert list(tmp_path.iterdir()) == [a_file]

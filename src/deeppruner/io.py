@@ -28,10 +28,15 @@ PathLike = Union[str, "os.PathLike[str]"]
 
 __all__ = [
     "atomic_write",
+    "check_output_dir",
+    "check_output_file",
     "read_pfm",
     "write_pfm",
     "read_kitti_disparity",
     "write_kitti_disparity",
+    "write_depth_png",
+    "OutputRangeWarning",
+    "DEPTH_PNG_SCALE",
     "read_image",
     "write_image",
     "read_disparity",
@@ -51,12 +56,17 @@ def atomic_write(path: PathLike) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it onto ``path`` only on success.
 
     The temporary name keeps the file's suffix so format detection by extension still works.
-    On any exception the temporary file is removed and the exception propagates.
+    On any exception the temporary file is removed; an ``OSError`` (disk full, read-only or
+    missing folder, permission) becomes a one-line :class:`DeepPrunerInputError` naming
+    ``path``, other exceptions propagate unchanged.
     """
     final = Path(path)
     folder = final.parent if str(final.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".tmp{final.suffix}",
-                                    dir=folder)
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".tmp{final.suffix}",
+                                        dir=folder)
+    except OSError as exc:
+        raise DeepPrunerInputError(f"{final}: cannot write ({_reason(exc)})") from None
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -64,10 +74,69 @@ def atomic_write(path: PathLike) -> Iterator[Path]:
         # mkstemp creates files 0600; give the result the permissions a plain open() would.
         os.chmod(tmp, 0o666 & ~_current_umask())
         os.replace(tmp, final)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if isinstance(exc, OSError):
+            raise DeepPrunerInputError(f"{final}: cannot write ({_reason(exc)})") from None
         raise
+
+
+def _reason(exc: OSError) -> str:
+    """A short reason for a failed file operation ("No space left on device", ...)."""
+    if exc.strerror:
+        return exc.strerror
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _probe_writable(folder: Path, what: str) -> None:
+    """Create and remove a temporary file in ``folder``; failure is a one-line error."""
+    try:
+        fd, name = tempfile.mkstemp(prefix=".deeppruner-write-test.", dir=folder)
+    except OSError as exc:
+        raise DeepPrunerInputError(f"{folder}: {what} folder is not writable ({_reason(exc)})") from None
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(name)
+
+
+def check_output_dir(path: PathLike, what: str = "output") -> Path:
+    """Check, before any long work, that ``path`` is or can become a writable folder.
+
+    A file at ``path`` (or at a folder above it), or a folder that cannot be written, is a
+    one-line :class:`DeepPrunerInputError`.  Nothing is created.  Returns ``path``.
+    """
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise DeepPrunerInputError(f"{folder}: {what} folder is an existing file")
+    existing = folder
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if existing.exists() and not existing.is_dir():
+        raise DeepPrunerInputError(f"{folder}: cannot create the {what} folder: {existing} is a file")
+    _probe_writable(existing if str(existing) else Path("."), what)
+    return folder
+
+
+def check_output_file(path: PathLike, what: str = "output") -> Path:
+    """Check, before any long work, that the file ``path`` can be written.
+
+    Its folder must exist and be writable, and ``path`` must not be a folder; otherwise a
+    one-line :class:`DeepPrunerInputError`.  Returns ``path``.
+    """
+    final = Path(path)
+    if final.is_dir() or str(path).endswith(("/", os.sep)):
+        raise DeepPrunerInputError(f"{path}: {what} must be a file name, not a folder")
+    folder = final.parent if str(final.parent) else Path(".")
+    if not folder.exists():
+        raise DeepPrunerInputError(f"{final}: cannot write {what}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise DeepPrunerInputError(f"{final}: cannot write {what}: {folder} is not a folder")
+    _probe_writable(folder, what)
+    return final
 
 
 def read_bytes(path: PathLike, what: str) -> bytes:
@@ -170,7 +239,11 @@ def _open_pil(path: PathLike):  # -> PIL.Image.Image, loaded
 def read_kitti_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a KITTI 16-bit disparity PNG: (disparity float32 = value/256, valid = value > 0)."""
     img = _open_pil(path)
-    if img.mode not in ("I;16", "I;16B", "I;16L", "I", "L"):
+    if img.mode == "L":
+        # An 8-bit map divided by 256 would be a disparity below 1 px everywhere.
+        raise DeepPrunerInputError(
+            f"{path}: 8-bit image, not a KITTI disparity map (expected a 16-bit grey PNG, value/256)")
+    if img.mode not in ("I;16", "I;16B", "I;16L", "I"):
         raise DeepPrunerInputError(
             f"{path}: not a KITTI disparity map (expected 16-bit grey PNG, got mode {img.mode})")
     raw = np.asarray(img).astype(np.int64)
@@ -182,17 +255,63 @@ def read_kitti_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     return disp, valid
 
 
+class OutputRangeWarning(UserWarning):
+    """Some values do not fit a 16-bit PNG encoding; the message says how many and what was done."""
+
+
 def write_kitti_disparity(path: PathLike, disp: np.ndarray) -> None:
-    """Write a disparity map as KITTI 16-bit PNG; NaN, inf and non-positive values become 0."""
+    """Write a disparity map as KITTI 16-bit PNG; NaN, inf and non-positive values become 0.
+
+    Values above 65535 / 256 = 255.996 px cannot be stored: they are written as 65535 and an
+    :class:`OutputRangeWarning` says how many there were (use PFM/NPY for such maps).
+    """
     from PIL import Image
 
     d = np.asarray(disp, dtype=np.float64)
     if d.ndim != 2 or d.size == 0:
         raise DeepPrunerInputError(f"{path}: disparity must be HxW, got shape {d.shape}")
     d = np.where(np.isfinite(d) & (d > 0), d, 0.0)
-    value = np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
+    scaled = np.round(d * 256.0)
+    over = int((scaled > 65535).sum())
+    if over:
+        import warnings
+
+        warnings.warn(f"{path}: {over} pixel(s) above 255.996 px clipped to 255.996 in the 16-bit "
+                      "PNG; --format pfm or npy keep them", OutputRangeWarning, stacklevel=2)
+    value = np.clip(scaled, 0, 65535).astype(np.uint16)
     with atomic_write(path) as tmp:
         Image.fromarray(value).save(tmp, format="PNG")
+
+
+DEPTH_PNG_SCALE = 1000.0
+"""Depth PNG values per unit of depth: millimetres when the baseline is in metres."""
+
+
+def write_depth_png(path: PathLike, depth: np.ndarray) -> int:
+    """Write depth as a 16-bit PNG of ``round(depth * 1000)`` (millimetres for metres), 0 = none.
+
+    Depth beyond 65.535 (m) cannot be stored; such pixels are written as 0 ("no depth", never
+    a wrong saturated 65.535) and an :class:`OutputRangeWarning` gives their count.  Returns
+    that count.  Read back with ``value / 1000``.
+    """
+    from PIL import Image
+
+    z = np.asarray(depth, dtype=np.float64)
+    if z.ndim != 2 or z.size == 0:
+        raise DeepPrunerInputError(f"{path}: depth must be HxW, got shape {z.shape}")
+    scaled = np.round(np.where(np.isfinite(z) & (z > 0), z, 0.0) * DEPTH_PNG_SCALE)
+    beyond = scaled > 65535
+    count = int(beyond.sum())
+    if count:
+        import warnings
+
+        warnings.warn(f"{path}: {count} pixel(s) deeper than {65535 / DEPTH_PNG_SCALE:g} written as 0 "
+                      "(no depth) in the 16-bit PNG; --format pfm or npy keep them",
+                      OutputRangeWarning, stacklevel=2)
+    value = np.where(beyond, 0, scaled).astype(np.uint16)
+    with atomic_write(path) as tmp:
+        Image.fromarray(value).save(tmp, format="PNG")
+    return count
 
 
 # --------------------------------------------------------------------------- images

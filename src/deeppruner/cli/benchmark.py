@@ -62,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
 
         if not torch.cuda.is_available():
             raise DeepPrunerInputError("--device cuda: no CUDA device is available")
+    if args.json:
+        from ..io import check_output_file
+
+        check_output_file(args.json, "--json")  # before the (long) measurements
     config = DeepPrunerConfig.preset(args.model)
     m = config.size_multiple
     height = max(config.min_size, -(-args.height // m) * m)

@@ -27,15 +27,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner demo``; returns the exit code."""
-    import torch
-
-    from ..errors import DeepPrunerInputError
     from ..evaluation.metrics import d1, epe
     from ..inference.demo import run_demo
-    from ..io import read_kitti_disparity
+    from ..io import check_output_dir, read_kitti_disparity
+    from ..network.devices import check_device
 
-    if str(args.device).startswith("cuda") and not torch.cuda.is_available():
-        raise DeepPrunerInputError(f"--device {args.device}: CUDA is not available on this machine")
+    check_device(args.device)
+    check_output_dir(args.output_dir, "-o/--output-dir")
     report = run_demo(args.output_dir, device=args.device, precision=args.precision)
     h, w = report.size
     if report.trained:

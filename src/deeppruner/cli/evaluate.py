@@ -8,7 +8,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_PRESET
-from .options import add_precision_option
+from .options import add_precision_option, add_random_weights_option
 
 DATASET_CHOICES = ("sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "synthetic")
 
@@ -33,6 +33,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--preset", default=None,
                    help="preset of a checkpoint given with --model (default: read from the "
                         "checkpoint, else guessed)")
+    add_random_weights_option(p)
     p.add_argument("--json", default=None, metavar="FILE", help="write the full report as JSON")
     p.add_argument("--limit", type=int, default=None, metavar="N",
                    help="evaluate only the first N pairs")
@@ -60,11 +61,17 @@ def run(args: argparse.Namespace) -> int:
     from ..data import open_dataset
     from ..evaluation.evaluate import evaluate, summary_lines, write_report
     from ..inference.loading import load_predictor
+    from ..io import check_output_dir, check_output_file
 
     if args.limit is not None and args.limit <= 0:
         raise DeepPrunerInputError(f"--limit must be positive, got {args.limit}")
     if args.max_disp is not None and args.max_disp <= 0:
         raise DeepPrunerInputError(f"--max-disp must be positive, got {args.max_disp}")
+    # Outputs are checked before the (long) run, so a bad path cannot waste it.
+    if args.json is not None:
+        check_output_file(args.json, "--json")
+    if args.error_maps is not None:
+        check_output_dir(args.error_maps, "--error-maps")
     kwargs: dict[str, Any] = {}
     if args.dataset == "synthetic" and args.root is None:
         kwargs = {"count": args.count, "size": tuple(args.size), "version": args.synthetic_version}
@@ -73,7 +80,8 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(
             f"{args.root}: no {args.dataset} pairs found"
             + (f" in split {args.split!r}" if args.split else ""))
-    predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision)
+    predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision,
+                               random_weights=args.random_weights)
     seed = args.seed
 
     def predict_fn(left, right):
@@ -84,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
                       dataset_name=args.dataset)
     report["model"] = {"spec": args.model or DEFAULT_PRESET, "preset": args.preset,
                        "weights_source": getattr(predictor, "weights_source", "unknown"),
+                       "random_weights": args.random_weights,
                        "precision": args.precision}
     report["split"] = args.split
     if not args.quiet:

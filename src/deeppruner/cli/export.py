@@ -6,6 +6,7 @@ import argparse
 from typing import Any
 
 from ..network.config import DEFAULT_PRESET
+from .options import add_random_weights_option
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -18,6 +19,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
                    help="preset name or checkpoint file (default: " + DEFAULT_PRESET + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model")
+    add_random_weights_option(p)
     p.add_argument("--format", default="onnx", choices=("onnx", "torchscript"),
                    help="onnx (default) or torchscript")
     p.add_argument("-o", "--output", required=True, metavar="FILE", help="file to write")
@@ -33,9 +35,11 @@ def run(args: argparse.Namespace) -> int:
     from ..inference.loading import load_predictor
     from ..inference.memory import padded_size
     from ..inference.predictor import TorchPredictor
+    from ..io import check_output_file
 
+    check_output_file(args.output, "-o/--output")
     # Export traces the model with the reference float operations.
-    predictor = load_predictor(args.model, args.preset, precision="exact")
+    predictor = load_predictor(args.model, args.preset, precision="exact", random_weights=args.random_weights)
     assert isinstance(predictor, TorchPredictor)
     height, width = padded_size(predictor.config, args.height, args.width)
     path = export_model(predictor.model, args.output, args.format, args.height, args.width)

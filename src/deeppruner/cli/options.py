@@ -3,6 +3,13 @@
 from typing import Any
 
 
+def add_random_weights_option(parser: Any) -> None:
+    """``--random-weights``: run a preset that ships no trained weights with untrained ones."""
+    parser.add_argument("--random-weights", action="store_true",
+                        help="use untrained (seeded random) weights for a preset that ships no "
+                             "trained ones, e.g. to time it; its disparities are meaningless")
+
+
 def add_precision_option(parser: Any) -> None:
     """The ``--precision`` option shared by predict, evaluate and demo."""
     parser.add_argument("--precision", default="fp32", choices=("exact", "fp32", "bf16"),

@@ -61,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(f"--iterations must be at least 1, got {args.iterations}")
     if args.patch < 1 or args.patch % 2 == 0:
         raise DeepPrunerInputError(f"--patch must be a positive odd number, got {args.patch}")
+    if args.filter_size < 1 or args.filter_size % 2 == 0:
+        raise DeepPrunerInputError(f"--filter-size must be a positive odd number, got {args.filter_size}")
     if args.samples < 1:
         raise DeepPrunerInputError(f"--samples must be at least 1, got {args.samples}")
     image_a = _to_tensor(read_image(args.image_a))

@@ -14,7 +14,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_PRESET
-from .options import add_precision_option
+from .options import add_precision_option, add_random_weights_option
 
 DEFAULT_OUT_DIR = "deeppruner-output"
 
@@ -35,7 +35,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
                    help="preset name (default weights) or checkpoint file (default: " + DEFAULT_PRESET + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model "
-                   "(default: read from the checkpoint)")
+                   "(default: read from the checkpoint), or the preset to run instead of --model")
+    add_random_weights_option(p)
     p.add_argument("--format", default="png16", metavar="FORMATS",
                    help="comma-separated disparity formats: png16 (KITTI), pfm, npy (default: png16)")
     p.add_argument("--color", action="store_true", help="also write <stem>_disp_color.png")
@@ -104,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
     from ..inference.loading import load_predictor
     from ..inference.pairs import find_pairs
     from ..inference.running import run_pairs
+    from ..io import check_output_dir
 
     if args.max_disp is not None and not args.max_disp > 0:
         raise DeepPrunerInputError(f"--max-disp: must be positive, got {args.max_disp}")
@@ -122,13 +124,15 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError("--ray-workers: only used with --ray")
     # Options are checked before the (slow) model load so mistakes fail fast.
     options = _save_options(args, args.max_disp or 192.0)
+    check_output_dir(args.output_dir, "-o/--output-dir")
     if args.ray is not None:
         # The driver needs only the config (pair checks, colour scale): the plain model on the CPU;
         # the Ray actors load the real one.
-        predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact")
+        predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact",
+                                   random_weights=args.random_weights)
     else:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
-                                   args.precision)
+                                   args.precision, random_weights=args.random_weights)
     max_disp = float(args.max_disp or predictor.config.max_disp)
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
@@ -155,16 +159,27 @@ def run(args: argparse.Namespace) -> int:
 
         todo = pending_pairs(pairs, out_dir, options)
         skipped, pairs = len(pairs) - len(todo), todo
-    if args.ray is not None:
-        from ..inference.distributed import run_pairs_ray
+    import warnings
 
-        written = run_pairs_ray(pairs, out_dir, options, predictor, model=args.model, preset=args.preset,
-                                device=args.device, backend=args.backend, onnx=args.onnx,
-                                precision=args.precision, seed=args.seed, workers=args.ray_workers,
-                                address=args.ray, progress=progress)
-    else:
-        written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
-                            progress=progress)
+    from ..io import OutputRangeWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", OutputRangeWarning)
+        if args.ray is not None:
+            from ..inference.distributed import run_pairs_ray
+
+            written = run_pairs_ray(pairs, out_dir, options, predictor, model=args.model, preset=args.preset,
+                                    device=args.device, backend=args.backend, onnx=args.onnx,
+                                    precision=args.precision, seed=args.seed, workers=args.ray_workers,
+                                    address=args.ray, progress=progress)
+        else:
+            written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
+                                progress=progress)
+    for w in caught:
+        if issubclass(w.category, OutputRangeWarning):
+            print(f"deeppruner predict: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     if progress:
         note = f" ({skipped} skipped: outputs exist)" if args.skip_existing else ""
         print(f"{len(pairs)} pair(s) -> {len(written)} file(s) in {out_dir}{note}")

@@ -48,7 +48,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop after N optimiser steps")
     p.add_argument("--epochs", type=int, default=None, metavar="E",
                    help="epochs (default: 64 for the SceneFlow schedule, 1040 for KITTI)")
-    p.add_argument("--batch-size", type=int, default=None, metavar="B", help="pairs per process (default 16)")
+    p.add_argument("--batch-size", type=int, default=None, metavar="B",
+                   help="pairs per process (default 16; fast-kitti: 64, the paper's)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init", default=None, metavar="CHECKPOINT",
                    help="start from these weights (official or our checkpoint)")
@@ -84,7 +85,12 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--synthetic-texture-dir", action="append", default=None, metavar="DIR",
                    help="synthetic without --root (version 2): a folder of photographs to use as textures "
                         "(repeatable)")
-    p.add_argument("--no-augment", action="store_true", help="switch colour jitter and occlusion patches off")
+    p.add_argument("--color-jitter", action="store_true",
+                   help="asymmetric colour jitter (not in the paper's recipe; off by default)")
+    p.add_argument("--occlusion-patch", action="store_true",
+                   help="right-image occlusion patches (not in the paper's recipe; off by default)")
+    p.add_argument("--no-augment", action="store_true",
+                   help="switch colour jitter and occlusion patches off, even if a config file asks")
     p.add_argument("--freeze-bn", action="store_true", help="batch norm in eval mode throughout")
     p.add_argument("--sync-bn", action="store_true", help="SyncBatchNorm across processes (DDP)")
     p.add_argument("--no-amp", action="store_true", help="no mixed precision on CUDA")
@@ -115,6 +121,10 @@ def config_from_args(args: argparse.Namespace):
     }
     if args.no_augment:
         overrides["augment"] = False
+    if args.color_jitter:
+        overrides["color_jitter"] = True
+    if args.occlusion_patch:
+        overrides["occlusion_patch"] = True
     if args.freeze_bn:
         overrides["freeze_bn"] = True
     for flag in ("freeze_features", "freeze_feature_bn", "bf16"):
@@ -139,6 +149,12 @@ def run(args: argparse.Namespace) -> int:
             raise DeepPrunerInputError(f"--threads must be positive, got {args.threads}")
         torch.set_num_threads(args.threads)
     config = config_from_args(args)
+    from ..io import check_output_dir
+    from ..network.devices import check_device
+
+    if args.device is not None:
+        check_device(args.device)
+    check_output_dir(config.out, "--out")
     try:
         summary = train(config, resume=args.resume, progress=not args.quiet, device=args.device)
     except TrainingDiverged as exc:

@@ -97,7 +97,12 @@ class Subset(StereoDataset):
 
 
 class ConcatDataset(StereoDataset):
-    """Several datasets one after the other."""
+    """Several datasets one after the other.
+
+    A sample's name gets its part's name in front (``kitti2012/000000``), so samples of
+    different parts that share a file name (KITTI 2012 and 2015 both have ``000000``) stay
+    distinct in reports and output file names.
+    """
 
     def __init__(self, parts: Sequence[StereoDataset], name: str = "concat"):
         super().__init__()
@@ -108,7 +113,9 @@ class ConcatDataset(StereoDataset):
     def load(self, index: int) -> StereoSample:
         """Read sample ``index`` from whichever part holds it."""
         part, i = self.items[index]
-        return self.parts[part][i]
+        sample = self.parts[part][i]
+        sample.name = f"{self.parts[part].name}/{sample.name}"
+        return sample
 
 
 def require_dir(path: Path, what: str) -> Path:

@@ -96,14 +96,27 @@ class _Kitti(StereoDataset):
                                 np.zeros((h, w), bool), self.items[index], extra)
         disp, valid = read_kitti_disparity(
             require_file(self.root / self.occ_dir / frame, "KITTI disparity"))
+        occ_path = self.root / self.occ_dir / frame
+        _same_size(occ_path, disp.shape, left.shape[:2], self.root / self.left_dir / frame)
         noc_path = self.root / self.noc_dir / frame
         if noc_path.is_file():
-            extra["noc"] = read_kitti_disparity(noc_path)[1] & valid
+            noc = read_kitti_disparity(noc_path)[1]
+            _same_size(noc_path, noc.shape, left.shape[:2], self.root / self.left_dir / frame)
+            extra["noc"] = noc & valid
         if self.obj_dir is not None:
             obj_path = self.root / self.obj_dir / frame
             if obj_path.is_file():
                 extra["fg"] = read_mask(obj_path, lambda v: v > 0)
+                _same_size(obj_path, extra["fg"].shape, left.shape[:2], self.root / self.left_dir / frame)
         return StereoSample(left, right, disp, valid, self.items[index], extra)
+
+
+def _same_size(path: Path, shape: tuple[int, ...], image: tuple[int, ...], image_path: Path) -> None:
+    """Refuse a ground-truth file whose size is not its image's (one line naming both)."""
+    if tuple(shape[:2]) != tuple(image[:2]):
+        raise DeepPrunerInputError(
+            f"{path}: ground truth is {shape[1]}x{shape[0]} but its image {image_path.name} is "
+            f"{image[1]}x{image[0]} (width x height)")
 
 
 class Kitti2012(_Kitti):

@@ -49,6 +49,14 @@ def _check_split(split: str | None, dataset: str) -> None:
         raise DeepPrunerInputError(f"{dataset}: unknown split {split!r} (only 'all')")
 
 
+def _check_size(path: Path, shape: tuple[int, ...], image: tuple[int, ...]) -> None:
+    """Refuse a ground-truth file whose size is not its image's (one line naming the file)."""
+    if tuple(shape[:2]) != tuple(image[:2]):
+        raise DeepPrunerInputError(
+            f"{path}: ground truth is {shape[1]}x{shape[0]} but its image im0.png is "
+            f"{image[1]}x{image[0]} (width x height)")
+
+
 def _read_calib(path: Path) -> dict[str, str]:
     return parse_key_values(path) if path.is_file() else {}
 
@@ -80,8 +88,11 @@ class Middlebury(StereoDataset):
             except ValueError:
                 raise DeepPrunerInputError(
                     f"{scene / 'calib.txt'}: ndisp is not a number ({calib['ndisp']!r})") from None
+        _check_size(gt, disp.shape, left.shape)
         if (scene / "mask0nocc.png").is_file():
-            extra["noc"] = valid & read_mask(scene / "mask0nocc.png", lambda v: v == 255)
+            mask = read_mask(scene / "mask0nocc.png", lambda v: v == 255)
+            _check_size(scene / "mask0nocc.png", mask.shape, left.shape)
+            extra["noc"] = valid & mask
         return StereoSample(left, right, disp, valid, scene.name, extra)
 
 
@@ -111,11 +122,14 @@ class ETH3D(StereoDataset):
         """Read scene ``index``; ``extra["noc"]`` is the mask0nocc 255 region."""
         scene: Path = self.items[index]
         left, right = read_pair(scene / "im0.png", require_file(scene / "im1.png", "right image"))
-        disp, valid = read_disparity(
-            require_file(self._gt_file(scene, "disp0GT.pfm"), "ETH3D disparity disp0GT.pfm"))
+        gt = require_file(self._gt_file(scene, "disp0GT.pfm"), "ETH3D disparity disp0GT.pfm")
+        disp, valid = read_disparity(gt)
+        _check_size(gt, disp.shape, left.shape)
         extra: dict = {"calib": _read_calib(scene / "calib.txt")}
         mask_path = self._gt_file(scene, "mask0nocc.png")
         if mask_path.is_file():
-            extra["noc"] = valid & read_mask(mask_path, lambda v: v == 255)
+            mask = read_mask(mask_path, lambda v: v == 255)
+            _check_size(mask_path, mask.shape, left.shape)
+            extra["noc"] = valid & mask
         disp = np.where(valid, disp, np.float32(0)).astype(np.float32)
         return StereoSample(left, right, disp, valid, scene.name, extra)

@@ -98,7 +98,15 @@ class SceneFlow(StereoDataset):
         disp, valid = read_disparity(disp_path)
         # SceneFlow ground truth is dense; only non-finite values are dropped.
         extra: dict = {"subset": subset}
+        if disp.shape[:2] != left.shape[:2]:
+            raise DeepPrunerInputError(
+                f"{disp_path}: ground truth is {disp.shape[1]}x{disp.shape[0]} but its image "
+                f"{left_path.name} is {left.shape[1]}x{left.shape[0]} (width x height)")
         if occ_path.is_file():
             occluded = read_mask(occ_path, lambda v: v > 127)
+            if occluded.shape != left.shape[:2]:
+                raise DeepPrunerInputError(
+                    f"{occ_path}: occlusion mask is {occluded.shape[1]}x{occluded.shape[0]} but its image "
+                    f"{left_path.name} is {left.shape[1]}x{left.shape[0]} (width x height)")
             extra["noc"] = valid & ~occluded
         return StereoSample(left, right, disp, valid, name, extra)

@@ -53,7 +53,9 @@ def evaluate(predict_fn: PredictFn, dataset: Sequence[Any], *, limit: int | None
     returns uncertainties - the image-averaged sparsification curves for EPE and D1 with their
     oracles, AUSE and the relative error reduction at :data:`REPORT_FRACTIONS`.
     ``max_disp`` restricts evaluation to true disparities below it.  Images whose ground truth
-    is entirely invalid are skipped and listed under ``skipped``.
+    is entirely invalid are skipped and listed under ``skipped``.  ``metric_counts`` gives the
+    number of images behind each mean; ``regions_missing`` lists, per region (``noc``, ``fg``,
+    ``bg``) that some but not all images have, the images without it, and the summary says so.
     """
     from tqdm import tqdm
 
@@ -108,6 +110,11 @@ def evaluate(predict_fn: PredictFn, dataset: Sequence[Any], *, limit: int | None
         "max_disp": max_disp,
         "mean": averages["mean"],
         "pooled": averages["pooled"],
+        "metric_counts": averages["count"],
+        "regions_missing": {region: [e["name"] for e in per_image if f"epe_{region}" not in e["metrics"]]
+                            for region in ("noc", "bg", "fg")
+                            if any(f"epe_{region}" in e["metrics"] for e in per_image)
+                            and not all(f"epe_{region}" in e["metrics"] for e in per_image)},
         "runtime": {"mean_s": float(times.mean()), "median_s": float(np.median(times)),
                     "total_s": float(times.sum())},
         "per_image": per_image,
@@ -131,14 +138,18 @@ def _mean_curve(items: list[Sparsification]) -> dict[str, Any]:
 def summary_lines(report: dict[str, Any]) -> list[str]:
     """A short human-readable summary of an :func:`evaluate` report."""
     mean = report["mean"]
+    counts = report.get("metric_counts", {})
     lines = [f"{report['dataset']}: {report['count']} pairs, "
              f"{report['runtime']['mean_s'] * 1000:.0f} ms/pair"]
     for region in ("all", "noc", "bg", "fg"):
         if f"epe_{region}" in mean:
+            n = counts.get(f"epe_{region}", report["count"])
             lines.append(f"  {region:>3}: EPE {mean[f'epe_{region}']:.3f} px  "
                          f"D1 {mean[f'd1_{region}']:.2f} %  "
                          f"bad1 {mean[f'bad1_{region}']:.2f} %  "
-                         f"bad3 {mean[f'bad3_{region}']:.2f} %")
+                         f"bad3 {mean[f'bad3_{region}']:.2f} %"
+                         + (f"  (only {n} of {report['count']} pairs have {region} ground truth)"
+                            if n != report["count"] else ""))
     sp = report.get("sparsification")
     if sp:
         for metric in ("epe", "d1"):

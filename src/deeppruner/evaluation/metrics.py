@@ -131,19 +131,22 @@ def aggregate(per_image: Sequence[Mapping[str, float]]) -> dict[str, dict[str, f
     """Average per-image metric dicts two ways.
 
     ``mean``: the plain mean over images that have the metric; ``pooled``: weighted by each
-    image's pixel count in that region (as if all pixels were one image, KITTI's convention).
+    image's pixel count in that region (as if all pixels were one image, KITTI's convention);
+    ``count``: how many images each metric covers (a ``noc`` metric misses the images without
+    non-occluded ground truth, so its mean may cover fewer images than ``all``).
     """
     if not per_image:
         raise DeepPrunerInputError("no images were evaluated")
     keys = sorted({k for m in per_image for k in m if not k.startswith("n_")})
-    mean, pooled = {}, {}
+    mean, pooled, count = {}, {}, {}
     for key in keys:
         region = key.rsplit("_", 1)[1]
         vals = [(m[key], m.get(f"n_{region}", 1)) for m in per_image if key in m]
         mean[key] = float(np.mean([v for v, _ in vals]))
         weight = float(sum(n for _, n in vals))
         pooled[key] = float(sum(v * n for v, n in vals) / weight)
-    return {"mean": mean, "pooled": pooled}
+        count[key] = len(vals)
+    return {"mean": mean, "pooled": pooled, "count": count}
 
 
 # --------------------------------------------------------------------------- sparsification

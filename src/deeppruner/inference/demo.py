@@ -80,7 +80,10 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
     """
-    from ..network.model import load_model
+    from ..network.model import RANDOM_WEIGHTS, default_weights_path, load_model
+    from .running import PairResult, SaveOptions, save_prediction
+    from .predictor import TorchPredictor
+    from .precision import apply_precision
     from .pairs import read_pair
     from .precision import apply_precision
     from .predictor import TorchPredictor
@@ -89,7 +92,9 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     assets = demo_asset_paths()
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    predictor = TorchPredictor(apply_precision(load_model(preset, device=device), precision))
+    # Without shipped weights the demo still runs, and says so loudly (DemoReport.trained).
+    weights = None if default_weights_path(preset) is not None else RANDOM_WEIGHTS
+    predictor = TorchPredictor(apply_precision(load_model(preset, weights, device=device), precision))
     timings["load"] = time.perf_counter() - start
     left, right = read_pair(assets["left"], assets["right"])
     start = time.perf_counter()

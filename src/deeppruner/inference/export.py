@@ -158,8 +158,11 @@ def export_model(model: nn.Module, path: PathLike, fmt: str, height: int, width:
 class OnnxPredictor(Predictor):
     """Runs an ONNX file from :func:`export_onnx` with onnxruntime, padding like ``predict``.
 
-    Images up to the exported size are zero-padded at the top and right (as
-    :meth:`deeppruner.DeepPruner.predict` does) and cropped back; larger ones are refused.
+    The graph has the fixed export size, so it gives the PyTorch model's maps only for images
+    that :meth:`deeppruner.DeepPruner.predict` pads to exactly that size (the network multiple
+    at or above the image size, at least 256): padding a smaller image further changes every
+    pixel's result (4.9 px mean at 256x256 in a 320x640 export).  Other sizes are refused with
+    a one-line error naming the size to export (:meth:`check_image_size`).
     """
 
     name = "onnxruntime"
@@ -196,6 +199,15 @@ class OnnxPredictor(Predictor):
         """The exported (height, width)."""
         return self.height, self.width
 
+    def check_image_size(self, name: PathLike, height: int, width: int) -> None:
+        """Refuse an image whose padded size is not the exported one (its maps would differ)."""
+        ph, pw = padded_size(self.config, height, width)
+        if (ph, pw) != (self.height, self.width):
+            raise DeepPrunerInputError(
+                f"{name}: image is {width}x{height}, which the model pads to {pw}x{ph}, but the ONNX "
+                f"file was exported for {self.width}x{self.height} (width x height) and would give "
+                f"other maps; export with --height {ph} --width {pw} or use --backend torch")
+
     def run(self, left: np.ndarray, right: np.ndarray,
             noise: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         """Run the graph on normalised (1, 3, H, W) arrays and explicit noise."""
@@ -209,9 +221,7 @@ class OnnxPredictor(Predictor):
         from ..network.model import IMAGENET_MEAN, IMAGENET_STD
 
         h, w = left_rgb.shape[:2]
-        if h > self.height or w > self.width:
-            raise DeepPrunerInputError(
-                f"image of {w}x{h} is larger than the exported {self.width}x{self.height}")
+        self.check_image_size("image", h, w)
         mean = np.asarray(IMAGENET_MEAN, np.float32).reshape(1, 1, 3)
         std = np.asarray(IMAGENET_STD, np.float32).reshape(1, 1, 3)
         padded = []

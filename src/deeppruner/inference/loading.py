@@ -9,50 +9,61 @@ from ..io import PathLike
 from .precision import apply_precision, check_precision
 from .predictor import Predictor, TorchPredictor
 
-def resolve_model(spec: str | None, preset: str | None = None) -> tuple[str, Path | None]:
-    """(preset, weights path or None) from ``--model PRESET_OR_PATH`` and ``--preset``.
+def resolve_model(spec: str | None, preset: str | None = None,
+                  random_weights: bool = False) -> tuple[str | None, Path | str | None]:
+    """(preset or None, weights) for :func:`deeppruner.load_model` from the model options.
 
-    A preset name means that preset's default weights.  For a checkpoint path without
-    ``--preset`` the preset is read from the checkpoint's stored config (our format) or
-    guessed from its weights (official checkpoints: ``best``/``fast`` from the structure,
-    ``sceneflow`` if the file name says so, else ``kitti``).
+    ``--model PRESET`` (or ``--preset PRESET`` alone; default ``fast-kitti``) means that
+    preset's shipped weights (``load_model`` refuses a preset without them) or, with
+    ``--random-weights``, seeded untrained ones.  ``--model PRESET --preset OTHER`` is a
+    conflict and refused.  For a checkpoint file the network comes from the file's stored
+    config (our format; ``--preset`` must then agree with it) or, for an official checkpoint,
+    from ``--preset``, else from its structure (best/fast) and its file name, which must say
+    ``kitti`` or ``sceneflow`` (that decides the post-CRP sampler; a renamed file would
+    silently get the wrong one).
     """
     from ..network.config import PRESETS
-    from ..network.model import DEFAULT_PRESET
+    from ..network.model import DEFAULT_PRESET, RANDOM_WEIGHTS
 
     if preset is not None and preset not in PRESETS:
         raise DeepPrunerInputError(f"--preset: unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
     if spec is None or spec in PRESETS:
-        return (spec or preset or DEFAULT_PRESET), None
+        if spec is not None and preset is not None and preset != spec:
+            raise DeepPrunerInputError(
+                f"--model {spec} and --preset {preset} name two different presets; give one "
+                "(--preset only describes a checkpoint file given with --model)")
+        return (spec or preset or DEFAULT_PRESET), (RANDOM_WEIGHTS if random_weights else None)
     path = Path(spec)
     if not path.exists():
         raise DeepPrunerInputError(
             f"{spec}: no such checkpoint file (and not a preset: {', '.join(PRESETS)})")
-    if preset is not None:
-        return preset, path
-    from ..network.config import DeepPrunerConfig
-    from ..network.weights import extract_state_dict, guess_variant, read_checkpoint
+    if random_weights:
+        raise DeepPrunerInputError(f"--random-weights: cannot be combined with the checkpoint file {spec}")
+    from ..network.weights import checkpoint_config, extract_state_dict, guess_variant, read_checkpoint
 
     data = read_checkpoint(path)
-    if isinstance(data.get("config"), dict):
-        try:
-            cfg = DeepPrunerConfig.from_dict(data["config"])
-            dataset = "kitti" if cfg.post_crp_sampler == "uniform" else "sceneflow"
-            return f"{cfg.variant}-{dataset}", path
-        except (TypeError, ValueError):
-            pass  # a config we cannot read: fall back to guessing from the weights
+    if preset is not None or checkpoint_config(data, path) is not None:
+        return preset, path
     variant = guess_variant(extract_state_dict(data, path)) or "fast"
-    dataset = "sceneflow" if "sceneflow" in path.name.lower() else "kitti"
-    return f"{variant}-{dataset}", path
+    name = path.name.lower()
+    datasets = [d for d in ("kitti", "sceneflow") if d in name]
+    if len(datasets) != 1:
+        raise DeepPrunerInputError(
+            f"{path}: official checkpoint whose file name does not say kitti or sceneflow, which "
+            f"decides its post-CRP sampler; pass --preset {variant}-kitti or --preset {variant}-sceneflow")
+    return f"{variant}-{datasets[0]}", path
 
 
 def load_predictor(model: str | None = None, preset: str | None = None, device: str = "cpu",
                    backend: str = "torch", onnx_path: PathLike | None = None,
-                   precision: str = "fp32") -> Predictor:
-    """A ready predictor for the options ``--model/--preset/--device/--backend/--onnx/--precision``.
+                   precision: str = "fp32", random_weights: bool = False) -> Predictor:
+    """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights``.
 
     ``precision`` (torch backend only) is one of :data:`PRECISIONS`; see :func:`apply_precision`.
     """
+    from ..network.devices import check_device
+
+    check_device(device)
     if backend == "onnxruntime":
         if onnx_path is None:
             raise DeepPrunerInputError("--backend onnxruntime: needs --onnx FILE (see deeppruner export)")
@@ -62,13 +73,9 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     if backend != "torch":
         raise DeepPrunerInputError(f"--backend: unknown backend {backend!r}; choose torch or onnxruntime")
     check_precision(precision)
-    import torch
-
-    if str(device).startswith("cuda") and not torch.cuda.is_available():
-        raise DeepPrunerInputError(f"--device {device}: CUDA is not available on this machine")
     from ..network.model import load_model
 
-    name, weights = resolve_model(model, preset)
+    name, weights = resolve_model(model, preset, random_weights)
     try:
         net = load_model(name, weights, device=device)
     except DeepPrunerInputError:

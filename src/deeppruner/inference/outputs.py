@@ -22,7 +22,11 @@ Conventions
 * **Depth** (:func:`disparity_to_depth`): ``depth = focal * baseline / (disparity + doffs)``
   in the unit of ``baseline`` (the calibration readers return metres).  Pixels with
   ``disparity + doffs <= 0`` (or not finite) have no depth: they get ``invalid`` (0 by
-  default, ``np.inf`` on request).
+  default, ``np.inf`` on request).  Saved by :func:`save_depth`: ``png16`` is
+  :func:`deeppruner.io.write_depth_png`, value = round(depth x 1000) (millimetres for a
+  baseline in metres), 0 = no depth; depth beyond 65.535 is written as 0 with an
+  :class:`~deeppruner.io.OutputRangeWarning` (never saturated silently); ``pfm``/``npy``
+  keep float32 depth.
 * **Point clouds** (:func:`write_ply`): one vertex per pixel with valid depth, x right,
   y down, z forward (the camera frame of the left camera), coloured from the left image;
   binary little-endian by default, ASCII on request.
@@ -38,7 +42,8 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ..errors import DeepPrunerInputError
-from ..io import PathLike, atomic_write, read_text, write_image, write_kitti_disparity, write_pfm
+from ..io import (PathLike, atomic_write, read_text, write_depth_png, write_image, write_kitti_disparity,
+                  write_pfm)
 
 __all__ = [
     "COLORMAP",
@@ -53,6 +58,7 @@ __all__ = [
     "read_kitti_calibration",
     "read_middlebury_calibration",
     "save_array",
+    "save_depth",
     "save_disparity",
     "save_colormap",
     "write_npy",
@@ -176,6 +182,20 @@ def save_array(path_stem: PathLike, array: np.ndarray,
     return written
 
 
+def save_depth(path_stem: PathLike, depth: np.ndarray,
+               formats: Sequence[str] = DISPARITY_FORMATS) -> list[Path]:
+    """Save a depth map per ``formats``: ``png16`` in millimetres (see the module docstring)."""
+    written = []
+    for fmt in parse_formats(formats):
+        if fmt == "png16":
+            path = Path(str(path_stem) + _SUFFIX[fmt])
+            write_depth_png(path, depth)
+            written.append(path)
+        else:
+            written += save_array(path_stem, depth, (fmt,))
+    return written
+
+
 def save_disparity(path_stem: PathLike, disparity: np.ndarray,
                    formats: Sequence[str] = DISPARITY_FORMATS) -> list[Path]:
     """Save a disparity map in each of ``formats`` (``png16``, ``pfm``, ``npy``).
@@ -194,7 +214,9 @@ class Calibration:
 
     ``focal`` and the principal point ``cx``, ``cy`` are in pixels, ``baseline`` in metres
     (readers convert), ``doffs`` is Middlebury's x-difference of the principal points (0
-    elsewhere).  ``cx``/``cy`` of None mean the image centre.
+    elsewhere).  ``cx``/``cy`` of None mean the image centre.  ``image_size`` is the
+    (height, width) the calibration was made for, when the file says (Middlebury
+    ``width``/``height``, KITTI ``S_rect_02``); ``source`` names the file for messages.
     """
 
     focal: float
@@ -202,6 +224,28 @@ class Calibration:
     cx: float | None = None
     cy: float | None = None
     doffs: float = 0.0
+    image_size: tuple[int, int] | None = None
+    source: str = "calibration"
+
+    def check_image(self, name: PathLike, height: int, width: int) -> None:
+        """Refuse an image this calibration was not made for (one-line error).
+
+        With a stored ``image_size`` the sizes must be equal.  Without one (KITTI benchmark
+        ``P2``/``P3`` files) the principal point must lie inside the image: a KITTI
+        calibration (cx ~ 610 of 1242) applied to a 512x256 image fails this.  The check
+        cannot catch every wrong calibration, only ones for images of another size.
+        """
+        if self.image_size is not None:
+            if tuple(self.image_size) != (height, width):
+                raise DeepPrunerInputError(
+                    f"{name}: image is {width}x{height} but the calibration {self.source} is for "
+                    f"{self.image_size[1]}x{self.image_size[0]} (width x height)")
+            return
+        for label, value, size in (("cx", self.cx, width), ("cy", self.cy, height)):
+            if value is not None and not 0 <= value < size:
+                raise DeepPrunerInputError(
+                    f"{name}: image is {width}x{height} but the calibration {self.source} has its "
+                    f"principal point {label}={value:g} outside it; it was made for another image size")
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.focal) and self.focal > 0):
@@ -254,8 +298,14 @@ def read_kitti_calibration(path: PathLike) -> Calibration:
             if focal <= 0:
                 raise DeepPrunerInputError(f"{path}: {left_key} has a non-positive focal length")
             baseline = float(p2[0, 3] - p3[0, 3]) / focal
+            size = None
+            if left_key == "P_rect_02" and "S_rect_02" in entries:
+                s = _numbers(entries["S_rect_02"], path, "S_rect_02")
+                if s.size != 2 or not (s > 0).all():
+                    raise DeepPrunerInputError(f"{path}: S_rect_02 must be two positive sizes (width height)")
+                size = (int(round(s[1])), int(round(s[0])))
             return Calibration(focal=focal, baseline=baseline, cx=float(p2[0, 2]),
-                               cy=float(p2[1, 2]))
+                               cy=float(p2[1, 2]), image_size=size, source=str(path))
     raise DeepPrunerInputError(f"{path}: not a KITTI calibration (no P_rect_02/P_rect_03 or P2/P3)")
 
 
@@ -272,16 +322,26 @@ def read_middlebury_calibration(path: PathLike) -> Calibration:
             entries[key.strip()] = value
     if "cam0" not in entries or "baseline" not in entries:
         raise DeepPrunerInputError(f"{path}: not a Middlebury calibration (no cam0/baseline)")
+    if "doffs" not in entries:
+        # doffs shifts every depth (Middlebury 2014: often 100-300 px); 0 would be silently wrong.
+        raise DeepPrunerInputError(f"{path}: Middlebury calibration without doffs (needed for depth)")
     cam0 = _numbers(entries["cam0"], path, "cam0")
     if cam0.size != 9:
         raise DeepPrunerInputError(f"{path}: cam0 must be a 3x3 matrix")
     baseline_mm = _numbers(entries["baseline"], path, "baseline")
-    doffs = _numbers(entries.get("doffs", "0"), path, "doffs")
+    doffs = _numbers(entries["doffs"], path, "doffs")
     if baseline_mm.size != 1 or doffs.size != 1:
         raise DeepPrunerInputError(f"{path}: baseline and doffs must be single numbers")
+    size = None
+    if "width" in entries and "height" in entries:
+        w, h = _numbers(entries["width"], path, "width"), _numbers(entries["height"], path, "height")
+        if w.size != 1 or h.size != 1 or w[0] <= 0 or h[0] <= 0:
+            raise DeepPrunerInputError(f"{path}: width and height must be positive numbers")
+        size = (int(h[0]), int(w[0]))
     k = cam0.reshape(3, 3)
     return Calibration(focal=float(k[0, 0]), baseline=float(baseline_mm[0]) / 1000.0,
-                       cx=float(k[0, 2]), cy=float(k[1, 2]), doffs=float(doffs[0]))
+                       cx=float(k[0, 2]), cy=float(k[1, 2]), doffs=float(doffs[0]),
+                       image_size=size, source=str(path))
 
 
 def read_calibration(path: PathLike) -> Calibration:

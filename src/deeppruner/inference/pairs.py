@@ -131,4 +131,5 @@ def validate_pairs(pairs: Sequence[tuple[Path, Path]], predictor: Any,
             raise DeepPrunerInputError(
                 f"{left}: image is {ls[1]}x{ls[0]} but the exported model takes at most "
                 f"{limit[1]}x{limit[0]} (width x height); export again with a larger --height/--width")
+        predictor.check_image_size(left, ls[0], ls[1])
         check_memory(left, predictor.config, ls[0], ls[1], device)

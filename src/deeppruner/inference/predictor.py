@@ -1,8 +1,8 @@
 """Predictors: what runs a model on one pair of uint8 images.
 
 **Determinism**: PatchMatch draws random particles; :func:`TorchPredictor.predict` draws them
-with :func:`deeppruner.network.patchmatch.make_patch_match_noise` from a seeded generator
-(seed 0 by default), so the same pair always gives the same disparity, and the PyTorch and
+through :meth:`deeppruner.DeepPruner.predict`'s ``seed`` (0 by default), i.e.
+:func:`deeppruner.network.patchmatch.make_patch_match_noise`, so the same pair always gives the same disparity, and the PyTorch and
 ONNX backends (:class:`deeppruner.inference.export.OnnxPredictor`) see identical noise.
 """
 
@@ -12,7 +12,6 @@ from typing import Any
 
 import numpy as np
 
-from ..network.patchmatch import make_patch_match_noise
 
 class Predictor:
     """What :func:`predict_pairs` needs: ``config`` and ``predict(left, right, noise_seed)``."""
@@ -30,6 +29,9 @@ class Predictor:
         """Largest (height, width) accepted, or None for any size."""
         return None
 
+    def check_image_size(self, name: Any, height: int, width: int) -> None:
+        """Raise a one-line error if an image of this size cannot be predicted (any size here)."""
+
 
 class TorchPredictor(Predictor):
     """A :class:`deeppruner.DeepPruner` with seeded PatchMatch noise."""
@@ -43,10 +45,7 @@ class TorchPredictor(Predictor):
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """Disparity and uncertainty via ``model.predict`` with :func:`make_patch_match_noise`."""
-        ph, pw = self.model.padded_size(*left_rgb.shape[:2])
-        device = next(self.model.parameters()).device
-        noise = [n.to(device) for n in make_patch_match_noise(self.config, ph, pw, seed)]
+        """Disparity and uncertainty via ``model.predict(..., seed=seed)`` (same noise as the library)."""
         # torch.from_numpy warns on read-only arrays (Pillow gives those); copying is cheap.
         left_rgb, right_rgb = (np.array(a, copy=not a.flags.writeable) for a in (left_rgb, right_rgb))
-        return self.model.predict(left_rgb, right_rgb, patch_match_noise=noise)
+        return self.model.predict(left_rgb, right_rgb, seed=seed)

@@ -78,28 +78,42 @@ def save_prediction(stem: PathLike, result: PairResult, options: SaveOptions) ->
     ``<stem>_disp_color.png``      colour-mapped disparity, 0..max_disp (``color``)
     ``<stem>_unc.png|.pfm|.npy``   confidence-range width, same formats (``uncertainty``)
     ``<stem>_unc_color.png``       colour-mapped uncertainty, 0..max_disp/4 (``uncertainty``)
-    ``<stem>_depth.png|.pfm|.npy`` depth in metres (png16: metres x 256), 0 = no depth
+    ``<stem>_depth.png|.pfm|.npy`` depth in the baseline's unit (metres with a calibration
+                                   file); png16: millimetres (value / 1000 = metres, at most
+                                   65.535, deeper pixels are 0 with a warning), 0 = no depth
                                    (``calibration``)
     ``<stem>.ply``                 coloured point cloud of valid-depth pixels (``ply``)
     ============================== ===========================================================
+
+    Each file is written atomically; if one fails (disk full), the pair's files already
+    written are removed too, so a pair's outputs are all there or none.
     """
     stem = str(stem)
-    written = outputs.save_disparity(stem + "_disp", result.disparity, options.formats)
-    if options.color:
-        written.append(outputs.save_colormap(
-            stem + "_disp_color.png", outputs.colorize_disparity(result.disparity, options.max_disp)))
-    if options.uncertainty:
-        written += outputs.save_array(stem + "_unc", result.uncertainty, options.formats)
-        written.append(outputs.save_colormap(
-            stem + "_unc_color.png", outputs.colorize_uncertainty(result.uncertainty, options.max_disp)))
-    calib = options.calibration
-    if calib is not None:
-        depth = outputs.disparity_to_depth(result.disparity, calib.focal, calib.baseline, calib.doffs)
-        written += outputs.save_array(stem + "_depth", depth, options.formats)
-        if options.ply:
-            points, index = outputs.depth_to_points(depth, calib.focal, calib.cx, calib.cy)
-            colors = result.left_rgb.reshape(-1, 3)[index]
-            written.append(outputs.write_ply(stem + ".ply", points, colors, binary=options.ply_binary))
+    written: list[Path] = []
+    try:
+        for fmt in options.formats:
+            written += outputs.save_disparity(stem + "_disp", result.disparity, (fmt,))
+        if options.color:
+            written.append(outputs.save_colormap(
+                stem + "_disp_color.png", outputs.colorize_disparity(result.disparity, options.max_disp)))
+        if options.uncertainty:
+            for fmt in options.formats:
+                written += outputs.save_array(stem + "_unc", result.uncertainty, (fmt,))
+            written.append(outputs.save_colormap(
+                stem + "_unc_color.png", outputs.colorize_uncertainty(result.uncertainty, options.max_disp)))
+        calib = options.calibration
+        if calib is not None:
+            depth = outputs.disparity_to_depth(result.disparity, calib.focal, calib.baseline, calib.doffs)
+            for fmt in options.formats:
+                written += outputs.save_depth(stem + "_depth", depth, (fmt,))
+            if options.ply:
+                points, index = outputs.depth_to_points(depth, calib.focal, calib.cx, calib.cy)
+                colors = result.left_rgb.reshape(-1, 3)[index]
+                written.append(outputs.write_ply(stem + ".ply", points, colors, binary=options.ply_binary))
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
     return written
 
 
@@ -112,6 +126,13 @@ def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir:
     overwrite each other), so that is checked first too.
     """
     validate_pairs(pairs, predictor, device)
+    if options.calibration is not None:
+        from .pairs import peek_image_size
+
+        for left, _ in pairs:
+            size = peek_image_size(left)
+            if size is not None:
+                options.calibration.check_image(left, *size)
     stems: dict[Path, Path] = {}
     for left, _ in pairs:
         stem = output_stem(out_dir, left)
@@ -121,7 +142,10 @@ def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir:
         stems[stem] = left
     written: list[Path] = []
     for result in predict_pairs(predictor, pairs, seed=seed, progress=progress):
-        os.makedirs(out_dir, exist_ok=True)
+        try:
+            os.makedirs(out_dir, exist_ok=True)
+        except OSError as exc:
+            raise DeepPrunerInputError(f"{out_dir}: cannot create the output folder ({exc.strerror})") from None
         paths = save_prediction(output_stem(out_dir, result.left_path), result, options)
         written += paths
         if on_result is not None:

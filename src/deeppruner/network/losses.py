@@ -36,11 +36,30 @@ def upper_bound_loss(x: torch.Tensor, lam: float = 0.315) -> torch.Tensor:
     return boomerang(x, lam, 1.0 - lam)
 
 
-def _refined_maps(output: DeepPrunerOutput) -> list[torch.Tensor]:
-    # Fast has two refinement stages; both are supervised (the final one and the first one).
+def refined_maps(output: DeepPrunerOutput) -> list[torch.Tensor]:
+    """The refinement maps a loss supervises besides the aggregation map.
+
+    Fast has two refinement stages, both supervised (the final one and the first one); Best
+    one.  A network without refinement (``use_refinement=False``) has none: its final map *is*
+    the aggregation map (:class:`DeepPrunerOutput` gives one tensor for both), which must
+    be counted once, not twice.
+    """
+    if output.disparity is output.ca_disparity:
+        return []
     if output.refined_disparity is output.disparity:
         return [output.disparity]
     return [output.disparity, output.refined_disparity]
+
+
+def zero_loss(output: DeepPrunerOutput) -> torch.Tensor:
+    """A zero that reaches every parameter the loss would (for a batch without valid pixels).
+
+    Backward through it gives every such parameter a zero gradient instead of none, so DDP
+    processes (and the optimiser's state) agree whether or not a process saw valid pixels.
+    """
+    maps = (output.disparity, output.refined_disparity, output.ca_disparity,
+            output.min_disparity, output.max_disparity)
+    return sum(m.float().sum() for m in maps) * 0.0
 
 
 def paper_loss(output: DeepPrunerOutput, target: torch.Tensor, mask: torch.Tensor, lam: float = 0.315,
@@ -48,7 +67,7 @@ def paper_loss(output: DeepPrunerOutput, target: torch.Tensor, mask: torch.Tenso
     """ls(y_cost - y) + ls(y_refine - y) + gamma (l_lower(l - y) + l_upper(u - y)), mean over ``mask``."""
     t = target[mask]
     terms = {"ca": smooth_l1(output.ca_disparity[mask] - t).mean()}
-    for i, refined in enumerate(_refined_maps(output)):
+    for i, refined in enumerate(refined_maps(output)):
         terms[f"refined_{i}"] = smooth_l1(refined[mask] - t).mean()
     terms["lower"] = lower_bound_loss(output.min_disparity[mask] - t, lam).mean()
     terms["upper"] = upper_bound_loss(output.max_disparity[mask] - t, lam).mean()
@@ -72,12 +91,16 @@ def quantile_loss(output: DeepPrunerOutput, target: torch.Tensor, mask: torch.Te
     def sl1(pred: torch.Tensor) -> torch.Tensor:
         return smooth_l1(pred[mask] - t).mean()
 
-    terms = {"ca": sl1(output.ca_disparity), "refined": sl1(output.refined_disparity),
+    terms = {"ca": sl1(output.ca_disparity),
              "quantile_lower": pinball(output.min_disparity, 0.05),
              "quantile_upper": pinball(output.max_disparity, 0.95),
              "lower": sl1(output.min_disparity), "upper": sl1(output.max_disparity)}
-    total = (1.3 * terms["refined"] + 1.0 * terms["ca"] + 1.0 * (terms["quantile_lower"] + terms["quantile_upper"])
+    total = (1.0 * terms["ca"] + 1.0 * (terms["quantile_lower"] + terms["quantile_upper"])
              + 0.7 * (terms["lower"] + terms["upper"]))
+    if not refined_maps(output):  # no refinement: the aggregation map is counted once
+        return total, terms
+    terms["refined"] = sl1(output.refined_disparity)
+    total = total + 1.3 * terms["refined"]
     if output.refined_disparity is not output.disparity:
         terms["refined_final"] = sl1(output.disparity)
         total = total + 1.6 * terms["refined_final"]

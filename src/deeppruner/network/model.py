@@ -22,7 +22,7 @@ from .config import DEFAULT_PRESET, DeepPrunerConfig
 from .costvolume import cost_volume
 from .execution import Executable
 from .features import FeatureExtractor
-from .patchmatch import patch_match_1d
+from .patchmatch import make_patch_match_noise, patch_match_1d
 from .warping import CorrelationVolume
 from .pruning import ConfidenceRangePredictor, stretch_range, uniform_samples, with_range_ends
 from .refinement import Refinement, upsample_disparity
@@ -37,7 +37,8 @@ class DeepPrunerOutput:
 
     ``disparity`` is the final map (the last refinement stage).  ``refined_disparity`` is the
     first refinement stage's map (equal to ``disparity`` for Best), ``ca_disparity`` the cost
-    aggregation's and ``min_disparity`` / ``max_disparity`` the confidence range bounds as
+    aggregation's (without refinement, ``use_refinement=False``, all three are one tensor, so
+    a loss counts it once: see :func:`deeppruner.network.losses.refined_maps`) and ``min_disparity`` / ``max_disparity`` the confidence range bounds as
     predicted (before ordering and stretching).  ``intermediates`` holds level-resolution
     tensors when requested (see :meth:`DeepPruner.forward`).
     """
@@ -203,7 +204,7 @@ class DeepPruner(Executable, nn.Module):
         return DeepPrunerOutput(
             disparity=final,
             refined_disparity=final if len(refined_full) == 1 else refined_full[0].squeeze(1),
-            ca_disparity=ca_full.squeeze(1),
+            ca_disparity=final if self.refinement is None else ca_full.squeeze(1),
             min_disparity=upsample_disparity(low, scale).squeeze(1),
             max_disparity=upsample_disparity(high, scale).squeeze(1),
             intermediates=inter,
@@ -245,17 +246,27 @@ class DeepPruner(Executable, nn.Module):
         return ((tensor - mean) / std).unsqueeze(0)
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
-                patch_match_noise: Sequence[torch.Tensor] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                patch_match_noise: Sequence[torch.Tensor] | None = None,
+                seed: int | None = 0) -> tuple[np.ndarray, np.ndarray]:
         """Disparity and uncertainty (float32 HxW, input pixels) for uint8 HxWx3 images of any size.
 
         The normalised images are zero-padded at the top and on the right up to
         :meth:`padded_size` (so pixel rows and columns keep their x coordinates) and the
         outputs are cropped back.  Runs under ``torch.inference_mode`` in eval mode.
+
+        Reproducible: without ``patch_match_noise`` the PatchMatch particles come from
+        :func:`~deeppruner.network.patchmatch.make_patch_match_noise` with ``seed`` (0 by
+        default, like ``deeppruner predict --seed``), so two calls on one pair give the same map
+        and equal the command line's for the same seed.  ``seed=None`` draws them from torch's
+        global generator instead.
         """
         if left_rgb.shape != right_rgb.shape:
             raise ValueError(f"left and right images differ in size: {left_rgb.shape[:2]} vs {right_rgb.shape[:2]}")
         h, w = left_rgb.shape[:2]
         ph, pw = self.padded_size(h, w)
+        if patch_match_noise is None and seed is not None:
+            device = next(self.parameters()).device
+            patch_match_noise = [n.to(device) for n in make_patch_match_noise(self.config, ph, pw, seed)]
         was_training = self.training
         self.eval()
         try:
@@ -271,7 +282,14 @@ class DeepPruner(Executable, nn.Module):
                 uncertainty.float().cpu().numpy().astype(np.float32))
 
 
-DEFAULT_WEIGHTS = {"fast-kitti": "fast_kitti_synthetic.pt"}
+DEFAULT_WEIGHTS: dict[str, str] = {"fast-kitti": "fast_kitti_synthetic.pt"}
+"""Preset -> file name in ``deeppruner/assets`` of the trained weights shipped for it."""
+
+RANDOM_WEIGHTS = "random"
+"""``load_model(preset, weights=RANDOM_WEIGHTS)``: untrained weights, asked for explicitly."""
+
+RANDOM_INIT_SEED = 0
+"""Seed of the random initialisation, so that even untrained runs are reproducible."""
 
 
 def default_weights_path(preset: str) -> Path | None:
@@ -285,20 +303,68 @@ def default_weights_path(preset: str) -> Path | None:
     return path if path.is_file() else None
 
 
-def load_model(preset: str = DEFAULT_PRESET, weights: str | os.PathLike[str] | None = None,
+def shipped_presets() -> list[str]:
+    """Presets whose trained weights are installed with the package."""
+    return [p for p in DEFAULT_WEIGHTS if default_weights_path(p) is not None]
+
+
+def no_weights_message(preset: str) -> str:
+    """The one-line refusal for a preset without shipped weights (names what to pass)."""
+    shipped = shipped_presets()
+    return (f"{preset}: no trained weights ship for this preset (shipped: "
+            f"{', '.join(shipped) if shipped else 'none'}); pass a checkpoint file "
+            f"(--model FILE --preset {preset}, or load_model({preset!r}, 'FILE')), or ask for "
+            f"untrained weights with --random-weights (load_model({preset!r}, weights='random'))")
+
+
+def load_model(preset: str | None = DEFAULT_PRESET, weights: str | os.PathLike[str] | None = None,
                device: str | torch.device = "cpu") -> DeepPruner:
-    """Create a preset's model in eval mode, with weights from a file or the embedded default.
+    """Create a model in eval mode, with weights from a file or the embedded default.
 
-    ``weights`` may be an official checkpoint (``{'state_dict': ...}``, ``module.`` prefixes) or
-    one saved by :func:`deeppruner.network.weights.save_weights`.  With ``weights=None`` the embedded
-    default is used where the package ships one (:data:`DEFAULT_WEIGHTS`); otherwise the weights are
-    random and ``model.weights_source`` says so.  A wrong-variant or corrupt file raises a
-    ``ValueError`` naming the file.
+    * ``weights=None``: the trained weights shipped for ``preset`` (:data:`DEFAULT_WEIGHTS`);
+      a preset without them is refused (:class:`DeepPrunerInputError`, a ``ValueError``).
+    * ``weights="random"``: untrained weights, seeded (:data:`RANDOM_INIT_SEED`), so even
+      they are reproducible; ``model.weights_source`` says ``random initialisation``.
+    * a file: an official checkpoint (``{'state_dict': ...}``, ``module.`` prefixes; its
+      network is ``preset``'s, which is required) or one of ours, whose saved ``config`` is
+      restored in full (``max_disp``, PatchMatch settings, ...); a ``preset`` given with
+      one of ours must agree with its variant and sampler.
+
+    A wrong-variant or corrupt file raises a ``ValueError`` naming the file.
     """
-    from .weights import load_weights
+    from ..errors import DeepPrunerInputError
+    from .weights import checkpoint_config, load_weights, read_checkpoint
 
-    model = DeepPruner(DeepPrunerConfig.preset(preset))
-    path = weights if weights is not None else default_weights_path(preset)
-    if path is not None:
-        load_weights(model, path)
+    if preset is not None:
+        config = DeepPrunerConfig.preset(preset)
+    if weights is not None and str(weights) == RANDOM_WEIGHTS:
+        if preset is None:
+            raise DeepPrunerInputError("random weights: name the preset to build")
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(RANDOM_INIT_SEED)
+            model = DeepPruner(config)
+        return model.to(device).eval()
+    data = None
+    if weights is None:
+        if preset is None:
+            raise DeepPrunerInputError("load_model: needs a preset or a weights file")
+        weights = default_weights_path(preset)
+        if weights is None:
+            raise DeepPrunerInputError(no_weights_message(preset))
+    else:
+        data = read_checkpoint(weights)
+        saved = checkpoint_config(data, weights)
+        if saved is not None:
+            if preset is not None and (saved.variant, saved.post_crp_sampler) != \
+                    (config.variant, config.post_crp_sampler):
+                raise DeepPrunerInputError(
+                    f"{weights}: saved for DeepPruner-{saved.variant} with the {saved.post_crp_sampler} "
+                    f"sampler, which is not preset {preset}; leave --preset out (the file says)")
+            config = saved
+        elif preset is None:
+            raise DeepPrunerInputError(
+                f"{weights}: an official checkpoint does not store its network; name its preset "
+                "(--preset)")
+    model = DeepPruner(config)
+    load_weights(model, weights, data=data)
     return model.to(device).eval()

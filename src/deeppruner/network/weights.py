@@ -101,13 +101,35 @@ def guess_variant(state_dict: Mapping[str, torch.Tensor]) -> str | None:
     return None
 
 
-def load_weights(model: torch.nn.Module, path: str | os.PathLike[str]) -> None:
+def checkpoint_config(data: Mapping[str, Any], path: str | os.PathLike[str]) -> DeepPrunerConfig | None:
+    """The full network configuration a checkpoint of ours stores (``"config"``), else None.
+
+    Official checkpoints store none (None).  A ``"config"`` entry that is not a valid
+    configuration is a one-line :class:`DeepPrunerInputError`: guessing would silently give
+    another network than the one trained.
+    """
+    raw = data.get("config")
+    if raw is None:
+        return None
+    if not isinstance(raw, Mapping):
+        raise DeepPrunerInputError(f"{path}: checkpoint 'config' entry is a {type(raw).__name__}, not a dict")
+    try:
+        return DeepPrunerConfig.from_dict(dict(raw))
+    except (TypeError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DeepPrunerInputError(f"{path}: checkpoint 'config' is not a DeepPruner configuration ({first})") from None
+
+
+def load_weights(model: torch.nn.Module, path: str | os.PathLike[str],
+                 data: Mapping[str, Any] | None = None) -> None:
     """Load a checkpoint file into ``model`` (strictly: every key and shape must match).
 
-    Raises :class:`DeepPrunerInputError` (a ``ValueError``) naming the file and the first
+    ``data`` is the file's contents when the caller has read it already.  Raises
+    :class:`DeepPrunerInputError` (a ``ValueError``) naming the file and the first
     mismatching keys for a wrong-variant, foreign or corrupt checkpoint.
     """
-    data = read_checkpoint(path)
+    if data is None:
+        data = read_checkpoint(path)
     state = extract_state_dict(data, path)
     config: DeepPrunerConfig = model.config  # type: ignore[assignment]
     variant = guess_variant(state)
@@ -142,17 +164,26 @@ def save_weights(model: torch.nn.Module, path: str | os.PathLike[str], half: boo
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> None:
-    """``torch.save`` to a temporary file in the same folder, then rename over ``path``."""
+    """``torch.save`` to a temporary file in the same folder, then rename over ``path``.
+
+    An ``OSError`` (disk full, read-only folder, a file where the folder should be) is a
+    one-line :class:`DeepPrunerInputError` naming ``path``; no partial file is left.
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
         torch.save(obj, tmp)
         os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
+    except BaseException as exc:
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError):
+            text = str(exc).strip()
+            reason = exc.strerror or (text.splitlines()[0] if text else type(exc).__name__)
+            raise DeepPrunerInputError(f"{path}: cannot write ({reason})") from None
         raise
 
 

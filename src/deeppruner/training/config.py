@@ -11,9 +11,23 @@ Recipe (defaults of :class:`TrainConfig`, paper section 4 and the released train
   (The released script uses 1e-3, 7e-4, 3e-4, 1e-4, i.e. a different third step.)
 * ``schedule="kitti"`` (fine-tuning): base lr 1e-4, halved (5e-5) after 500 epochs, 1040
   epochs, batch-norm layers in eval mode (frozen running statistics) after 800 epochs.
-* Augmentations come from :class:`deeppruner.data.StereoTorchDataset`: random crop,
-  asymmetric colour jitter (brightness / contrast / saturation / gamma) and the right-image
-  occlusion patch, all on by default (``augment``, ``color_jitter``, ``occlusion_patch``).
+* Fast KITTI fine-tuning (``load_train_config("fast-kitti")``) uses batch 64, as the paper's
+  Fast KITTI model did; ``batch_size`` is per process, so under DDP with N processes pass
+  ``--batch-size 64/N`` to keep the paper's global batch.
+* Augmentation: the paper's random crop and ImageNet normalisation only.  The extras of
+  :class:`deeppruner.data.StereoTorchDataset` are opt-in: asymmetric colour jitter
+  (``color_jitter``, ``--color-jitter``) and the right-image occlusion patch
+  (``occlusion_patch``, ``--occlusion-patch``); ``augment=False`` switches both off whatever
+  they say.
+
+Where we still differ from the paper (documented, not hidden)
+--------------------------------------------------------------
+* KITTI: the paper fine-tuned on the combined KITTI 2012 + 2015 training pairs (394) with 40
+  of them held out for validation, without saying which 40.  ``split="combined"`` trains on
+  all 394 and holds none out; to hold pairs out, train on ``kitti2015 --split train`` (ids
+  0-159) and validate on ``--val-split val`` (ids 160-199, 40 pairs), or pass a reader.
+* SceneFlow lr steps: see the schedule above (the paper's text and the released script
+  differ; we follow the text).
 """
 
 from __future__ import annotations
@@ -29,6 +43,8 @@ from ..network.config import PRESETS, DeepPrunerConfig
 from ..network.losses import LOSSES
 
 SCHEDULES: tuple[str, ...] = ("sceneflow", "kitti")
+PAPER_BATCH_SIZES: dict[str, int] = {"fast-kitti": 64}
+"""Presets whose paper recipe has another batch than :class:`TrainConfig`'s default 16."""
 _SCHEDULE_DEFAULTS = {  # base lr, epochs, epoch after which batch norm is frozen
     "sceneflow": (1e-3, 64, None),
     "kitti": (1e-4, 1040, 800),
@@ -79,8 +95,8 @@ class TrainConfig:
     loss: str = "paper"
     max_disp: float = 192.0
     augment: bool = True
-    color_jitter: bool = True
-    occlusion_patch: bool = True
+    color_jitter: bool = False
+    occlusion_patch: bool = False
     freeze_bn: bool = False
     freeze_bn_after: int | None = None
     sync_bn: bool = False
@@ -206,6 +222,8 @@ def load_train_config(spec: str, **overrides: Any) -> TrainConfig:
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if spec in PRESETS:
         data: dict[str, Any] = {"preset": spec, "schedule": "kitti" if spec.endswith("kitti") else "sceneflow"}
+        if spec in PAPER_BATCH_SIZES:
+            data["batch_size"] = PAPER_BATCH_SIZES[spec]
     else:
         path = Path(spec)
         if not path.is_file():

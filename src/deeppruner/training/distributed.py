@@ -36,6 +36,15 @@ class Dist:
 
 
 def setup_distributed(device: str | None) -> Dist:
+    """This process's rank, world size and device; ``device`` None means CUDA if available.
+
+    An unknown device (``tpu``) or ``cuda`` without CUDA is a one-line error, never a silent
+    fall-back to the CPU.
+    """
+    if device is not None:
+        from ..network.devices import check_device
+
+        check_device(device)
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", "0"))

@@ -20,7 +20,8 @@ import torch.distributed as dist
 from torch import nn
 
 from ..errors import DeepPrunerInputError
-from ..network.losses import compute_loss
+from ..io import check_output_dir
+from ..network.losses import compute_loss, zero_loss
 from ..network.model import DeepPruner
 from ..network.patchmatch import make_patch_match_noise
 from ..network.weights import atomic_torch_save, load_psmnet_features, load_weights, read_checkpoint, save_weights
@@ -141,6 +142,17 @@ class Trainer:
         saved = TrainConfig.from_dict(data["train_config"])
         if saved.model_config() != self.model_config:
             raise DeepPrunerInputError(f"{path}: checkpoint was trained with a different network configuration")
+        # The data position is counted in global batches: with another global batch size the
+        # resumed run would continue at another sample (and see other batches).
+        saved_world = int(data.get("world_size", 1))
+        saved_global = int(saved.batch_size) * saved_world
+        global_batch = self.config.batch_size * self.dist.world_size
+        if saved_global != global_batch:
+            raise DeepPrunerInputError(
+                f"{path}: checkpoint was written with a global batch of {saved_global} "
+                f"({saved.batch_size} x {saved_world} process(es)), this run has {global_batch} "
+                f"({self.config.batch_size} x {self.dist.world_size}); resume with a --batch-size that "
+                "keeps the global batch (batch size x processes) the same")
         self.model.load_state_dict(data["state_dict"])
         self.optimizer.load_state_dict(data["optimizer"])
         self.scheduler.load_state_dict(data["scheduler"])
@@ -209,7 +221,8 @@ class Trainer:
             # Share of this process in the global batch's valid pixels; DDP divides by world size.
             weight = float(n_local) * d.world_size / max(float(n_global), 1.0)
         else:
-            total = out.disparity.sum() * 0.0
+            # Graph-connected zero: every parameter still gets a (zero) gradient.
+            total = zero_loss(out)
             terms = {}
             weight = 0.0
         loss = total * weight
@@ -290,6 +303,8 @@ class Trainer:
     def fit(self) -> dict[str, Any]:
         """Train to the end (resuming if asked); return a summary. Raises TrainingDiverged."""
         cfg, d = self.config, self.dist
+        if d.is_main:
+            check_output_dir(self.out, "--out")  # before any long work
         self._build_data()
         self._build_model()
         if self.resume:
