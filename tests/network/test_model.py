@@ -105,7 +105,7 @@ def test_injected_noise_makes_forward_deterministic():
 @pytest.mark.parametrize("size", [(100, 100), (260, 300), (257, 513)])
 def test_predict_pads_and_crops_any_size(size):
     h, w = size
-    model = load_model("best-kitti")
+    model = load_model("best-kitti", weights="random")
     rng = np.random.default_rng(0)
     left = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
     right = np.roll(left, -3, axis=1)
@@ -186,3 +186,134 @@ def test_unknown_preset():
 def test_config_roundtrip():
     cfg = DeepPrunerConfig.preset("best-sceneflow").replace(use_refinement=False)
     assert DeepPrunerConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_refinement_free_loss_counts_the_aggregation_map_once():
+    """use_refinement=False: the final map is the aggregation map, weighted 1, not 2."""
+    torch.manual_seed(0)
+    model = DeepPruner(DeepPrunerConfig.preset("fast-kitti").replace(use_refinement=False)).eval()
+    with torch.no_grad():
+        out = model(*_inputs())
+    target = torch.full((1, 256, 256), 5.0)
+    mask = target > 0
+    ca = smooth_l1(out.ca_disparity[mask] - 5.0).mean()
+    bounds = lower_bound_loss(out.min_disparity[mask] - 5.0).mean() + upper_bound_loss(out.max_disparity[mask] - 5.0).mean()
+    total, terms = compute_loss("paper", out, target)
+    assert total.item() == pytest.approx((ca + 2.4 * bounds).item(), rel=1e-6)
+    assert set(terms) == {"ca", "lower", "upper"}
+    total_q, terms_q = compute_loss("quantile", out, target)
+    assert "refined" not in terms_q and "refined_final" not in terms_q
+
+
+def test_zero_loss_gives_every_parameter_a_gradient():
+    """A batch without valid pixels still touches every parameter (DDP ranks must agree)."""
+    from deeppruner.network.losses import zero_loss
+
+    torch.manual_seed(0)
+    model = DeepPruner(DeepPrunerConfig.preset("best-sceneflow")).train()
+    out = model(*_inputs(b=2, seed=3))
+    zero = zero_loss(out)
+    assert zero.item() == 0.0
+    zero.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None]
+    assert not missing, missing[:5]
+    assert all(not torch.any(p.grad != 0) for p in model.parameters())
+    # The old zero (final map only) missed parameters: the check above can fail.
+    model.zero_grad(set_to_none=True)
+    (model(*_inputs(b=2, seed=3)).disparity.sum() * 0.0).backward()
+    assert any(p.grad is None for p in model.parameters())
+
+
+def test_preset_without_shipped_weights_is_refused(monkeypatch):
+    """The refusal is derived from DEFAULT_WEIGHTS: a preset is refused iff no file ships for it."""
+    from deeppruner import DeepPrunerInputError
+    from deeppruner.network import model as model_module
+
+    with pytest.raises(DeepPrunerInputError, match=r"fast-sceneflow: no trained weights ship") as info:
+        load_model("fast-sceneflow")
+    assert "weights='random'" in str(info.value) and "\n" not in str(info.value)
+    # A preset in the table whose file is not installed is refused too ...
+    monkeypatch.setitem(model_module.DEFAULT_WEIGHTS, "fast-sceneflow", "not_installed.pt")
+    with pytest.raises(DeepPrunerInputError, match="no trained weights ship"):
+        load_model("fast-sceneflow")
+    # ... and one whose file is installed loads it (here: the fast-kitti file under a new name).
+    shipped = model_module.default_weights_path("fast-kitti")
+    monkeypatch.setattr(model_module, "default_weights_path",
+                        lambda preset: shipped if preset in ("fast-kitti", "best-kitti") else None)
+    assert load_model("fast-kitti").weights_source == str(shipped)
+
+
+def test_random_weights_only_on_request_and_seeded():
+    a = load_model("fast-sceneflow", weights="random")
+    torch.manual_seed(123)  # the global generator does not matter
+    b = load_model("fast-sceneflow", weights="random")
+    assert a.weights_source == "random initialisation"
+    for (name, x), y in zip(a.state_dict().items(), b.state_dict().values()):
+        assert torch.equal(x, y), name
+
+
+def test_predict_is_reproducible_and_equals_the_command_line_noise():
+    """model.predict(left, right) twice gives one map; equal to TorchPredictor (the CLI) per seed."""
+    from deeppruner.inference.predictor import TorchPredictor
+    from deeppruner.network.patchmatch import make_patch_match_noise
+
+    model = load_model("fast-sceneflow", weights="random")
+    rng = np.random.default_rng(2)
+    left = rng.integers(0, 256, (120, 200, 3), dtype=np.uint8)
+    right = np.roll(left, -3, axis=1)
+    first, _ = model.predict(left, right)
+    torch.manual_seed(7)  # would change the noise if it came from the global generator
+    second, _ = model.predict(left, right)
+    np.testing.assert_array_equal(first, second)
+    np.testing.assert_array_equal(first, TorchPredictor(model).predict(left, right, seed=0)[0])
+    seeded, _ = model.predict(left, right, seed=3)
+    np.testing.assert_array_equal(seeded, TorchPredictor(model).predict(left, right, seed=3)[0])
+    noise = make_patch_match_noise(model.config, 256, 256, 3)
+    np.testing.assert_array_equal(seeded, model.predict(left, right, patch_match_noise=noise)[0])
+    assert not np.array_equal(first, seeded)
+
+
+def test_checkpoint_restores_its_full_network_config(tmp_path):
+    """Saved max_disp / iteration_count / temperature come back (they were reset to 192 / 2 / 7.0)."""
+    from deeppruner import DeepPrunerInputError, PatchMatchConfig
+    from deeppruner.inference.loading import load_predictor, resolve_model
+    from deeppruner.network.weights import save_weights
+
+    config = DeepPrunerConfig.preset("fast-kitti").replace(
+        max_disp=96, patch_match=PatchMatchConfig(iteration_count=4, temperature=3.0))
+    path = tmp_path / "renamed.pt"
+    save_weights(DeepPruner(config), path)
+    assert load_model(None, path).config == config
+    assert load_model("fast-kitti", path).config == config
+    assert load_predictor(str(path)).config.max_disp == 96
+    assert resolve_model(str(path)) == (None, path)
+    with pytest.raises(DeepPrunerInputError, match="not preset fast-sceneflow"):
+        load_model("fast-sceneflow", path)
+
+
+def test_official_checkpoint_needs_a_name_or_preset_that_says_its_sampler(tmp_path):
+    from deeppruner import DeepPrunerInputError
+    from deeppruner.inference.loading import resolve_model
+
+    state = {f"module.{k}": v for k, v in DeepPruner(DeepPrunerConfig.preset("best-kitti")).state_dict().items()}
+    renamed = tmp_path / "model_final.tar"
+    torch.save({"state_dict": state, "epoch": 3}, renamed)
+    with pytest.raises(DeepPrunerInputError, match=r"model_final\.tar: official checkpoint whose file name "
+                       r"does not say kitti or sceneflow.*--preset best-kitti or --preset best-sceneflow"):
+        resolve_model(str(renamed))
+    assert resolve_model(str(renamed), "best-sceneflow") == ("best-sceneflow", renamed)
+    named = tmp_path / "DeepPruner-best-kitti.tar"
+    renamed.rename(named)
+    assert resolve_model(str(named)) == ("best-kitti", named)
+    with pytest.raises(DeepPrunerInputError, match="needs a preset|name its preset"):
+        load_model(None, named)
+
+
+def test_model_and_preset_options_must_agree():
+    from deeppruner import DeepPrunerInputError
+    from deeppruner.inference.loading import resolve_model
+
+    with pytest.raises(DeepPrunerInputError, match="--model fast-kitti and --preset best-kitti name two"):
+        resolve_model("fast-kitti", "best-kitti")
+    assert resolve_model(None, "best-kitti") == ("best-kitti", None)
+    assert resolve_model("best-kitti", None, random_weights=True) == ("best-kitti", "random")
