@@ -255,3 +255,28 @@ def test_torch_adapter_augmentation_and_loader():
     assert all(float(i["disparity"][i["valid"]].max()) < 5.0 for i in items)
     batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=1)))
     assert batch["left"].shape == (1, 3, 32, 32)
+
+
+def test_combined_kitti_names_keep_their_source(tmp_path):
+    """KITTI 2012 and 2015 both have 000000: the combined set's names must stay distinct."""
+    _kitti(tmp_path / "kitti2012", 2012, ids=(0, 1))
+    _kitti(tmp_path / "kitti2015", 2015, ids=(0, 1))
+    combined = open_dataset("kitti2012", tmp_path, "combined")
+    names = [combined[i].name for i in range(len(combined))]
+    assert names == ["kitti2012/000000", "kitti2012/000001", "kitti2015/000000", "kitti2015/000001"]
+    assert combined[0].name == "kitti2012/000000"  # reading twice does not prefix twice
+
+
+@pytest.mark.parametrize("which", ["disp_noc_0", "obj_map", "disp_occ_0"])
+def test_kitti_ground_truth_of_another_size_is_one_line(tmp_path, which):
+    _kitti(tmp_path, 2015, ids=(0,))
+    path = tmp_path / "training" / which / "000000_10.png"
+    if which == "obj_map":
+        write_image(path, np.zeros((H + 1, W), np.uint8))
+    else:
+        write_kitti_disparity(path, np.ones((H + 1, W), np.float32))
+    with pytest.raises(DeepPrunerInputError) as info:
+        Kitti2015(tmp_path)[0]
+    message = str(info.value)
+    assert "\n" not in message
+    assert message.startswith(f"{path}: ground truth is {W}x{H + 1} but its image 000000_10.png")

@@ -75,3 +75,75 @@ def test_evaluate_cli_bad_input(tmp_path, capsys):
     rc = main(["evaluate", "--dataset", "kitti2015", "--root", str(tmp_path / "missing")])
     assert rc == 2
     assert "missing" in capsys.readouterr().err
+
+
+def _kitti2015(root, ids, drop_noc=()):
+    from deeppruner.io import write_image, write_kitti_disparity
+
+    rng = np.random.default_rng(0)
+    for i in ids:
+        frame = f"{i:06d}_10.png"
+        write = {"image_2": None, "image_3": None}
+        for folder in write:
+            (root / "training" / folder).mkdir(parents=True, exist_ok=True)
+            write_image(root / "training" / folder / frame, rng.integers(0, 256, (6, 8, 3), dtype=np.uint8))
+        for folder in ("disp_occ_0", "disp_noc_0"):
+            if folder == "disp_noc_0" and i in drop_noc:
+                continue
+            (root / "training" / folder).mkdir(parents=True, exist_ok=True)
+            write_kitti_disparity(root / "training" / folder / frame, np.full((6, 8), 4.0, np.float32))
+
+
+def test_missing_noc_ground_truth_is_counted_not_hidden(tmp_path):
+    """One of two pairs lacks disp_noc: the noc mean covers 1 pair, and the report says so."""
+    from deeppruner.data import Kitti2015
+
+    _kitti2015(tmp_path, ids=(0, 1), drop_noc=(1,))
+    data = Kitti2015(tmp_path)
+    report = evaluate(lambda l, r: np.full(l.shape[:2], 5.0, np.float32), data, progress=False)
+    assert report["count"] == 2
+    assert report["metric_counts"]["epe_all"] == 2 and report["metric_counts"]["epe_noc"] == 1
+    assert report["regions_missing"] == {"noc": ["000001"]}
+    lines = summary_lines(report)
+    assert any(line.strip().startswith("noc:") and "only 1 of 2 pairs have noc ground truth" in line
+               for line in lines), lines
+    assert not any(line.strip().startswith("all:") and "only" in line for line in lines)
+
+
+def test_combined_error_maps_and_names_keep_their_source(tmp_path):
+    from deeppruner.data import ConcatDataset, Kitti2015
+
+    _kitti2015(tmp_path / "a", ids=(0,))
+    _kitti2015(tmp_path / "b", ids=(0,))
+    first, second = Kitti2015(tmp_path / "a"), Kitti2015(tmp_path / "b")
+    second.name = "kitti2012"  # two parts whose files share the name 000000, as in --split combined
+    data = ConcatDataset([second, first], name="kitti-combined")
+    report = evaluate(lambda l, r: np.full(l.shape[:2], 5.0, np.float32), data, progress=False,
+                      error_map_dir=tmp_path / "maps")
+    assert [e["name"] for e in report["per_image"]] == ["kitti2012/000000", "kitti2015/000000"]
+    assert sorted(p.name for p in (tmp_path / "maps").iterdir()) == [
+        "kitti2012_000000_error.png", "kitti2015_000000_error.png"]
+
+
+@pytest.mark.parametrize("case", ["json-dir", "error-maps-file", "device", "no-weights"])
+def test_evaluate_cli_refuses_before_the_run(tmp_path, capsys, monkeypatch, case):
+    """Outputs, device and weights are checked before any pair is predicted."""
+    import deeppruner.evaluation.evaluate as evaluation
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("evaluate ran although an option was bad")
+
+    monkeypatch.setattr(evaluation, "evaluate", must_not_run)
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("x")
+    argv = ["evaluate", "--dataset", "synthetic", "--count", "1", "--size", "64", "64", "--quiet"]
+    extra, expected = {
+        "json-dir": (["--json", str(tmp_path / "nonexistent" / "x.json")], "does not exist"),
+        "error-maps-file": (["--error-maps", str(a_file)], f"{a_file}: --error-maps folder is an existing file"),
+        "device": (["--device", "tpu"], "--device tpu: unknown device"),
+        "no-weights": (["--model", "fast-sceneflow"], "fast-sceneflow: no trained weights ship"),
+    }[case]
+    assert main(argv + extra) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("deeppruner evaluate: error: ") and err.count("\n") == 1, err
+    assert expected in err, err

@@ -358,8 +358,8 @@ def load_model(preset: str | None = DEFAULT_PRESET, weights: str | os.PathLike[s
             if preset is not None and (saved.variant, saved.post_crp_sampler) != \
                     (config.variant, config.post_crp_sampler):
                 raise DeepPrunerInputError(
-                    f"{weights}: saved for DeepPruner-{saved.variant} with the {saved.post_crp_sampler} "
-                    f"sampler, which is not preset {preset}; leave --preset out (the file says)")
+                    f"{weights}: this is a DeepPruner-{saved.variant} checkpoint ({saved.post_crp_sampler} "
+                    f"sampler), not preset {preset}; leave --preset out (the file says)")
             config = saved
         elif preset is None:
             raise DeepPrunerInputError(
