@@ -335,3 +335,130 @@ def test_cuda_requested_without_cuda(tmp_path, capsys):
     lp, rp = _save_pair(tmp_path, "g.png", 32, 32)
     assert _main("predict", lp, rp, "-o", tmp_path / "o", "--device", "cuda") == 2
     assert "--device cuda: CUDA is not available" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- issue 16: trust
+
+def _one_line_error(capsys, command: str = "predict") -> str:
+    err = capsys.readouterr().err
+    assert err.startswith(f"deeppruner {command}: error: ") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--model", "fast-sceneflow"], "fast-sceneflow: no trained weights ship for this preset"),
+    (["--preset", "fast-sceneflow"], "fast-sceneflow: no trained weights ship for this preset"),
+    (["--model", "fast-kitti", "--preset", "best-kitti"], "--model fast-kitti and --preset best-kitti name two"),
+    (["--device", "tpu"], "--device tpu: unknown device"),
+])
+def test_untrustworthy_model_options_are_refused(tmp_path, capsys, argv, expected):
+    lp, rp = _save_pair(tmp_path, "p.png", 64, 64)
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--quiet", *argv) == 2
+    assert expected in _one_line_error(capsys)
+    assert _files(tmp_path / "o") == []
+
+
+def test_random_weights_only_when_asked_and_reproducible(tmp_path):
+    lp, rp = _save_pair(tmp_path, "p.png", 64, 64)
+    for out in ("a", "b"):
+        assert _main("predict", lp, rp, "-o", tmp_path / out, "--model", "fast-sceneflow",
+                     "--random-weights", "--format", "npy", "--quiet") == 0
+    np.testing.assert_array_equal(np.load(tmp_path / "a" / "p_disp.npy"), np.load(tmp_path / "b" / "p_disp.npy"))
+
+
+def test_output_location_problems_are_one_line(tmp_path, ckpt, capsys, monkeypatch):
+    lp, rp = _save_pair(tmp_path, "p.png", 64, 64)
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("x")
+    assert _main("predict", lp, rp, "-o", a_file, "--model", ckpt, "--quiet") == 2
+    assert f"{a_file}: -o/--output-dir folder is an existing file" in _one_line_error(capsys)
+    assert _main("demo", "-o", a_file) == 2
+    assert f"{a_file}: -o/--output-dir folder is an existing file" in _one_line_error(capsys, "demo")
+    # A read-only folder (simulated: the tests may run as root, who can write anywhere).
+    import errno
+    import tempfile
+
+    read_only = tmp_path / "ro"
+    read_only.mkdir()
+    real_mkstemp = tempfile.mkstemp
+
+    def mkstemp(*args, **kwargs):
+        if Path(kwargs.get("dir", ".")) == read_only:
+            raise PermissionError(errno.EACCES, os.strerror(errno.EACCES))
+        return real_mkstemp(*args, **kwargs)
+
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    assert _main("predict", lp, rp, "-o", read_only, "--model", ckpt, "--quiet") == 2
+    assert f"{read_only}: -o/--output-dir folder is not writable (Permission denied)" in _one_line_error(capsys)
+    assert list(read_only.iterdir()) == []
+
+
+def test_disk_full_is_one_line_and_leaves_no_partial_file(tmp_path, ckpt, capsys, monkeypatch):
+    import errno
+
+    from PIL import Image as PILImage
+
+    lp, rp = _save_pair(tmp_path, "p.png", 64, 64)
+
+    def full_disk(self, fp, *args, **kwargs):
+        Path(fp).write_bytes(b"\x89PNG partial")
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(PILImage.Image, "save", full_disk)
+    out = tmp_path / "o"
+    assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy,png16", "--quiet") == 2
+    err = _one_line_error(capsys)
+    assert f"{out / 'p_disp.png'}: cannot write (No space left on device)" in err
+    # Neither the partial PNG (nor its temporary file) nor the pair's NPY written before it is left.
+    assert sorted(p.name for p in out.iterdir()) == []
+
+
+def _calib_case(tmp_path: Path, case: str) -> Path:
+    calib = tmp_path / f"{case}.txt"
+    if case == "middlebury-size":
+        calib.write_text("cam0=[1000 0 30; 0 1000 31; 0 0 1]\ndoffs=2\nbaseline=200\nwidth=640\nheight=480\n")
+    elif case == "middlebury-no-doffs":
+        calib.write_text("cam0=[1000 0 30; 0 1000 31; 0 0 1]\nbaseline=200\nwidth=64\nheight=64\n")
+    elif case == "kitti-raw-size":
+        p2 = "7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03"
+        p3 = "7.215377e+02 0 6.095593e+02 -3.395242e+02 0 7.215377e+02 1.728540e+02 2.199936e+00 0 0 1 2.729905e-03"
+        calib.write_text(f"S_rect_02: 1.242000e+03 3.750000e+02\nP_rect_02: {p2}\nP_rect_03: {p3}\n")
+    else:  # kitti benchmark calib: no size, principal point (609, 172) outside a 64x64 image
+        calib.write_text("P2: 721.5 0 609.6 44.9 0 721.5 172.9 0.2 0 0 1 0.003\n"
+                         "P3: 721.5 0 609.6 -339.5 0 721.5 172.9 2.2 0 0 1 0.003\n")
+    return calib
+
+
+@pytest.mark.parametrize("case, expected", [
+    ("middlebury-size", "image is 64x64 but the calibration {calib} is for 640x480"),
+    ("middlebury-no-doffs", "{calib}: Middlebury calibration without doffs"),
+    ("kitti-raw-size", "image is 64x64 but the calibration {calib} is for 1242x375"),
+    ("kitti-benchmark", "principal point cx=609.6 outside it"),
+])
+def test_calibration_for_another_image_is_refused(tmp_path, ckpt, capsys, case, expected):
+    lp, rp = _save_pair(tmp_path, "p.png", 64, 64)
+    calib = _calib_case(tmp_path, case)
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt, "--depth", "--calib", calib,
+                 "--quiet") == 2
+    assert expected.format(calib=calib) in _one_line_error(capsys)
+    assert _files(tmp_path / "o") == []
+
+
+def test_depth_png_is_millimetres_and_far_pixels_are_reported(tmp_path, ckpt, capsys):
+    from deeppruner.inference.outputs import disparity_to_depth
+
+    lp, rp = _save_pair(tmp_path, "p.png", 64, 64)
+    # focal * baseline = 10000 px m: depth 10000/d m, beyond 65.535 m wherever d < 152 px.
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt, "--depth", "--focal", "1000",
+                 "--baseline", "10", "--format", "png16,npy", "--quiet") == 0
+    err = capsys.readouterr().err
+    disp = np.load(tmp_path / "o" / "p_disp.npy")
+    depth = disparity_to_depth(disp, 100, 2)
+    raw = np.asarray(Image.open(tmp_path / "o" / "p_depth.png")).astype(np.int64)
+    fits = (depth > 0) & (np.round(depth * 1000) <= 65535)
+    np.testing.assert_array_equal(raw[fits], np.round(depth[fits] * 1000))
+    assert (raw[~fits] == 0).all()  # never a saturated 65535 for a farther pixel
+    beyond = int(((depth > 0) & ~fits).sum())
+    assert beyond > 0
+    assert f"deeppruner predict: warning: {tmp_path / 'o' / 'p_depth.png'}: {beyond} pixel(s) deeper than 65.535 written as 0" in err
