@@ -449,16 +449,17 @@ def test_depth_png_is_millimetres_and_far_pixels_are_reported(tmp_path, ckpt, ca
     from deeppruner.inference.outputs import disparity_to_depth
 
     lp, rp = _save_pair(tmp_path, "p.png", 64, 64)
-    # focal * baseline = 10000 px m: depth 10000/d m, beyond 65.535 m wherever d < 152 px.
-    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt, "--depth", "--focal", "1000",
-                 "--baseline", "10", "--format", "png16,npy", "--quiet") == 0
+    # focal * baseline = 1300 px m: depth 1300/d m, beyond 65.535 m wherever d < 19.8 px.
+    assert _main("predict", lp, rp, "-o", tmp_path / "o", "--model", ckpt, "--depth", "--focal", "650",
+                 "--baseline", "2", "--format", "png16,npy", "--quiet") == 0
     err = capsys.readouterr().err
     disp = np.load(tmp_path / "o" / "p_disp.npy")
-    depth = disparity_to_depth(disp, 100, 2)
+    depth = disparity_to_depth(disp, 650, 2).astype(np.float64)
+    np.testing.assert_array_equal(depth, np.load(tmp_path / "o" / "p_depth.npy"))
     raw = np.asarray(Image.open(tmp_path / "o" / "p_depth.png")).astype(np.int64)
     fits = (depth > 0) & (np.round(depth * 1000) <= 65535)
     np.testing.assert_array_equal(raw[fits], np.round(depth[fits] * 1000))
     assert (raw[~fits] == 0).all()  # never a saturated 65535 for a farther pixel
     beyond = int(((depth > 0) & ~fits).sum())
-    assert beyond > 0
+    assert beyond > 0 and fits.any()  # both cases occur in this map
     assert f"deeppruner predict: warning: {tmp_path / 'o' / 'p_depth.png'}: {beyond} pixel(s) deeper than 65.535 written as 0" in err
