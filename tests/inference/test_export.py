@@ -28,7 +28,7 @@ def ckpt(tmp_path_factory):
     # fast-sceneflow: its graph has both PatchMatch noise inputs.
     torch.manual_seed(99)
     path = tmp_path_factory.mktemp("export") / "fast_sceneflow.pt"
-    save_weights(load_model("fast-sceneflow"), path)
+    save_weights(load_model("fast-sceneflow", weights="random"), path)
     return path
 
 
@@ -126,3 +126,45 @@ def test_export_size_is_rounded_up_to_the_network_size():
     with pytest.warns(UserWarning, match="rounded up"):
         assert _check_size(DeepPrunerConfig.preset("fast-kitti"), 100, 300) == (256, 320)
     assert _check_size(DeepPrunerConfig.preset("best-kitti"), 384, 1248) == (384, 1248)
+
+
+@needs_ort
+def test_onnx_refuses_images_the_export_would_pad_differently(ckpt, onnx_file):
+    """A 256x256 image in a 256x320 export would be padded further and give other maps."""
+    from deeppruner.errors import DeepPrunerInputError
+    from deeppruner.inference.export import OnnxPredictor
+    from deeppruner.inference.predictor import TorchPredictor
+
+    onnx = OnnxPredictor(onnx_file)
+    rng = np.random.default_rng(4)
+    img = rng.integers(0, 256, (256, 256, 3), dtype=np.uint8)
+    right = np.roll(img, -3, axis=1)
+    # The padded size matches the export: both backends give the same map.
+    want = TorchPredictor(load_model("fast-sceneflow", ckpt)).predict(img, right, seed=2)
+    got = onnx.predict(img, right, seed=2)
+    assert _rel(got[0], want[0]) < 1e-4 and _rel(got[1], want[1]) < 1e-4
+    onnx.check_image_size("small.png", 200, 130)  # pads to 256x256 too
+    onnx.height, onnx.width = 256, 320  # as if exported at 256x320
+    with pytest.raises(DeepPrunerInputError) as info:
+        onnx.predict(img, right)
+    assert str(info.value) == ("image: image is 256x256, which the model pads to 256x256, but the ONNX file "
+                               "was exported for 320x256 (width x height) and would give other maps; export "
+                               "with --height 256 --width 256 or use --backend torch")
+
+
+@pytest.mark.parametrize("target, expected", [
+    ("nodir/x.onnx", "does not exist"),
+    (".", "must be a file name, not a folder"),
+])
+def test_export_output_problems_are_one_line(tmp_path, monkeypatch, capsys, target, expected):
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(["export", "-o", target, "--height", "256", "--width", "256"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("deeppruner export: error: ") and err.count("\n") == 1, err
+    assert expected in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_export_of_a_preset_without_weights_is_refused(tmp_path, capsys):
+    assert cli.main(["export", "--model", "fast-sceneflow", "-o", str(tmp_path / "m.onnx")]) == 2
+    assert "fast-sceneflow: no trained weights ship" in capsys.readouterr().err
