@@ -233,3 +233,70 @@ def test_cli_trains_and_stops_cleanly_on_a_nan_loss(tmp_path: Path, monkeypatch,
         train(load_train_config("fast-kitti", out=str(run), dataset="synthetic", max_steps=3, batch_size=1,
                                 crop=(256, 256), freeze_bn=True, num_workers=0, synthetic_count=2,
                                 synthetic_size=(256, 256)), resume=True, progress=False)
+
+
+# --------------------------------------------------------------------------- issue 16: trust
+
+def test_recipe_defaults_are_the_papers_and_extras_are_opt_in() -> None:
+    from deeppruner.cli.train import config_from_args
+
+    paper = TrainConfig()
+    assert (paper.augment, paper.color_jitter, paper.occlusion_patch) == (True, False, False)
+    assert load_train_config("fast-kitti").batch_size == 64  # the paper's Fast KITTI fine-tuning
+    assert load_train_config("best-kitti").batch_size == 16
+    assert load_train_config("fast-kitti", batch_size=8).batch_size == 8
+    args = build_parser().parse_args(["train", "--config", "fast-kitti", "--color-jitter", "--occlusion-patch"])
+    config = config_from_args(args)
+    assert (config.color_jitter, config.occlusion_patch) == (True, True)
+
+
+def test_resume_with_another_global_batch_is_refused(tmp_path: Path, reference_run) -> None:
+    """The data position is counted in global batches; world_size is read back, not ignored."""
+    import shutil
+
+    from deeppruner.errors import DeepPrunerInputError
+
+    ref_dir, ref_config = reference_run  # global batch 2 (2 x 1 process)
+    run = tmp_path / "run"
+    run.mkdir()
+    shutil.copy(ref_dir / CHECKPOINT_NAME, run / CHECKPOINT_NAME)
+    config = ref_config.replace(out=str(run), batch_size=1, max_steps=STEPS + 1)
+    with pytest.raises(DeepPrunerInputError, match=r"global batch of 2 \(2 x 1 process\(es\)\), this run has 1 "
+                                                   r"\(1 x 1\)"):
+        train(config, resume=True, progress=False)
+    assert sorted(p.name for p in run.iterdir()) == [CHECKPOINT_NAME]  # nothing written
+
+
+def test_a_batch_without_valid_pixels_still_gives_every_parameter_a_gradient(tmp_path: Path) -> None:
+    from deeppruner.training.trainer import Trainer
+
+    trainer = Trainer(_base_config(tmp_path / "run"), progress=False)
+    trainer._build_data()
+    trainer._build_model()
+    trainer._set_train_mode()  # frozen batch norm (batch 1)
+    batch = torch.utils.data.default_collate([trainer.train_set[(0, 0)]])
+    batch["valid"] = torch.zeros_like(batch["valid"])
+    stats = trainer._train_step(batch)
+    assert stats["loss"] == 0.0
+    missing = [n for n, p in trainer.model.named_parameters() if p.grad is None]
+    assert not missing, missing[:5]
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--out", "{file}"], "{file}: --out folder is an existing file"),
+    (["--device", "tpu"], "--device tpu: unknown device"),
+    (["--device", "cuda"], "--device cuda: CUDA is not available"),
+])
+def test_train_refuses_bad_outputs_and_devices_in_one_line(tmp_path: Path, capsys, argv, expected) -> None:
+    if "cuda" in argv and torch.cuda.is_available():
+        pytest.skip("checks the message on machines without CUDA")
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("x")
+    argv = [a.format(file=a_file) for a in argv]
+    base = ["train", "--config", "fast-kitti", "--dataset", "synthetic", "--max-steps", "1", "--quiet",
+            "--out", str(tmp_path / "run")]
+    assert main(base + argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("deeppruner train: error: ") and err.count("\n") == 1, err
+    assert expected.format(file=a_file) in err
+    assert not (tmp_path / "run").exists()
