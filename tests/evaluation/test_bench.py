@@ -57,3 +57,13 @@ def test_stage_timer_and_baseline_shapes():
     assert set(timer.medians()) == {"feature_extraction", "cost_aggregation"}
     with pytest.raises(ValueError):
         build_model(BenchSpec(network="other"))
+
+
+def test_benchmark_json_in_a_missing_folder_is_refused_before_measuring(tmp_path, capsys, monkeypatch):
+    import deeppruner.evaluation.bench as bench
+
+    monkeypatch.setattr(bench, "run_interleaved", lambda *a, **k: pytest.fail("measured before checking --json"))
+    assert main(["benchmark", "--json", str(tmp_path / "nonexistent" / "x.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("deeppruner benchmark: error: ") and err.count("\n") == 1
+    assert "nonexistent/x.json: cannot write --json: folder" in err

@@ -255,3 +255,13 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, problem: str) -> 
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert ("--patch" if problem == "bad_patch" else "bad.png") in err
+
+
+@pytest.mark.parametrize("size", ["0", "-3", "4"])
+def test_cli_filter_size_must_be_positive_and_odd(tmp_path, capsys, size: str) -> None:
+    good = tmp_path / "good.png"
+    _write_png(good, _texture(16, 16))
+    assert main(["patchmatch", str(good), str(good), "-o", str(tmp_path / "out"), f"--filter-size={size}"]) == 2
+    err = capsys.readouterr().err
+    assert err == f"deeppruner patchmatch: error: --filter-size must be a positive odd number, got {size}\n"
+    assert not (tmp_path / "out").exists()
