@@ -35,9 +35,11 @@ fi
 textures=(--synthetic-version 2 --synthetic-textures matplotlib skimage)
 [ -d /usr/share/backgrounds ] && textures+=(--synthetic-texture-dir /usr/share/backgrounds)
 
+# --color-jitter --occlusion-patch: the augmentations this model was trained with (on by default
+# when it was trained; the paper's recipe, today's default, has neither).
 common=(--config best-kitti --dataset synthetic --batch-size 2 --schedule sceneflow --bf16
         --threads "$threads" --num-workers 1 --val-dataset synthetic --val-limit 10
-        --checkpoint-every 50 --log-every 10 --quiet)
+        --checkpoint-every 50 --log-every 10 --quiet --color-jitter --occlusion-patch)
 
 # 2. Warm-up: PSMNet features frozen (weights and batch-norm statistics), the new parts
 #    (confidence range predictor, aggregation, refinement) trained from their random start.
