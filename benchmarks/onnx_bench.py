@@ -19,7 +19,7 @@ import torch
 
 from _args import model_parser
 
-from deeppruner.network.model import load_model
+from deeppruner.network.model import RANDOM_WEIGHTS, default_weights_path, load_model
 from deeppruner.inference.optimize import optimize_for_inference
 
 
@@ -35,7 +35,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    model = load_model(args.model)
+    # Speed does not depend on the weights: untrained ones for presets that ship none.
+    model = load_model(args.model, None if default_weights_path(args.model) else RANDOM_WEIGHTS)
     inputs = example_inputs(model.config, args.height, args.width)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "model.onnx"
