@@ -2,8 +2,9 @@
 
 **Determinism**: PatchMatch draws random particles; :func:`TorchPredictor.predict` draws them
 through :meth:`deeppruner.DeepPruner.predict`'s ``seed`` (0 by default), i.e.
-:func:`deeppruner.network.patchmatch.make_patch_match_noise`, so the same pair always gives the same disparity, and the PyTorch and
-ONNX backends (:class:`deeppruner.inference.export.OnnxPredictor`) see identical noise.
+:func:`deeppruner.network.patchmatch.make_patch_match_noise`, so the same pair always gives
+the same disparity, the library equals the command line, and the PyTorch and ONNX backends
+(:class:`deeppruner.inference.export.OnnxPredictor`) see identical noise.
 """
 
 from __future__ import annotations

@@ -38,9 +38,9 @@ class DeepPrunerOutput:
     ``disparity`` is the final map (the last refinement stage).  ``refined_disparity`` is the
     first refinement stage's map (equal to ``disparity`` for Best), ``ca_disparity`` the cost
     aggregation's (without refinement, ``use_refinement=False``, all three are one tensor, so
-    a loss counts it once: see :func:`deeppruner.network.losses.refined_maps`) and ``min_disparity`` / ``max_disparity`` the confidence range bounds as
-    predicted (before ordering and stretching).  ``intermediates`` holds level-resolution
-    tensors when requested (see :meth:`DeepPruner.forward`).
+    a loss counts it once: see :func:`deeppruner.network.losses.refined_maps`) and
+    ``min_disparity`` / ``max_disparity`` the confidence range bounds as predicted (before
+    ordering and stretching).  ``intermediates`` holds level-resolution tensors when requested (see :meth:`DeepPruner.forward`).
     """
 
     disparity: torch.Tensor
