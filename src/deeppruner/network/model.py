@@ -40,7 +40,8 @@ class DeepPrunerOutput:
     aggregation's (without refinement, ``use_refinement=False``, all three are one tensor, so
     a loss counts it once: see :func:`deeppruner.network.losses.refined_maps`) and
     ``min_disparity`` / ``max_disparity`` the confidence range bounds as predicted (before
-    ordering and stretching).  ``intermediates`` holds level-resolution tensors when requested (see :meth:`DeepPruner.forward`).
+    ordering and stretching).  ``intermediates`` holds level-resolution tensors when requested
+    (see :meth:`DeepPruner.forward`).
     """
 
     disparity: torch.Tensor
