@@ -20,7 +20,7 @@ import torch.distributed as dist
 from torch import nn
 
 from ..errors import DeepPrunerInputError
-from ..io import check_output_dir
+from ..io import atomic_write, check_output_dir
 from ..network.losses import compute_loss, zero_loss
 from ..network.model import DeepPruner
 from ..network.patchmatch import make_patch_match_noise
@@ -314,7 +314,8 @@ class Trainer:
             self._say(self.log.note)
         if d.is_main:
             self.out.mkdir(parents=True, exist_ok=True)
-            (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n", encoding="utf-8")
+            with atomic_write(self.out / "config.json") as tmp:  # disk full: one line, no partial file
+                tmp.write_text(json.dumps(cfg.to_dict(), indent=2) + "\n", encoding="utf-8")
         total = self.total_steps()
         self._say(f"training DeepPruner-{self.model_config.variant} ({cfg.preset}) on {len(self.train_set)} pairs: "
                   f"{self.steps_per_epoch} steps/epoch, {total} steps, global batch "
