@@ -345,27 +345,25 @@ def load_model(preset: str | None = DEFAULT_PRESET, weights: str | os.PathLike[s
             torch.manual_seed(RANDOM_INIT_SEED)
             model = DeepPruner(config)
         return model.to(device).eval()
-    data = None
     if weights is None:
         if preset is None:
             raise DeepPrunerInputError("load_model: needs a preset or a weights file")
         weights = default_weights_path(preset)
         if weights is None:
             raise DeepPrunerInputError(no_weights_message(preset))
-    else:
-        data = read_checkpoint(weights)
-        saved = checkpoint_config(data, weights)
-        if saved is not None:
-            if preset is not None and (saved.variant, saved.post_crp_sampler) != \
-                    (config.variant, config.post_crp_sampler):
-                raise DeepPrunerInputError(
-                    f"{weights}: this is a DeepPruner-{saved.variant} checkpoint ({saved.post_crp_sampler} "
-                    f"sampler), not preset {preset}; leave --preset out (the file says)")
-            config = saved
-        elif preset is None:
+    data = read_checkpoint(weights)
+    saved = checkpoint_config(data, weights)
+    if saved is not None:
+        if preset is not None and (saved.variant, saved.post_crp_sampler) != \
+                (config.variant, config.post_crp_sampler):
             raise DeepPrunerInputError(
-                f"{weights}: an official checkpoint does not store its network; name its preset "
-                "(--preset)")
+                f"{weights}: this is a DeepPruner-{saved.variant} checkpoint ({saved.post_crp_sampler} "
+                f"sampler), not preset {preset}; leave --preset out (the file says)")
+        config = saved
+    elif preset is None:
+        raise DeepPrunerInputError(
+            f"{weights}: an official checkpoint does not store its network; name its preset "
+            "(--preset)")
     model = DeepPruner(config)
     load_weights(model, weights, data=data)
     return model.to(device).eval()
