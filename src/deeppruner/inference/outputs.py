@@ -281,6 +281,9 @@ def read_kitti_calibration(path: PathLike) -> Calibration:
     Reads ``P_rect_02`` and ``P_rect_03`` from ``calib_cam_to_cam.txt`` (raw data) or
     ``P2``/``P3`` from the object/odometry benchmark ``calib/*.txt``.  With
     ``P = K [I | t]``: ``focal = P[0,0]``, baseline ``= (P2[0,3] - P3[0,3]) / focal`` metres.
+    ``S_rect_02`` (raw data only) gives the rectified image size, kept as ``image_size``; the
+    benchmark files have none, and :meth:`Calibration.check_image` then checks that the
+    principal point lies inside the image.
     """
     entries: dict[str, str] = {}
     for line in read_text(path, "KITTI calibration").splitlines():
@@ -313,7 +316,8 @@ def read_middlebury_calibration(path: PathLike) -> Calibration:
     """Focal, principal point, ``doffs`` and baseline from a Middlebury ``calib.txt``.
 
     ``cam0=[f 0 cx; 0 f cy; 0 0 1]`` gives the focal length; ``baseline`` is in millimetres
-    there and is returned in metres; ``doffs`` is kept so depth is exact.
+    there and is returned in metres; ``doffs`` is required (taking it as 0 would shift every
+    depth silently) and kept so depth is exact; ``width``/``height`` become ``image_size``.
     """
     entries: dict[str, str] = {}
     for line in read_text(path, "Middlebury calibration").splitlines():
