@@ -81,7 +81,8 @@ def test_failed_write_leaves_no_file(tmp_path, monkeypatch):
         raise OSError("disk full")
 
     monkeypatch.setattr(np, "save", boom)
-    with pytest.raises(OSError):
+    # A failed write is a one-line input error naming the file (exit 2 from the CLI).
+    with pytest.raises(DeepPrunerInputError, match=r"a\.npy: cannot write \(disk full\)"):
         outputs.write_npy(tmp_path / "a.npy", np.zeros(3))
     assert list(tmp_path.iterdir()) == []
 
@@ -104,6 +105,7 @@ def test_kitti_calibration(tmp_path):
         assert c.baseline == pytest.approx((44.85728 + 339.5242) / 721.5377)
         assert c.baseline == pytest.approx(0.5327, abs=1e-3)
         assert (c.cx, c.cy, c.doffs) == (pytest.approx(609.5593), pytest.approx(172.854), 0.0)
+        assert c.image_size == (375, 1242)
     odometry = tmp_path / "000000.txt"
     odometry.write_text("P0: " + " ".join(["1"] * 12) + "\n"
                         + KITTI_CALIB.replace("P_rect_02", "P2").replace("P_rect_03", "P3"))
@@ -116,6 +118,22 @@ def test_middlebury_calibration(tmp_path):
     c = outputs.read_calibration(path)
     assert c.focal == pytest.approx(3997.684) and c.baseline == pytest.approx(0.193001)
     assert c.doffs == pytest.approx(131.111) and c.cx == pytest.approx(1176.728)
+    assert c.image_size == (1988, 2964)
+    c.check_image("im0.png", 1988, 2964)
+    with pytest.raises(DeepPrunerInputError, match=r"im0.png: image is 512x256 but the calibration .*calib.txt "
+                                                   r"is for 2964x1988"):
+        c.check_image("im0.png", 256, 512)
+
+
+def test_kitti_calibration_is_checked_against_the_image():
+    raw = outputs.Calibration(721.5, 0.54, cx=609.6, cy=172.9, image_size=(375, 1242), source="cam_to_cam.txt")
+    raw.check_image("a.png", 375, 1242)
+    with pytest.raises(DeepPrunerInputError, match="is for 1242x375"):
+        raw.check_image("a.png", 256, 512)
+    benchmark = outputs.Calibration(721.5, 0.54, cx=609.6, cy=172.9, source="calib/000000.txt")
+    benchmark.check_image("a.png", 375, 1242)  # no size: the principal point must lie inside
+    with pytest.raises(DeepPrunerInputError, match="principal point cx=609.6 outside it"):
+        benchmark.check_image("a.png", 256, 512)
 
 
 @pytest.mark.parametrize("text, message", [
@@ -123,6 +141,7 @@ def test_middlebury_calibration(tmp_path):
     ("P_rect_02: 1 2 3\nP_rect_03: 1 2 3\n", "must have 12 numbers"),
     ("cam0=[1 0 0; 0 1 0]\nbaseline=1\n", "cam0 must be a 3x3 matrix"),
     ("cam0=[a b c]\nbaseline=1\n", "not numeric"),
+    ("cam0=[1 0 0; 0 1 0; 0 0 1]\nbaseline=1\nwidth=8\nheight=8\n", "Middlebury calibration without doffs"),
 ])
 def test_bad_calibration_files_name_the_file(tmp_path, text, message):
     path = tmp_path / "calib.txt"

@@ -326,12 +326,12 @@ def read_middlebury_calibration(path: PathLike) -> Calibration:
             entries[key.strip()] = value
     if "cam0" not in entries or "baseline" not in entries:
         raise DeepPrunerInputError(f"{path}: not a Middlebury calibration (no cam0/baseline)")
-    if "doffs" not in entries:
-        # doffs shifts every depth (Middlebury 2014: often 100-300 px); 0 would be silently wrong.
-        raise DeepPrunerInputError(f"{path}: Middlebury calibration without doffs (needed for depth)")
     cam0 = _numbers(entries["cam0"], path, "cam0")
     if cam0.size != 9:
         raise DeepPrunerInputError(f"{path}: cam0 must be a 3x3 matrix")
+    if "doffs" not in entries:
+        # doffs shifts every depth (Middlebury 2014: often 100-300 px); 0 would be silently wrong.
+        raise DeepPrunerInputError(f"{path}: Middlebury calibration without doffs (needed for depth)")
     baseline_mm = _numbers(entries["baseline"], path, "baseline")
     doffs = _numbers(entries["doffs"], path, "doffs")
     if baseline_mm.size != 1 or doffs.size != 1:
