@@ -171,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
             written = run_pairs_ray(pairs, out_dir, options, predictor, model=args.model, preset=args.preset,
                                     device=args.device, backend=args.backend, onnx=args.onnx,
                                     precision=args.precision, seed=args.seed, workers=args.ray_workers,
-                                    address=args.ray, progress=progress)
+                                    address=args.ray, progress=progress,
+                                    random_weights=args.random_weights)
         else:
             written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
                                 progress=progress)

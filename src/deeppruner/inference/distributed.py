@@ -75,8 +75,9 @@ class _PredictActor:
     """A Ray Data actor holding one model; predicts one pair per call."""
 
     def __init__(self, model: str | None, preset: str | None, device: str, backend: str,
-                 onnx: str | None, precision: str, seed: int) -> None:
-        self.predictor = load_predictor(model, preset, device, backend, onnx, precision)
+                 onnx: str | None, precision: str, seed: int, random_weights: bool = False) -> None:
+        self.predictor = load_predictor(model, preset, device, backend, onnx, precision,
+                                        random_weights=random_weights)
         self.seed = seed
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -118,7 +119,8 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                   checker: Predictor, *, model: str | None = None, preset: str | None = None,
                   device: str = "cpu", backend: str = "torch", onnx: str | None = None,
                   precision: str = "fp32", seed: int = 0, workers: int = 1,
-                  address: str | None = LOCAL, progress: bool = True) -> list[Path]:
+                  address: str | None = LOCAL, progress: bool = True,
+                  random_weights: bool = False) -> list[Path]:
     """Predict and save ``pairs`` on Ray; returns the written paths (like ``run_pairs``).
 
     ``checker`` is a predictor used on the driver only to validate the pairs (its config);
@@ -171,7 +173,8 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                             num_gpus=gpus, num_cpus=0 if gpus else 1,
                             fn_constructor_kwargs=dict(model=model, preset=preset, device=device,
                                                        backend=backend, onnx=onnx,
-                                                       precision=precision, seed=seed))
+                                                       precision=precision, seed=seed,
+                                                       random_weights=random_weights))
         ds = ds.map(_Writer(out_dir, options))
         written: list[Path] = []
         rows = ds.iter_rows()
