@@ -104,3 +104,13 @@ def test_stage_flops_are_the_convolution_shapes():
 def test_bad_compare_is_an_input_error(capsys):
     assert main(["benchmark", "--compare", "nope"]) == 2
     assert "unknown preset" in capsys.readouterr().err
+
+
+def test_benchmark_json_in_a_missing_folder_is_refused_before_measuring(tmp_path, capsys, monkeypatch):
+    import deeppruner.evaluation.bench as bench
+
+    monkeypatch.setattr(bench, "run_interleaved", lambda *a, **k: pytest.fail("measured before checking --json"))
+    assert main(["benchmark", "--json", str(tmp_path / "nonexistent" / "x.json")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("deeppruner benchmark: error: ") and err.count("\n") == 1
+    assert "nonexistent/x.json: cannot write --json: folder" in err

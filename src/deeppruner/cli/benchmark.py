@@ -82,6 +82,10 @@ def run(args: argparse.Namespace) -> int:
 
         if not torch.cuda.is_available():
             raise DeepPrunerInputError("--device cuda: no CUDA device is available")
+    if args.json:
+        from ..io import check_output_file
+
+        check_output_file(args.json, "--json")  # before the (long) measurements
     precision = resolve_precision(args.precision, args.device)
     configs = {n: PSMNetConfig() if n == "psmnet" else DeepPrunerConfig.preset(n) for n in names}
     m = lcm(*(c.size_multiple for c in configs.values()))
