@@ -1,4 +1,8 @@
-"""The model reproduces every tensor recorded from the official implementation (1e-4 relative)."""
+"""The model reproduces every tensor recorded from the official implementation (1e-4 relative).
+
+The fixtures (``tests/fixtures``, 256x320) record the matching-level features only; the
+refinement-level ones are covered by the refinement output.
+"""
 
 from __future__ import annotations
 
@@ -40,7 +44,10 @@ def test_fixture_config_matches_preset(run):
 def test_intermediate_tensors(run, key):
     data, out, _ = run
     ours, ref = out.intermediates[key], data[key]
-    assert len(ours) == len(ref)
+    if key.startswith("features_"):
+        assert len(ref) == 1  # matching level only
+        ours = ours[:1]
+    assert len(ours) == len(ref) > 0
     for a, b in zip(ours, ref):
         assert rel_err(a, b) < TOL
 
