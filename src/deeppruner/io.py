@@ -35,6 +35,9 @@ __all__ = [
     "read_image",
     "write_image",
     "read_disparity",
+    "image_size",
+    "read_raw_image",
+    "MAX_IMAGE_PIXELS",
 ]
 
 _PFM_HEADER = re.compile(rb"\A(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eEinfINFa]+)\s")
@@ -144,7 +147,23 @@ def write_pfm(path: PathLike, array: np.ndarray, little_endian: bool = True) -> 
 
 # --------------------------------------------------------------------------- KITTI PNG
 
-def _open_pil(path: PathLike):  # -> PIL.Image.Image, loaded
+#: Most pixels an image file may declare (Pillow's own decompression-bomb threshold).  Larger
+#: images are refused from the header, before any pixel is decoded.
+MAX_IMAGE_PIXELS = 89_478_485
+
+
+def _refuse_large(path: PathLike, width: int, height: int) -> None:
+    """Raise if a header declares more than :data:`MAX_IMAGE_PIXELS` pixels."""
+    if width * height > MAX_IMAGE_PIXELS:
+        raise DeepPrunerInputError(
+            f"{path}: image is {width}x{height} ({width * height / 1e6:.1f} Mpixel), more than the "
+            f"{MAX_IMAGE_PIXELS / 1e6:.1f} Mpixel limit; refused before decoding")
+
+
+def _open_header(path: PathLike):  # -> PIL.Image.Image, header read, pixels not decoded
+    """Open an image file and check its declared size; nothing is decoded yet."""
+    import warnings
+
     from PIL import Image, UnidentifiedImageError
 
     p = Path(path)
@@ -153,28 +172,75 @@ def _open_pil(path: PathLike):  # -> PIL.Image.Image, loaded
     if p.is_dir():
         raise DeepPrunerInputError(f"{path}: is a folder, expected an image file")
     try:
-        img = Image.open(p)
-        img.load()
+        with warnings.catch_warnings():
+            # Pillow warns (and past twice its limit raises) on huge sizes: both are refusals here.
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            img = Image.open(p)
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        found = re.search(r"\((\d+) pixels\)", str(exc))
+        size = f"{int(found.group(1)) / 1e6:.1f} Mpixel" if found else "too many pixels"
+        raise DeepPrunerInputError(
+            f"{path}: image declares {size}, more than the {MAX_IMAGE_PIXELS / 1e6:.1f} Mpixel limit; "
+            "refused before decoding") from None
     except UnidentifiedImageError:
         raise DeepPrunerInputError(
             f"{path}: not a readable image (cannot identify image file)") from None
-    except (OSError, SyntaxError, ValueError) as exc:
-        # Pillow reports truncated or corrupt data as OSError/SyntaxError with its own text.
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise DeepPrunerInputError(f"{path}: not a readable image ({reason})") from None
-    if img.width == 0 or img.height == 0:
-        raise DeepPrunerInputError(f"{path}: image has zero size")
+    except Exception as exc:  # noqa: BLE001 - a corrupt header may raise anything inside Pillow
+        raise DeepPrunerInputError(f"{path}: not a readable image ({_reason(exc)})") from None
+    width, height = img.size
+    if width <= 0 or height <= 0:
+        img.close()
+        raise DeepPrunerInputError(f"{path}: image has zero size ({width}x{height})")
+    try:
+        _refuse_large(path, width, height)
+    except DeepPrunerInputError:
+        img.close()
+        raise
     return img
+
+
+def _reason(exc: BaseException) -> str:
+    """First line of an exception's text, or its type name when it has none."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def image_size(path: PathLike) -> tuple[int, int]:
+    """(height, width) of an image file from its header, without decoding pixels.
+
+    Raises :class:`DeepPrunerInputError` for a missing, unidentifiable, zero-size or
+    too-large (:data:`MAX_IMAGE_PIXELS`) image.
+    """
+    img = _open_header(path)
+    with img:
+        return img.height, img.width
+
+
+def _decoded(path: PathLike, convert):  # convert: PIL.Image.Image -> np.ndarray
+    """Open, check the header, decode and convert an image; any decoder failure is one line."""
+    img = _open_header(path)
+    with img:
+        try:
+            img.load()
+            return convert(img)
+        except DeepPrunerInputError:
+            raise
+        except MemoryError:
+            raise DeepPrunerInputError(f"{path}: not enough memory to decode this image") from None
+        except Exception as exc:  # noqa: BLE001 - Pillow reports corrupt data with many types
+            raise DeepPrunerInputError(f"{path}: not a readable image ({_reason(exc)})") from None
 
 
 def read_kitti_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a KITTI 16-bit disparity PNG: (disparity float32 = value/256, valid = value > 0)."""
-    img = _open_pil(path)
-    if img.mode not in ("I;16", "I;16B", "I;16L", "I", "L"):
-        raise DeepPrunerInputError(
-            f"{path}: not a KITTI disparity map (expected 16-bit grey PNG, got mode {img.mode})")
-    raw = np.asarray(img).astype(np.int64)
-    if raw.ndim != 2:
+    def values(img) -> np.ndarray:
+        if img.mode not in ("I;16", "I;16B", "I;16L", "I", "L"):
+            raise DeepPrunerInputError(
+                f"{path}: not a KITTI disparity map (expected 16-bit grey PNG, got mode {img.mode})")
+        return np.asarray(img).astype(np.int64)
+
+    raw = _decoded(path, values)
+    if raw.ndim != 2 or raw.size == 0:
         raise DeepPrunerInputError(f"{path}: not a KITTI disparity map (not single-channel)")
     valid = raw > 0
     disp = (raw.astype(np.float32) / np.float32(256.0)).astype(np.float32)
@@ -222,7 +288,7 @@ def _to_rgb8(img, path: PathLike) -> np.ndarray:
 
 def read_image(path: PathLike) -> np.ndarray:
     """Read an image file as HxWx3 uint8 RGB (grey, palette, RGBA, 16-bit are converted)."""
-    return _to_rgb8(_open_pil(path), path)
+    return _decoded(path, lambda img: _to_rgb8(img, path))
 
 
 def write_image(path: PathLike, array: np.ndarray) -> None:
@@ -235,6 +301,11 @@ def write_image(path: PathLike, array: np.ndarray) -> None:
     fmt = Image.registered_extensions().get(Path(path).suffix.lower(), "PNG")
     with atomic_write(path) as tmp:
         Image.fromarray(np.ascontiguousarray(arr)).save(tmp, format=fmt)
+
+
+def read_raw_image(path: PathLike) -> np.ndarray:
+    """An image's stored values as an array (any mode, no conversion), e.g. for mask files."""
+    return _decoded(path, lambda img: np.asarray(img))
 
 
 def read_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:

@@ -33,7 +33,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output-dir", default=DEFAULT_OUT_DIR, metavar="OUT_DIR",
                    help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
-                   help="preset name (default weights) or checkpoint file (default: " + DEFAULT_PRESET + ")")
+                   help="preset name (default weights), checkpoint file, or an exported .onnx file "
+                        "(run with onnxruntime) (default: " + DEFAULT_PRESET + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model "
                    "(default: read from the checkpoint)")
     p.add_argument("--format", default="png16", metavar="FORMATS",
@@ -53,9 +54,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-disp", type=float, default=None, metavar="D",
                    help="top of the colour scale in pixels (default: the model's max_disp, 192)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
-    p.add_argument("--backend", default="torch", choices=("torch", "onnxruntime"),
-                   help="run the PyTorch model or an exported ONNX file (default: torch)")
-    p.add_argument("--onnx", default=None, metavar="FILE", help="ONNX file for --backend onnxruntime")
+    p.add_argument("--backend", default=None, choices=("torch", "onnxruntime"),
+                   help="run the PyTorch model or an exported ONNX file (default: onnxruntime for "
+                        "an .onnx --model or --onnx FILE, else torch)")
+    p.add_argument("--onnx", default=None, metavar="FILE",
+                   help="ONNX file for --backend onnxruntime (same as --model FILE.onnx)")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default: 0)")
     add_precision_option(p)
     p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
@@ -102,7 +105,7 @@ def _save_options(args: argparse.Namespace, max_disp: float) -> Any:
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner predict``; returns the exit code."""
     from ..inference.loading import load_predictor
-    from ..inference.pairs import find_pairs
+    from ..inference.pairs import check_pair_headers, find_pairs
     from ..inference.running import run_pairs
 
     if args.max_disp is not None and not args.max_disp > 0:
@@ -111,6 +114,7 @@ def run(args: argparse.Namespace) -> int:
         if args.left is None or args.right is None:
             raise DeepPrunerInputError("predict: needs LEFT and RIGHT (or --video)")
         pairs = find_pairs(args.left, args.right)
+        check_pair_headers(pairs)  # unreadable, mismatched or huge images: refused before the model loads
     else:
         if args.left is not None:
             raise DeepPrunerInputError("--video: LEFT/RIGHT images cannot be combined with --video")

@@ -154,10 +154,9 @@ def read_pair(left: Path, right: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def read_mask(path: Path, test: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """Read a grey mask PNG and apply ``test`` to its values (any bit depth)."""
-    from ..io import _open_pil
+    from ..io import read_raw_image
 
-    img = _open_pil(path)
-    arr = np.asarray(img)
+    arr = read_raw_image(path)
     if arr.ndim == 3:
         arr = arr[:, :, 0]
     return np.asarray(test(arr.astype(np.int64)), dtype=bool)

@@ -18,7 +18,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..errors import DeepPrunerInputError
-from ..io import PathLike, read_image
+from ..io import PathLike, image_size, read_image
 from .memory import check_memory
 
 IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif",
@@ -83,22 +83,23 @@ def find_pairs(left: PathLike, right: PathLike) -> list[tuple[Path, Path]]:
     return _match_by_name(lefts, rights, str(rp), str(lp))
 
 
-def peek_image_size(path: PathLike) -> tuple[int, int] | None:
-    """(height, width) from the image header without decoding pixels; None if unreadable.
+def check_pair_headers(pairs: Sequence[tuple[PathLike, PathLike]]) -> list[tuple[int, int]]:
+    """Every pair's (height, width) from the image headers, nothing decoded.
 
-    Unreadable files are left for :func:`deeppruner.io.read_image` to report properly.
+    A missing, unidentifiable or too-large image (:data:`deeppruner.io.MAX_IMAGE_PIXELS`, a
+    decompression bomb) and mismatched or too-small sizes raise :class:`DeepPrunerInputError`:
+    cheap enough to run before the model is loaded.
     """
-    from PIL import Image
-
-    try:
-        with Image.open(path) as img:
-            return img.height, img.width
-    except Exception:  # noqa: BLE001 - any failure here is reported by read_image later
-        return None
+    sizes = []
+    for left, right in pairs:
+        left_size, right_size = image_size(left), image_size(right)
+        check_pair_sizes(left, right, left_size, right_size)
+        sizes.append(left_size)
+    return sizes
 
 
 def check_pair_sizes(left: PathLike, right: PathLike, left_size: tuple[int, int] | None,
-                     right_size: tuple[int, int] | None) -> None:
+                     right_size: tuple[int, int] | None) -> None:  # None: size unknown, not checked
     """Raise if the two views differ in size or are smaller than :data:`MIN_IMAGE_SIDE`."""
     if left_size is not None and right_size is not None and left_size != right_size:
         raise DeepPrunerInputError(
@@ -122,11 +123,7 @@ def validate_pairs(pairs: Sequence[tuple[Path, Path]], predictor: Any,
                    device: str = "cpu") -> None:
     """Check every pair's sizes and memory from headers, before anything is computed."""
     limit = predictor.max_image_size()
-    for left, right in pairs:
-        ls, rs = peek_image_size(left), peek_image_size(right)
-        check_pair_sizes(left, right, ls, rs)
-        if ls is None:
-            continue
+    for (left, _), ls in zip(pairs, check_pair_headers(pairs)):
         if limit is not None and (ls[0] > limit[0] or ls[1] > limit[1]):
             raise DeepPrunerInputError(
                 f"{left}: image is {ls[1]}x{ls[0]} but the exported model takes at most "
