@@ -35,3 +35,18 @@ def test_demo_writes_outputs_and_prints_stages(tmp_path, capsys):
     disp = read_pfm(tmp_path / "demo_disp.pfm")
     assert disp.shape == DEMO_SIZE and np.isfinite(disp).all()
     assert read_image(tmp_path / "demo_disp_color.png").shape == (*DEMO_SIZE, 3)
+
+
+def test_default_output_folders_are_ignored_and_documented():
+    """The folders ``demo`` and ``predict`` write by default are in .gitignore and the README."""
+    from pathlib import Path
+
+    from deeppruner.cli.demo import DEFAULT_OUT_DIR as DEMO_DIR
+    from deeppruner.cli.predict import DEFAULT_OUT_DIR as PREDICT_DIR
+
+    root = Path(__file__).resolve().parents[2]
+    ignored = (root / ".gitignore").read_text().split()
+    readme = (root / "README.md").read_text()
+    for folder in (DEMO_DIR, PREDICT_DIR):
+        assert f"/{folder}/" in ignored, folder
+        assert f"`{folder}" in readme, folder

@@ -88,6 +88,33 @@ def test_predict_with_onnxruntime_backend_matches_torch(tmp_path, ckpt, onnx_fil
     assert "none.onnx: ONNX file not found" in capsys.readouterr().err
 
 
+@needs_ort
+def test_onnx_file_given_to_model_is_used(tmp_path, onnx_file, capsys):
+    """``--model FILE.onnx`` runs that file with onnxruntime, with or without ``--backend``."""
+    rng = np.random.default_rng(1)
+    img = rng.integers(0, 256, (64, 80, 3), dtype=np.uint8)
+    Image.fromarray(img[:, 3:]).save(tmp_path / "l.png")
+    Image.fromarray(img[:, :-3]).save(tmp_path / "r.png")
+    common = [str(tmp_path / "l.png"), str(tmp_path / "r.png"), "--format", "npy", "--quiet"]
+    runs = {"flag": ["--onnx", str(onnx_file)],
+            "model": ["--model", str(onnx_file)],
+            "model+backend": ["--model", str(onnx_file), "--backend", "onnxruntime"]}
+    for name, extra in runs.items():
+        assert cli.main(["predict", *common, "-o", str(tmp_path / name), *extra]) == 0, capsys.readouterr().err
+    maps = [np.load(tmp_path / name / "l_disp.npy") for name in runs]
+    assert all(np.array_equal(maps[0], m) for m in maps[1:])
+    capsys.readouterr()
+    bad = {"torch": (["--model", str(onnx_file), "--backend", "torch"], "runs with --backend onnxruntime"),
+           "two": (["--model", str(onnx_file), "--onnx", str(tmp_path / "other.onnx")], "two different ONNX"),
+           "none": (["--backend", "onnxruntime"], "needs an ONNX file, --model FILE.onnx or --onnx FILE"),
+           "missing": (["--model", str(tmp_path / "gone.onnx")], "gone.onnx: ONNX file not found")}
+    for name, (extra, expected) in bad.items():
+        assert cli.main(["predict", *common, "-o", str(tmp_path / f"bad_{name}"), *extra]) == 2, name
+        err = capsys.readouterr().err
+        assert expected in err and err.count("\n") == 1, (name, err)
+        assert not (tmp_path / f"bad_{name}").exists()
+
+
 def test_torchscript_matches_pytorch(tmp_path):
     torch.manual_seed(3)
     model = load_model("fast-kitti")

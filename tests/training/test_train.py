@@ -233,3 +233,25 @@ def test_cli_trains_and_stops_cleanly_on_a_nan_loss(tmp_path: Path, monkeypatch,
         train(load_train_config("fast-kitti", out=str(run), dataset="synthetic", max_steps=3, batch_size=1,
                                 crop=(256, 256), freeze_bn=True, num_workers=0, synthetic_count=2,
                                 synthetic_size=(256, 256)), resume=True, progress=False)
+
+
+def test_synthetic_root_errors_say_what_the_option_means(tmp_path: Path, capsys) -> None:
+    """--root / --val-root with the synthetic set: a generated folder, named as the user gave it."""
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    common = ["--config", "fast-kitti", "--max-steps", "1", "--batch-size", "1", "--freeze-bn",
+              "--num-workers", "0", "--synthetic-count", "1", "--synthetic-size", "256", "256", "--quiet"]
+    cases = [(["--dataset", "synthetic", "--root", str(tmp_path / "nope")],
+              f"{tmp_path / 'nope'}: --root folder not found", "--root"),
+             (["--dataset", "synthetic", "--root", str(empty)],
+              f"{empty}: not a generated synthetic folder", "--root"),
+             (["--dataset", "synthetic", "--val-dataset", "synthetic", "--val-root", str(tmp_path / "gone")],
+              f"{tmp_path / 'gone'}: --val-root folder not found", "--val-root")]
+    for i, (argv, expected, option) in enumerate(cases):
+        out = tmp_path / f"run{i}"
+        assert main(["train", *common, *argv, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and expected in err, err
+        assert "write_sceneflow_layout" in err and f"without {option} pairs are generated on the fly" in err, err
+        assert "sceneflow dataset root" not in err
+        assert not (out / CHECKPOINT_NAME).exists()

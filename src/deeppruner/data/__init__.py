@@ -32,14 +32,15 @@ __all__ = [
 
 
 def open_dataset(name: str, root: str | os.PathLike[str] | None = None,
-                 split: str | None = None, **kwargs: Any) -> StereoDataset:
+                 split: str | None = None, root_option: str = "--root", **kwargs: Any) -> StereoDataset:
     """Open dataset ``name`` (one of :data:`DATASETS`) at ``root``.
 
     ``split`` is reader specific (see each reader's docs); ``split="combined"`` with
     ``kitti2012``/``kitti2015`` gives the 394-pair KITTI 2012+2015 training set.  For
     ``synthetic``, a ``root`` is a folder written by :func:`write_sceneflow_layout` (read with
     the SceneFlow reader); without one, pairs are generated on the fly (``kwargs`` go to
-    :class:`SyntheticStereo`, e.g. ``count``, ``size``, ``seed``).
+    :class:`SyntheticStereo`, e.g. ``count``, ``size``, ``seed``).  ``root_option`` is the
+    command-line option that gave ``root``, for the error messages.
     """
     key = name.lower().replace("-", "").replace("_", "")
     if key in ("kitti2012", "kitti2015", "kitti") and (split or "").lower() == "combined":
@@ -56,7 +57,7 @@ def open_dataset(name: str, root: str | os.PathLike[str] | None = None,
         return ETH3D(_need(root, name), split, **kwargs)
     if key == "synthetic":
         if root is not None:
-            ds = SceneFlow(root, split, **kwargs)
+            ds = _synthetic_folder(Path(root), split, root_option, **kwargs)
             ds.name = "synthetic"
             return ds
         if split not in (None, "all"):
@@ -65,6 +66,23 @@ def open_dataset(name: str, root: str | os.PathLike[str] | None = None,
         return SyntheticStereo(**kwargs)
     raise DeepPrunerInputError(
         f"unknown dataset {name!r} (choose from {', '.join(DATASETS)})")
+
+
+def _synthetic_folder(root: Path, split: str | None, option: str, **kwargs: Any) -> StereoDataset:
+    """A folder written by :func:`write_sceneflow_layout`; errors say what ``option`` means here."""
+    meaning = (f"for the synthetic set, {option} is a folder written by "
+               f"deeppruner.data.write_sceneflow_layout; without {option} pairs are generated on the fly")
+    if not root.exists():
+        raise DeepPrunerInputError(f"{root}: {option} folder not found ({meaning})")
+    if not root.is_dir():
+        raise DeepPrunerInputError(f"{root}: {option} is a file, not a folder ({meaning})")
+    try:
+        return SceneFlow(root, split, **kwargs)
+    except DeepPrunerInputError as exc:
+        if "not a SceneFlow folder" not in str(exc):
+            raise
+        raise DeepPrunerInputError(
+            f"{root}: not a generated synthetic folder, no frames_cleanpass/ in it ({meaning})") from None
 
 
 def _need(root: str | os.PathLike[str] | None, name: str) -> Path:

@@ -46,16 +46,40 @@ def resolve_model(spec: str | None, preset: str | None = None) -> tuple[str, Pat
     return f"{variant}-{dataset}", path
 
 
+def resolve_backend(model: str | None, backend: str | None,
+                    onnx_path: PathLike | None) -> tuple[str, PathLike | None]:
+    """(backend, ONNX file) from ``--model``, ``--backend`` and ``--onnx``.
+
+    A ``--model`` path ending in ``.onnx`` is the ONNX file (backend ``onnxruntime``); without
+    ``--backend`` the backend is ``onnxruntime`` when an ONNX file is given, else ``torch``.
+    """
+    if model is not None and str(model).lower().endswith(".onnx"):
+        if onnx_path is not None and Path(onnx_path) != Path(model):
+            raise DeepPrunerInputError(
+                f"{model}: --model and --onnx name two different ONNX files; give one of them")
+        if backend == "torch":
+            raise DeepPrunerInputError(
+                f"{model}: an ONNX file runs with --backend onnxruntime, not --backend torch")
+        return "onnxruntime", model
+    if backend is None:
+        backend = "onnxruntime" if onnx_path is not None else "torch"
+    return backend, onnx_path
+
+
 def load_predictor(model: str | None = None, preset: str | None = None, device: str = "cpu",
-                   backend: str = "torch", onnx_path: PathLike | None = None,
+                   backend: str | None = None, onnx_path: PathLike | None = None,
                    precision: str = "fp32") -> Predictor:
     """A ready predictor for the options ``--model/--preset/--device/--backend/--onnx/--precision``.
 
+    ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`).
     ``precision`` (torch backend only) is one of :data:`PRECISIONS`; see :func:`apply_precision`.
     """
+    backend, onnx_path = resolve_backend(model, backend, onnx_path)
     if backend == "onnxruntime":
         if onnx_path is None:
-            raise DeepPrunerInputError("--backend onnxruntime: needs --onnx FILE (see deeppruner export)")
+            raise DeepPrunerInputError(
+                "--backend onnxruntime: needs an ONNX file, --model FILE.onnx or --onnx FILE "
+                "(see deeppruner export)")
         from .export import OnnxPredictor
 
         return OnnxPredictor(onnx_path, device=device)

@@ -87,7 +87,9 @@ class EpochSampler(torch.utils.data.Sampler):
         return iter([(self.epoch, int(i)) for i in order])
 
 
-def open_reader(name: str, root: str | None, split: str | None, config: TrainConfig, seed_offset: int = 0):
+def open_reader(name: str, root: str | None, split: str | None, config: TrainConfig, seed_offset: int = 0,
+                root_option: str = "--root"):
+    """The training (or validation) reader; ``root_option`` names the option of ``root`` in errors."""
     from ..data import open_dataset
 
     kwargs: dict[str, Any] = {}
@@ -100,7 +102,7 @@ def open_reader(name: str, root: str | None, split: str | None, config: TrainCon
             kwargs["texture_sources"] = tuple(config.synthetic_textures)
         if config.synthetic_texture_dirs:
             kwargs["texture_dirs"] = tuple(config.synthetic_texture_dirs)
-    reader = open_dataset(name, root, split, **kwargs)
+    reader = open_dataset(name, root, split, root_option=root_option, **kwargs)
     if len(reader) == 0:
         raise DeepPrunerInputError(f"{root or name}: no {name} pairs found" + (f" in split {split!r}" if split else ""))
     return reader

@@ -90,7 +90,8 @@ class Trainer:
             self.val_set = self._val_data
         elif cfg.val_dataset is not None:
             # A generated validation set gets a different seed than the training pairs.
-            self.val_set = open_reader(cfg.val_dataset, cfg.val_root, cfg.val_split, cfg, seed_offset=1000)
+            self.val_set = open_reader(cfg.val_dataset, cfg.val_root, cfg.val_split, cfg, seed_offset=1000,
+                                       root_option="--val-root")
         else:
             self.val_set = None
 
