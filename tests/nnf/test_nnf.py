@@ -11,7 +11,8 @@ from PIL import Image
 
 from deeppruner.cli import main
 from deeppruner.cli.patchmatch import flow_to_color
-from deeppruner.nnf.differentiable import (grouped_hard_argmax, patch_features, patch_match_2d, psnr,
+from deeppruner.nnf.differentiable import (DEFAULT_FILTER_SIZE, DEFAULT_TEMPERATURES, SCORES, dot_ssd_feature_pair,
+                                           grouped_hard_argmax, patch_features, patch_match_2d, psnr,
                                            sample_offsets_2d, search_radii, ssd_feature_pair)
 from deeppruner.nnf.classic import classic_patch_match
 
@@ -78,6 +79,60 @@ def test_ssd_features_recover_known_shift() -> None:
     fa, fb = ssd_feature_pair(a, b, 3)
     result = patch_match_2d(fa, fb, iterations=6, samples=4, temperature=1000.0, image_b=b, generator=_gen())
     assert _fraction_correct(result.offsets, *SHIFT) > 0.95
+
+
+def _unfold(image: torch.Tensor, k: int = 3) -> torch.Tensor:
+    """Plain ``F.unfold`` patches (zero padded), as a user would build them."""
+    return F.unfold(image, k, padding=k // 2).view(image.shape[0], -1, *image.shape[-2:])
+
+
+SCORE_CASES = {  # score -> features it is meant for
+    "ssd": lambda a, b: (_unfold(a), _unfold(b)),
+    "dot": lambda a, b: dot_ssd_feature_pair(a, b, 3),
+    "dot-normalised": lambda a, b: (patch_features(a, 3), patch_features(b, 3)),
+    "cosine": lambda a, b: (_unfold(a), _unfold(b)),
+}
+
+
+@pytest.mark.parametrize("case", sorted(SCORE_CASES))
+def test_each_score_recovers_known_shift_with_default_settings(case: str) -> None:
+    a, b = _shifted_pair()
+    fa, fb = SCORE_CASES[case](a, b)
+    result = patch_match_2d(fa, fb, iterations=6, image_b=b, generator=_gen(), score=case.split("-")[0])
+    assert _fraction_correct(result.offsets, *SHIFT) > 0.95
+    assert psnr(result.reconstruction, a) > 25
+
+
+def test_dot_on_raw_patches_fails_where_the_ssd_default_works() -> None:
+    """Why ``score`` exists: the inner product of raw patches prefers bright patches."""
+    a, b = _shifted_pair()
+    fa, fb = _unfold(a), _unfold(b)
+    dot = patch_match_2d(fa, fb, iterations=6, image_b=b, generator=_gen(), score="dot")
+    default = patch_match_2d(fa, fb, iterations=6, image_b=b, generator=_gen())
+    assert _fraction_correct(dot.offsets, *SHIFT) < 0.5 < 0.95 < _fraction_correct(default.offsets, *SHIFT)
+
+
+def test_score_values_and_defaults() -> None:
+    import inspect
+
+    a, b = _shifted_pair()
+    fa, fb = ssd_feature_pair(a, b, 3)
+    assert fa.shape == (1, 27, SIZE, SIZE)
+    ys, xs = torch.meshgrid(torch.arange(SIZE), torch.arange(SIZE), indexing="ij")
+    for score in SCORES:
+        result = patch_match_2d(fa, fb, iterations=2, mode="hard", generator=_gen(), score=score)
+        dx, dy = result.offsets[0].long()
+        va, vb = fa[0], fb[0][:, ys + dy, xs + dx]
+        expected = {"ssd": -0.5 * ((va - vb) ** 2).sum(0), "dot": (va * vb).sum(0),
+                    "cosine": (va * vb).sum(0) / (va.norm(dim=0) + 1e-6) / (vb.norm(dim=0) + 1e-6)}[score]
+        torch.testing.assert_close(result.score[0, 0], expected, rtol=1e-4, atol=1e-4)
+    params = inspect.signature(patch_match_2d).parameters
+    assert params["score"].default == "ssd" and params["filter_size"].default == DEFAULT_FILTER_SIZE
+    assert params["temperature"].default is None and set(DEFAULT_TEMPERATURES) == set(SCORES)
+    with pytest.raises(ValueError, match="score must be one of"):
+        patch_match_2d(fa, fb, iterations=1, score="l1")
+    with pytest.raises(ValueError, match="filter_size"):
+        patch_match_2d(fa, fb, iterations=1, filter_size=4)
 
 
 def test_classic_recovers_known_shift() -> None:
@@ -239,9 +294,12 @@ def test_cli_end_to_end(tmp_path, capsys) -> None:
     rows = (out / "psnr.csv").read_text().strip().splitlines()
     assert rows[0].startswith("iteration,") and len(rows) == 3
     assert "PSNR" in capsys.readouterr().out
+    code = main(["patchmatch", str(tmp_path / "a.png"), str(tmp_path / "b.png"), "-o", str(out),
+                 "--iterations", "1", "--patch", "3", "--samples", "2", "--score", "cosine"])
+    assert code == 0 and "differentiable (soft, cosine)" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("problem", ["missing", "not_an_image", "bad_patch"])
+@pytest.mark.parametrize("problem", ["missing", "not_an_image", "bad_patch", "bad_filter", "bad_score"])
 def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, problem: str) -> None:
     good = tmp_path / "good.png"
     _write_png(good, _texture(16, 16))
@@ -249,9 +307,17 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys, problem: str) -> 
     args = ["patchmatch", str(good), str(bad), "-o", str(tmp_path / "out")]
     if problem == "not_an_image":
         bad.write_text("this is not a PNG\n")
-    elif problem == "bad_patch":
-        args = ["patchmatch", str(good), str(good), "-o", str(tmp_path / "out"), "--patch", "4"]
+    elif problem.startswith("bad_"):
+        option = {"bad_patch": ["--patch", "4"], "bad_filter": ["--filter-size", "4"],
+                  "bad_score": ["--score", "l2"]}[problem]
+        args = ["patchmatch", str(good), str(good), "-o", str(tmp_path / "out"), *option]
+    if problem == "bad_score":  # argparse refuses an unknown choice (exit 2, usage + one error line)
+        with pytest.raises(SystemExit) as info:
+            main(args)
+        assert info.value.code == 2 and "--score: invalid choice: 'l2'" in capsys.readouterr().err
+        return
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
-    assert ("--patch" if problem == "bad_patch" else "bad.png") in err
+    expected = {"bad_patch": "--patch", "bad_filter": "--filter-size"}.get(problem, "bad.png")
+    assert expected in err

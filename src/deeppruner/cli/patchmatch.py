@@ -22,7 +22,8 @@ import numpy as np
 import torch
 
 from ..errors import DeepPrunerInputError
-from ..nnf.differentiable import NNFResult, patch_match_2d, psnr, ssd_feature_pair
+from ..nnf.differentiable import (DEFAULT_FILTER_SIZE, DEFAULT_TEMPERATURES, SCORES, NNFResult, patch_match_2d,
+                                  psnr, ssd_feature_pair)
 from ..nnf.classic import classic_patch_match
 
 __all__ = ["add_parser", "run", "flow_to_color", "MethodRun", "compare_methods"]
@@ -41,14 +42,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     parser.add_argument("--patch", type=int, default=5, help="odd patch size k (default 5)")
     parser.add_argument("--samples", type=int, default=4,
                         help="particles per pixel of the differentiable version (default 4)")
-    parser.add_argument("--temperature", type=float, default=1000.0,
-                        help="softmax temperature on the -SSD/2 scores of images in [0, 1] (default 1000)")
+    parser.add_argument("--score", choices=SCORES, default="ssd",
+                        help="how the differentiable version compares the k x k pixel patches: ssd (minus "
+                             "half the sum of squared differences, default), dot (inner product: favours "
+                             "bright patches on raw pixels) or cosine (normalised inner product)")
+    parser.add_argument("--temperature", type=float, default=None,
+                        help="softmax temperature on the scores of images in [0, 1] (default: the measured "
+                             "best of the score: "
+                             + ", ".join(f"{k} {v:g}" for k, v in DEFAULT_TEMPERATURES.items()) + ")")
     parser.add_argument("--mode", choices=("soft", "hard"), default="soft",
                         help="evaluation of the differentiable version (default soft)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--filter-size", type=int, default=7,
-                        help="propagation neighbourhood of the differentiable version (odd, default 7: "
-                             "it reached the classic final PSNR within as many iterations, 3 did not)")
+    parser.add_argument("--filter-size", type=int, default=DEFAULT_FILTER_SIZE,
+                        help="propagation neighbourhood of the differentiable version (odd, default "
+                             f"{DEFAULT_FILTER_SIZE}, the best measured; benchmarks/NOTES_nnf.md)")
     parser.set_defaults(func=run)
     return parser
 
@@ -63,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(f"--patch must be a positive odd number, got {args.patch}")
     if args.samples < 1:
         raise DeepPrunerInputError(f"--samples must be at least 1, got {args.samples}")
+    if args.filter_size < 1 or args.filter_size % 2 == 0:
+        raise DeepPrunerInputError(f"--filter-size must be a positive odd number, got {args.filter_size}")
+    if args.temperature is not None and not args.temperature > 0:
+        raise DeepPrunerInputError(f"--temperature must be positive, got {args.temperature}")
     image_a = _to_tensor(read_image(args.image_a))
     image_b = _to_tensor(read_image(args.image_b))
     out = Path(args.output)
@@ -71,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     runs = compare_methods(image_a, image_b, args.iterations, args.patch, args.samples, args.seed,
-                           args.temperature, args.mode, args.filter_size)
+                           args.temperature, args.mode, args.filter_size, args.score)
     longest = max(float(r.result.offsets.abs().max()) for r in runs) or 1.0
     for r, suffix in zip(runs, ("", "_classic")):
         write_image(out / f"reconstruction{suffix}.png", _to_uint8(r.result.reconstruction))
@@ -97,17 +108,16 @@ class MethodRun:
 
 
 def compare_methods(image_a: torch.Tensor, image_b: torch.Tensor, iterations: int, patch: int,
-                    samples: int, seed: int, temperature: float = 1000.0, mode: str = "soft",
-                    filter_size: int = 7) -> tuple[MethodRun, MethodRun]:
+                    samples: int, seed: int, temperature: float | None = None, mode: str = "soft",
+                    filter_size: int = DEFAULT_FILTER_SIZE, score: str = "ssd") -> tuple[MethodRun, MethodRun]:
     """Run the differentiable and the classic PatchMatch from A to B, both (1, C, H, W) in [0, 1].
 
-    Both compare ``patch x patch`` pixel patches by SSD: the differentiable version through the
-    inner product of :func:`~deeppruner.nnf.ssd_feature_pair` features (normalised
-    cross-correlation features rebuilt A clearly worse on photographs: several dB lower PSNR,
-    being blind to brightness in flat regions).  The time per iteration excludes the PSNR bookkeeping
+    Both compare ``patch x patch`` pixel patches (:func:`~deeppruner.nnf.differentiable.ssd_feature_pair`):
+    the classic one by SSD, the differentiable one by ``score`` (default ``"ssd"``; a ``None``
+    temperature is that score's measured default).  The time per iteration excludes the PSNR bookkeeping
     of the callbacks but includes building the intermediate results they receive.
     """
-    differentiable = MethodRun(f"differentiable ({mode})", result=None)  # type: ignore[arg-type]
+    differentiable = MethodRun(f"differentiable ({mode}, {score})", result=None)  # type: ignore[arg-type]
     classic = MethodRun("classic", result=None)  # type: ignore[arg-type]
 
     def recorder(run: MethodRun):
@@ -120,7 +130,8 @@ def compare_methods(image_a: torch.Tensor, image_b: torch.Tensor, iterations: in
         features_a, features_b = ssd_feature_pair(image_a, image_b, patch)
         differentiable.result = patch_match_2d(
             features_a, features_b, iterations, samples, temperature=temperature, mode=mode,
-            image_b=image_b, filter_size=filter_size, generator=torch.Generator().manual_seed(seed), callback=recorder(differentiable))
+            image_b=image_b, filter_size=filter_size, generator=torch.Generator().manual_seed(seed),
+            callback=recorder(differentiable), score=score)
         differentiable.seconds_per_iteration = (time.perf_counter() - start) / iterations
         start = time.perf_counter()
         classic.result = classic_patch_match(image_a, image_b, iterations, patch,

@@ -30,7 +30,7 @@ from typing import Callable
 
 import torch
 
-from .differentiable import NNFResult, _Matcher, grouped_hard_argmax, search_radii, ssd_feature_pair
+from .differentiable import NNFResult, _Matcher, dot_ssd_feature_pair, grouped_hard_argmax, search_radii
 
 __all__ = ["classic_patch_match"]
 
@@ -70,7 +70,7 @@ def _run(image_a: torch.Tensor, image_b: torch.Tensor, iterations: int, patch_si
          callback: Callable[[int, NNFResult], None] | None) -> NNFResult:
     b, _, h, w = image_a.shape
     hb, wb = image_b.shape[-2:]
-    matcher = _Matcher(*ssd_feature_pair(image_a, image_b, patch_size), image_b)
+    matcher = _Matcher(*dot_ssd_feature_pair(image_a, image_b, patch_size), image_b)
     radii = search_radii(max(hb, wb) if window is None else window)
     device = image_a.device
 

@@ -11,9 +11,10 @@ layers search a 2-D offset field ``(dx, dy)`` so that ``A(x, y) ~ B(x + dx, y + 
 2. *Propagation*: :func:`~deeppruner.network.patchmatch.propagate` applied to both offset components,
    horizontally then vertically; particle ``k`` of a pixel competes with particle ``k`` of its
    neighbours, so the ``samples`` particles stay independent chains, as in the stereo search.
-3. *Evaluation*: candidates are scored by the inner product of A's features with B's features at
-   the candidate position (integer look-up, offsets rounded; :func:`ssd_feature_pair` makes that
-   inner product rank matches by patch SSD); ``mode="soft"`` keeps the
+3. *Evaluation*: candidates are scored by comparing A's features with B's features at the
+   candidate position (integer look-up, offsets rounded) with ``score``: ``"ssd"`` (minus half
+   the squared distance, the default, right for raw patches), ``"dot"`` (inner product) or
+   ``"cosine"``; ``mode="soft"`` keeps the
    softmax(temperature * score)-weighted mean of each group (differentiable), ``mode="hard"``
    the arg-max.
 4. *Random search* (Barnes et al. 2009): around the best particle ``v0`` of each pixel, one
@@ -40,14 +41,32 @@ from ..network.patchmatch import grouped_soft_argmax, interval_particles, propag
 
 __all__ = [
     "NNFResult",
+    "SCORES",
+    "DEFAULT_TEMPERATURES",
+    "DEFAULT_FILTER_SIZE",
     "patch_features",
     "ssd_feature_pair",
+    "dot_ssd_feature_pair",
     "grouped_hard_argmax",
     "sample_offsets_2d",
     "search_radii",
     "patch_match_2d",
     "psnr",
 ]
+
+
+#: How features are compared (``score=`` of :func:`patch_match_2d`); higher is better.
+#: ``"ssd"``: ``-|a - b|^2 / 2``; ``"dot"``: ``<a, b>``; ``"cosine"``: ``<a, b> / (|a| |b|)``.
+SCORES: tuple[str, ...] = ("ssd", "dot", "cosine")
+
+#: Default softmax temperature of each score: the best measured on photographs in [0, 1] with
+#: 5x5 patch features (``benchmarks/NOTES_nnf.md``, "Library defaults").
+DEFAULT_TEMPERATURES: dict[str, float] = {"ssd": 1000.0, "dot": 100.0, "cosine": 10000.0}
+
+#: Default propagation filter size (taps per axis), the best measured (same notes).
+DEFAULT_FILTER_SIZE = 7
+
+COSINE_EPS = 1e-6
 
 
 @dataclass
@@ -87,16 +106,23 @@ def patch_features(image: torch.Tensor, k: int = 3, normalize: bool = True,
 
 def ssd_feature_pair(image_a: torch.Tensor, image_b: torch.Tensor, k: int = 5
                      ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Patch features of A and B whose inner product ranks matches by sum of squared differences.
+    """Raw ``k x k`` patch features of A and B, to be matched with ``score="ssd"`` (the default).
 
-    Returns (B, C * k * k + 1, H, W) features ``[a, 1]`` for A and ``[b, -|b|^2 / 2]`` for B,
-    built on raw :func:`patch_features`: ``<[a, 1], [b, -|b|^2 / 2]> = -SSD(a, b) / 2 + |a|^2 / 2``
-    and ``|a|^2`` is the same for every candidate of a pixel.  Scores are then in squared
-    intensity units, so the softmax temperature must suit the image range (about 1000 for
-    images in [0, 1] and 5 x 5 patches).
+    Returns two (B, C * k * k, H, W) tensors: :func:`patch_features` without normalisation, so
+    :func:`patch_match_2d` ranks candidates by the sum of squared differences of the patches.
     """
-    a = patch_features(image_a, k, normalize=False)
-    b = patch_features(image_b, k, normalize=False)
+    return patch_features(image_a, k, normalize=False), patch_features(image_b, k, normalize=False)
+
+
+def dot_ssd_feature_pair(image_a: torch.Tensor, image_b: torch.Tensor, k: int = 5
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Patch features of A and B whose plain inner product (``score="dot"``) ranks by patch SSD.
+
+    Returns (B, C * k * k + 1, H, W) features ``[a, 1]`` for A and ``[b, -|b|^2 / 2]`` for B:
+    ``<[a, 1], [b, -|b|^2 / 2]> = -SSD(a, b) / 2 + |a|^2 / 2`` and ``|a|^2`` is the same for every
+    candidate of a pixel (the classic PatchMatch scores this way).
+    """
+    a, b = ssd_feature_pair(image_a, image_b, k)
     return (torch.cat([a, torch.ones_like(a[:, :1])], dim=1),
             torch.cat([b, -0.5 * torch.sum(b * b, dim=1, keepdim=True)], dim=1))
 
@@ -154,10 +180,11 @@ def psnr(reconstruction: torch.Tensor, target: torch.Tensor, peak: float = 1.0) 
 
 
 def patch_match_2d(features_a: torch.Tensor, features_b: torch.Tensor, iterations: int = 5,
-                   samples: int = 4, window: float | None = None, temperature: float = 100.0,
-                   mode: str = "soft", image_b: torch.Tensor | None = None, filter_size: int = 3,
-                   generator: torch.Generator | None = None,
-                   callback: Callable[[int, NNFResult], None] | None = None) -> NNFResult:
+                   samples: int = 4, window: float | None = None, temperature: float | None = None,
+                   mode: str = "soft", image_b: torch.Tensor | None = None,
+                   filter_size: int = DEFAULT_FILTER_SIZE, generator: torch.Generator | None = None,
+                   callback: Callable[[int, NNFResult], None] | None = None,
+                   score: str = "ssd") -> NNFResult:
     """Differentiable PatchMatch: the nearest-neighbour field from A to B.
 
     Args:
@@ -166,27 +193,38 @@ def patch_match_2d(features_a: torch.Tensor, features_b: torch.Tensor, iteration
         iterations: unrolled iterations (propagation on both axes, then random search).
         samples: particles (independent chains) per pixel.
         window: first random-search radius in pixels; default ``max(Hb, Wb)``.
-        temperature: multiplies the scores before the softmax (soft mode only); the default
-            suits normalised features (scores in ``[-1, 1]``, e.g. :func:`patch_features`), about
-            1000 suits :func:`ssd_feature_pair` of images in ``[0, 1]``.
+        temperature: multiplies the scores before the softmax (soft mode only); default
+            :data:`DEFAULT_TEMPERATURES` of ``score`` (measured for patches of images in ``[0, 1]``;
+            ``"ssd"`` scores are in squared intensity units, so other ranges need another value).
         mode: ``"soft"`` (softmax-weighted means, differentiable) or ``"hard"`` (arg-max).
         image_b: optional (B, C_img, Hb, Wb) image to rebuild A from; default ``features_b``.
-        filter_size: propagation neighbourhood (odd).
+        filter_size: propagation neighbourhood (odd taps per axis).
         generator: random generator for the particle sampling and the random search.
         callback: called as ``callback(iteration, result)`` after every iteration.
+        score: how a candidate is scored (:data:`SCORES`): ``"ssd"`` (default) minus half the
+            squared distance of the feature vectors, right for raw patches
+            (:func:`ssd_feature_pair`, ``F.unfold``); ``"dot"`` their inner product, for learned
+            or already normalised features (:func:`patch_features`, :func:`dot_ssd_feature_pair`);
+            ``"cosine"`` the inner product of the unit-normalised vectors.
 
     Returns:
-        The :class:`NNFResult`; in soft mode its offsets and reconstruction carry gradients to
+        The :class:`NNFResult` (its ``score`` in the chosen measure); in soft mode its offsets and reconstruction carry gradients to
         both feature maps (and to ``image_b``).
     """
     if mode not in ("soft", "hard"):
         raise ValueError(f"mode must be 'soft' or 'hard', got {mode!r}")
+    if score not in SCORES:
+        raise ValueError(f"score must be one of {', '.join(SCORES)}, got {score!r}")
+    if filter_size < 1 or filter_size % 2 == 0:
+        raise ValueError(f"filter_size must be a positive odd number, got {filter_size}")
+    if temperature is None:
+        temperature = DEFAULT_TEMPERATURES[score]
     if iterations < 0 or samples < 1:
         raise ValueError(f"need iterations >= 0 and samples >= 1, got {iterations} and {samples}")
     _check_pair(features_a, features_b, image_b)
     b, _, h, w = features_a.shape
     hb, wb = features_b.shape[-2:]
-    matcher = _Matcher(features_a, features_b, image_b if image_b is not None else features_b)
+    matcher = _Matcher(features_a, features_b, image_b if image_b is not None else features_b, score)
     select = grouped_soft_argmax if mode == "soft" else grouped_hard_argmax
     scale = temperature if mode == "soft" else 1.0
     radii = search_radii(max(hb, wb) if window is None else window)
@@ -256,9 +294,16 @@ class _Matcher:
     several times faster on CPU than gathering every channel plane.
     """
 
-    def __init__(self, features_a: torch.Tensor, features_b: torch.Tensor, image_b: torch.Tensor) -> None:
+    def __init__(self, features_a: torch.Tensor, features_b: torch.Tensor, image_b: torch.Tensor,
+                 score: str = "dot") -> None:
+        if score == "cosine":
+            features_a = features_a / (features_a.norm(dim=1, keepdim=True) + COSINE_EPS)
+            features_b = features_b / (features_b.norm(dim=1, keepdim=True) + COSINE_EPS)
         self.features_a = features_a.flatten(2).transpose(1, 2)
         self.flat_b = features_b.flatten(2).transpose(1, 2).contiguous()
+        # "ssd": <a, b> - |a|^2 / 2 - |b|^2 / 2 = -|a - b|^2 / 2, from one inner product per candidate.
+        self.half_norm_a = (0.5 * (self.features_a ** 2).sum(dim=2)) if score == "ssd" else None
+        self.half_norm_b = (0.5 * (self.flat_b ** 2).sum(dim=2, keepdim=True)) if score == "ssd" else None
         self.image_b = image_b.flatten(2).transpose(1, 2).contiguous()
         self.size_a = tuple(features_a.shape[-2:])
         self.height_b, self.width_b = features_b.shape[-2:]
@@ -280,6 +325,10 @@ class _Matcher:
         # One candidate at a time: gathering all of them at once would hold C * N maps.
         out = [torch.einsum("bpc,bpc->bp", a, self._lookup(self.flat_b, index[:, n]))
                for n in range(index.shape[1])]
+        if self.half_norm_b is not None and self.half_norm_a is not None:
+            norm_a = self.half_norm_a if pixels is None else self.half_norm_a[:, pixels]
+            out = [o - norm_a - self._lookup(self.half_norm_b, index[:, n])[..., 0]
+                   for n, o in enumerate(out)]
         return torch.stack(out, dim=1).view(dx.shape)
 
     def reconstruct(self, dx: torch.Tensor, dy: torch.Tensor) -> list[torch.Tensor]:
