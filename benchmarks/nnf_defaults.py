@@ -6,7 +6,7 @@ B is the same photograph cropped ``(dx, dy)`` pixels away, so the true field is 
 pixels (2 px patch margin) whose rounded offset is exactly ``(dx, dy)``; PSNR compares A with its
 reconstruction from B over the same pixels.  10 iterations, 4 particles, soft mode, seed 0.
 
-    OMP_NUM_THREADS=2 .venv/bin/python benchmarks/nnf_defaults.py [--quick]
+    OMP_NUM_THREADS=2 .venv/bin/python benchmarks/nnf_defaults.py [--quick] [--grid-only] [--crops N]
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from deeppruner.nnf.differentiable import (dot_ssd_feature_pair, patch_features,
                                            ssd_feature_pair)
 
 # (crop origin x, y of A in the photograph, true shift dx, dy)
-CROPS: tuple[tuple[int, int, int, int], ...] = ((180, 120, 7, -5), (260, 250, -12, 9), (120, 280, 15, 11))
+CROPS: list[tuple[int, int, int, int]] = [(180, 120, 7, -5), (260, 250, -12, 9), (120, 280, 15, 11)]
 SIZE = 200
 PATCH = 5
 
@@ -87,7 +87,10 @@ def main() -> None:
     """Print the before/after defaults and the grid as Markdown rows."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="defaults only, no grid")
+    parser.add_argument("--grid-only", action="store_true", help="the grid only, not the defaults")
+    parser.add_argument("--crops", type=int, default=3, help="use the first N crops (default all 3)")
     args = parser.parse_args()
+    del CROPS[args.crops:]
     torch.set_num_threads(2)
     photo = photograph()
     rows: list[tuple[str, str, dict]] = [
@@ -100,17 +103,17 @@ def main() -> None:
         ("after: normalised patches, score='dot'", "normalised patches (patch_features)", dict(score="dot")),
     ]
     if not args.quick:
-        for fs in (3, 5, 7):
-            for t in (300.0, 1000.0, 3000.0):
-                rows.append((f"grid ssd filter {fs} T {t:g}", "raw patches (ssd_feature_pair)",
-                             dict(score="ssd", filter_size=fs, temperature=t)))
+        # The grid around the chosen defaults (one axis at a time; a full product is too slow on 2 cores).
+        for fs, t in ((3, 1000.0), (5, 1000.0), (7, 300.0), (7, 1000.0), (7, 3000.0)):
+            rows.append((f"grid ssd filter {fs} T {t:g}", "raw patches (ssd_feature_pair)",
+                         dict(score="ssd", filter_size=fs, temperature=t)))
         for score, features, temperatures in (
-                ("cosine", "raw patches (ssd_feature_pair)", (1000.0, 10000.0, 100000.0)),
-                ("dot", "normalised patches (patch_features)", (30.0, 100.0, 1000.0))):
-            for fs in (7,):
-                for t in temperatures:
-                    rows.append((f"grid {score} filter {fs} T {t:g}", features,
-                                 dict(score=score, filter_size=fs, temperature=t)))
+                ("cosine", "raw patches (ssd_feature_pair)", (1000.0, 10000.0)),
+                ("dot", "normalised patches (patch_features)", (100.0, 1000.0))):
+            for t in temperatures:
+                rows.append((f"grid {score} filter 7 T {t:g}", features,
+                             dict(score=score, filter_size=7, temperature=t)))
+        rows = rows[6:] if args.grid_only else rows
     print("| setting | features | recovered % | PSNR dB | s/run |")
     print("|---|---|---|---|---|")
     for label, features, options in rows:
