@@ -104,7 +104,7 @@ def main() -> None:
     ]
     if not args.quick:
         # The grid around the chosen defaults (one axis at a time; a full product is too slow on 2 cores).
-        for fs, t in ((3, 1000.0), (5, 1000.0), (7, 300.0), (7, 1000.0), (7, 3000.0)):
+        for fs, t in ((3, 1000.0), (5, 1000.0), (7, 1000.0), (7, 300.0), (7, 3000.0)):
             rows.append((f"grid ssd filter {fs} T {t:g}", "raw patches (ssd_feature_pair)",
                          dict(score="ssd", filter_size=fs, temperature=t)))
         for score, features, temperatures in (
