@@ -61,7 +61,7 @@ SCORES: tuple[str, ...] = ("ssd", "dot", "cosine")
 
 #: Default softmax temperature of each score: the best measured on photographs in [0, 1] with
 #: 5x5 patch features (``benchmarks/NOTES_nnf.md``, "Library defaults").
-DEFAULT_TEMPERATURES: dict[str, float] = {"ssd": 1000.0, "dot": 100.0, "cosine": 10000.0}
+DEFAULT_TEMPERATURES: dict[str, float] = {"ssd": 3000.0, "dot": 100.0, "cosine": 10000.0}
 
 #: Default propagation filter size (taps per axis), the best measured (same notes).
 DEFAULT_FILTER_SIZE = 7
