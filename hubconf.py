@@ -25,13 +25,18 @@ def _package():
     return deeppruner
 
 
-def deeppruner(preset: str = "fast-kitti", weights: str | None = None, device: str = "cpu"):
-    """DeepPruner of ``preset`` (one of ``deeppruner.PRESETS``), eval mode, on ``device``.
+def deeppruner(preset: str | None = None, weights: str | None = None, device: str = "cpu"):
+    """DeepPruner of ``preset`` (one of ``deeppruner.PRESETS``; default the package's default
+    preset, ``fast-kitti``), eval mode, on ``device``.
 
     ``weights`` is an official checkpoint (``DeepPruner-best-kitti.tar``) or one saved by
     ``deeppruner.network.weights.save_weights``; by default the embedded weights where shipped.
     """
     package = _package()
+    if preset is None:
+        from deeppruner.network.config import DEFAULT_PRESET
+
+        preset = DEFAULT_PRESET
     if preset not in package.PRESETS:
         raise package.DeepPrunerInputError(
             f"preset: unknown preset {preset!r}; choose one of {', '.join(package.PRESETS)}")
