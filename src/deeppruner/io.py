@@ -85,9 +85,9 @@ def atomic_write(path: PathLike) -> Iterator[Path]:
         raise
 
 
-def _reason(exc: OSError) -> str:
-    """A short reason for a failed file operation ("No space left on device", ...)."""
-    if exc.strerror:
+def _reason(exc: BaseException) -> str:
+    """A short reason: an OS error's text ("No space left on device"), else the first line."""
+    if isinstance(exc, OSError) and exc.strerror:
         return exc.strerror
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
@@ -266,12 +266,6 @@ def _open_header(path: PathLike):  # -> PIL.Image.Image, header read, pixels not
         img.close()
         raise
     return img
-
-
-def _reason(exc: BaseException) -> str:
-    """First line of an exception's text, or its type name when it has none."""
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def image_size(path: PathLike) -> tuple[int, int]:
