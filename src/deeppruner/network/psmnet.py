@@ -326,15 +326,16 @@ class PSMNet(Executable, nn.Module):
         std = torch.tensor(IMAGENET_STD, device=device).view(3, 1, 1)
         return ((tensor - mean) / std).unsqueeze(0)
 
-    def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
-                patch_match_noise: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray, patch_match_noise: Any = None,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Disparity and uncertainty (float32 HxW, input pixels) for uint8 HxWx3 images of any size.
 
         As :meth:`deeppruner.DeepPruner.predict`: zero-padding of the normalised images at the
         top and on the right up to :meth:`padded_size`, outputs cropped back, eval mode under
         ``torch.inference_mode``.  The uncertainty is the standard deviation of the final
         disparity distribution (see the module docstring).  ``patch_match_noise`` exists for
-        the command-line tools' common call and is ignored (PSMNet draws no random numbers).
+        the command-line tools' common call and, like ``seed``, is ignored (PSMNet draws no
+        random numbers).
         """
         if left_rgb.shape != right_rgb.shape:
             raise ValueError(f"left and right images differ in size: {left_rgb.shape[:2]} vs {right_rgb.shape[:2]}")
