@@ -23,10 +23,13 @@ from deeppruner.inference.predictor import TorchPredictor
 # Measured 2026-12-15 on a Xeon with AMX, fast-kitti embedded weights (the default):
 #   demo pair mean |bf16 - fp32| = 0.2298 px; 5 held-out synthetic pairs (256x512, seed 0,
 #   version 1): EPE fp32 12.3110 / bf16 12.3042 px (delta 0.0068), D1 fp32 69.886 / bf16
-#   69.868 % (delta 0.018 points).  Bounds are about 2-3x the measured differences.
+#   69.868 % (delta 0.018 points).  best-kitti embedded weights (the default since issue 12),
+#   same 5 pairs: EPE fp32 8.1868 / bf16 8.1675 px (delta 0.019), D1 fp32 57.111 / bf16
+#   56.446 % (delta 0.66 points): the Best model's integer samples sit closer to their
+#   rounding edges.  Bounds are about 2-3x the measured differences, per preset.
 DEMO_MEAN_DIFF_BOUND_PX = 0.5
-EPE_DELTA_BOUND_PX = 0.02
-D1_DELTA_BOUND_POINTS = 0.05  # d1() is in percent
+EPE_DELTA_BOUND_PX = {"fast-kitti": 0.02, "best-kitti": 0.06}
+D1_DELTA_BOUND_POINTS = {"fast-kitti": 0.05, "best-kitti": 2.0}  # d1() is in percent
 
 NATIVE = cpu_has_native_bf16()
 
@@ -69,14 +72,14 @@ def models(request):
     assert auto.precision == DEFAULT_PRECISION
     if not NATIVE:
         return None
-    return TorchPredictor(apply_precision(model, "fp32")), TorchPredictor(auto)
+    return TorchPredictor(apply_precision(model, "fp32")), TorchPredictor(auto), request.param
 
 
 def test_auto_on_demo_pair_is_close_to_fp32(models):
     if models is None:
         assert DEFAULT_PRECISION == "fp32"
         return
-    fp32, bf16 = models
+    fp32, bf16, _ = models
     assert bf16.precision == "bf16"
     paths = demo_asset_paths()
     left, right = read_pair(paths["left"], paths["right"])
@@ -91,7 +94,7 @@ def test_auto_on_held_out_synthetic_keeps_accuracy(models):
     if models is None:
         assert DEFAULT_PRECISION == "fp32"
         return
-    fp32, bf16 = models
+    fp32, bf16, preset = models
     data = SyntheticStereo(5, (256, 512), seed=0, version=1)
     scores = {"fp32": [], "bf16": []}
     for i in range(len(data)):
@@ -103,8 +106,8 @@ def test_auto_on_held_out_synthetic_keeps_accuracy(models):
     e32, d32 = np.mean(scores["fp32"], axis=0)
     e16, d16 = np.mean(scores["bf16"], axis=0)
     print(f"EPE fp32 {e32:.4f} bf16 {e16:.4f}; D1 fp32 {d32:.4f} bf16 {d16:.4f}")
-    assert abs(e16 - e32) <= EPE_DELTA_BOUND_PX
-    assert abs(d16 - d32) <= D1_DELTA_BOUND_POINTS
+    assert abs(e16 - e32) <= EPE_DELTA_BOUND_PX[preset]
+    assert abs(d16 - d32) <= D1_DELTA_BOUND_POINTS[preset]
 
 
 def test_bf16_unsupported_is_a_clear_error(monkeypatch):

@@ -31,7 +31,7 @@ PRESETS: tuple[str, ...] = ("best-kitti", "best-sceneflow", "fast-kitti", "fast-
 
 # The preset that demo, predict, evaluate, serve, benchmark and load_model() use when none is
 # named: the one whose embedded weights are the package's best (network/model.DEFAULT_WEIGHTS).
-DEFAULT_PRESET = "fast-kitti"
+DEFAULT_PRESET = "best-kitti"
 
 @dataclass(frozen=True)
 class PatchMatchConfig:

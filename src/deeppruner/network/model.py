@@ -283,7 +283,7 @@ class DeepPruner(Executable, nn.Module):
                 uncertainty.float().cpu().numpy().astype(np.float32))
 
 
-DEFAULT_WEIGHTS: dict[str, str] = {"fast-kitti": "fast_kitti_synthetic.pt"}
+DEFAULT_WEIGHTS: dict[str, str] = {"best-kitti": "best_kitti_synthetic.pt", "fast-kitti": "fast_kitti_synthetic.pt"}
 """Preset -> file name in ``deeppruner/assets`` of the trained weights shipped for it."""
 
 RANDOM_WEIGHTS = "random"
