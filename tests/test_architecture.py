@@ -6,7 +6,8 @@ Dependencies point one way::
     cli -> training -> evaluation -> inference -> network / data / io -> errors
     cli -> nnf -> network
 
-``network`` imports nothing of ours but ``errors``; ``data`` and ``io`` never import the
+``network`` imports nothing of ours but ``io`` (atomic writes, normalisation) and ``errors``;
+``data`` and ``io`` never import the
 product, measurement, training or command-line packages; nothing but ``__main__`` imports
 ``cli``.  The checks are tried on small synthetic graphs too, so they are known to fail.
 """
@@ -26,7 +27,7 @@ MAX_LINES = 450
 ALLOWED: dict[str, set[str]] = {
     "errors": set(),
     "io": {"errors"},
-    "network": {"errors"},
+    "network": {"io", "errors"},
     "data": {"io", "errors"},
     "nnf": {"network", "io", "errors"},
     "inference": {"network", "data", "io", "errors"},
@@ -128,7 +129,7 @@ def test_checks_fail_on_synthetic_graphs():
                                   "deeppruner.inference.c", "deeppruner.inference.a"]
     assert find_cycle({"deeppruner.x": {"deeppruner.x"}}) == ["deeppruner.x", "deeppruner.x"]
     assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
-    upward = {"deeppruner.network.model": {"deeppruner.io", "deeppruner.errors"},
+    upward = {"deeppruner.network.model": {"deeppruner.data.base", "deeppruner.errors"},
               "deeppruner.data.base": {"deeppruner.inference.pairs"},
               "deeppruner.training.trainer": {"deeppruner.cli.train"},
               "deeppruner.inference.demo": {"deeppruner.evaluation.metrics"},
@@ -152,7 +153,7 @@ def test_import_parser_sees_relative_and_function_level_imports(tmp_path):
     assert find_cycle(graph) == ["deeppruner.network.layers", "deeppruner.network.model",
                                  "deeppruner.network.layers"]
     assert layer_violations(graph) == [
-        "deeppruner.network.model imports deeppruner.cli (network may import ['errors'])"]
+        "deeppruner.network.model imports deeppruner.cli (network may import ['errors', 'io'])"]
 
 
 def test_every_module_has_a_known_layer():

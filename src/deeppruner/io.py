@@ -18,7 +18,7 @@ import os
 import re
 import tempfile
 from pathlib import Path
-from typing import Iterator, Union
+from typing import Any, Iterator, Union
 
 import numpy as np
 
@@ -27,7 +27,12 @@ from .errors import DeepPrunerInputError
 PathLike = Union[str, "os.PathLike[str]"]
 
 __all__ = [
+    "IMAGE_SUFFIXES",
+    "IMAGENET_MEAN",
+    "IMAGENET_STD",
     "atomic_write",
+    "normalize_image",
+    "read_pair",
     "read_pfm",
     "write_pfm",
     "read_kitti_disparity",
@@ -36,6 +41,13 @@ __all__ = [
     "write_image",
     "read_disparity",
 ]
+
+#: File suffixes taken as images where a folder or glob is scanned (predict, dataset readers).
+IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif",
+                                   ".tiff", ".webp")
+#: ImageNet statistics the released models were trained with (RGB in [0, 1]).
+IMAGENET_MEAN: tuple[float, float, float] = (0.485, 0.456, 0.406)
+IMAGENET_STD: tuple[float, float, float] = (0.229, 0.224, 0.225)
 
 _PFM_HEADER = re.compile(rb"\A(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eEinfINFa]+)\s")
 
@@ -47,11 +59,13 @@ def _current_umask() -> int:
 
 
 @contextlib.contextmanager
-def atomic_write(path: PathLike) -> Iterator[Path]:
+def atomic_write(path: PathLike, mode: int | None = None) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it onto ``path`` only on success.
 
-    The temporary name keeps the file's suffix so format detection by extension still works.
-    On any exception the temporary file is removed and the exception propagates.
+    The result gets permission bits ``mode``, by default those a plain ``open()`` gives
+    (0666 less the umask, usually 0644); checkpoints pass 0o600.  The temporary name keeps
+    the file's suffix so format detection by extension still works.  On any exception the
+    temporary file is removed and the exception propagates.
     """
     final = Path(path)
     folder = final.parent if str(final.parent) else Path(".")
@@ -61,8 +75,7 @@ def atomic_write(path: PathLike) -> Iterator[Path]:
     tmp = Path(tmp_name)
     try:
         yield tmp
-        # mkstemp creates files 0600; give the result the permissions a plain open() would.
-        os.chmod(tmp, 0o666 & ~_current_umask())
+        os.chmod(tmp, 0o666 & ~_current_umask() if mode is None else mode)
         os.replace(tmp, final)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -223,6 +236,29 @@ def _to_rgb8(img, path: PathLike) -> np.ndarray:
 def read_image(path: PathLike) -> np.ndarray:
     """Read an image file as HxWx3 uint8 RGB (grey, palette, RGBA, 16-bit are converted)."""
     return _to_rgb8(_open_pil(path), path)
+
+
+def read_pair(left: PathLike, right: PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Both views of a stereo pair as HxWx3 uint8 RGB; views of different sizes are an error."""
+    a, b = read_image(left), read_image(right)
+    if a.shape != b.shape:
+        raise DeepPrunerInputError(
+            f"{left} is {a.shape[1]}x{a.shape[0]} but {right} is {b.shape[1]}x{b.shape[0]} "
+            "(width x height); a stereo pair must have one size")
+    return a, b
+
+
+def normalize_image(image: np.ndarray, device: Any = None):  # -> torch.Tensor
+    """HxWx3 RGB (uint8, or float 0..255) -> (3, H, W) float32 tensor, ImageNet-normalised.
+
+    The one normalisation of the package: model input, training data and the ONNX backend.
+    """
+    import torch
+
+    t = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32)).to(device).permute(2, 0, 1) / 255.0
+    mean = torch.tensor(IMAGENET_MEAN, device=t.device).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, device=t.device).view(3, 1, 1)
+    return (t - mean) / std
 
 
 def write_image(path: PathLike, array: np.ndarray) -> None:

@@ -57,15 +57,16 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(f"unknown preset {args.model!r}; choose one of {', '.join(PRESETS)}")
     if args.repeat < 1 or args.warmup < 0 or args.rounds < 1 or args.threads < 1:
         raise DeepPrunerInputError("--repeat, --rounds and --threads must be at least 1, --warmup at least 0")
+    for name in ("height", "width"):
+        if getattr(args, name) < 1:
+            raise DeepPrunerInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
     if args.device == "cuda":
         import torch
 
         if not torch.cuda.is_available():
             raise DeepPrunerInputError("--device cuda: no CUDA device is available")
     config = DeepPrunerConfig.preset(args.model)
-    m = config.size_multiple
-    height = max(config.min_size, -(-args.height // m) * m)
-    width = max(config.min_size, -(-args.width // m) * m)
+    height, width = config.padded_size(args.height, args.width)
     common = dict(preset=args.model, height=height, width=width, threads=args.threads, device=args.device,
                   repeat=args.repeat, warmup=args.warmup, precision=args.precision,
                   channels_last=not args.no_channels_last)

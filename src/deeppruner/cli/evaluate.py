@@ -10,7 +10,7 @@ from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_PRESET
 from .options import add_precision_option
 
-DATASET_CHOICES = ("sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "synthetic")
+from ..data import DATASETS
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -20,7 +20,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         description="Evaluate a model on a dataset with ground truth: per-image and mean "
                     "EPE, D1 (all/noc, KITTI 2015 bg/fg), bad-0.5..4, runtime, and the "
                     "uncertainty sparsification analysis (AUSE).")
-    p.add_argument("--dataset", required=True, choices=DATASET_CHOICES)
+    p.add_argument("--dataset", required=True, choices=DATASETS)
     p.add_argument("--root", default=None, metavar="DIR",
                    help="dataset folder (for synthetic: a folder written by the generator; "
                         "without it pairs are generated on the fly)")
@@ -63,6 +63,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.limit is not None and args.limit <= 0:
         raise DeepPrunerInputError(f"--limit must be positive, got {args.limit}")
+    if args.count < 1:
+        raise DeepPrunerInputError(f"--count must be at least 1, got {args.count}")
+    if min(args.size) < 1:
+        raise DeepPrunerInputError(f"--size must be positive, got {args.size[0]} {args.size[1]}")
     if args.max_disp is not None and args.max_disp <= 0:
         raise DeepPrunerInputError(f"--max-disp must be positive, got {args.max_disp}")
     kwargs: dict[str, Any] = {}

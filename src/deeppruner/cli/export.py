@@ -31,13 +31,12 @@ def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner export``; returns the exit code."""
     from ..inference.export import export_model
     from ..inference.loading import load_predictor
-    from ..inference.memory import padded_size
     from ..inference.predictor import TorchPredictor
 
     # Export traces the model with the reference float operations.
     predictor = load_predictor(args.model, args.preset, precision="exact")
     assert isinstance(predictor, TorchPredictor)
-    height, width = padded_size(predictor.config, args.height, args.width)
+    height, width = predictor.config.padded_size(args.height, args.width)
     path = export_model(predictor.model, args.output, args.format, args.height, args.width)
     print(f"wrote {path} ({args.format}, input {width}x{height} (width x height), weights {predictor.weights_source})")
     return 0

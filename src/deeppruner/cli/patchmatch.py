@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(f"--patch must be a positive odd number, got {args.patch}")
     if args.samples < 1:
         raise DeepPrunerInputError(f"--samples must be at least 1, got {args.samples}")
+    if not (math.isfinite(args.temperature) and args.temperature > 0):
+        raise DeepPrunerInputError(f"--temperature must be a positive number, got {args.temperature:g}")
+    if args.filter_size < 1 or args.filter_size % 2 == 0:
+        raise DeepPrunerInputError(f"--filter-size must be a positive odd number, got {args.filter_size}")
     image_a = _to_tensor(read_image(args.image_a))
     image_b = _to_tensor(read_image(args.image_b))
     out = Path(args.output)

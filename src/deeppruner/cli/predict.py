@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -57,7 +58,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="run the PyTorch model or an exported ONNX file (default: torch)")
     p.add_argument("--onnx", default=None, metavar="FILE", help="ONNX file for --backend onnxruntime")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default: 0)")
-    add_precision_option(p)
+    add_precision_option(p, default=None)
     p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
                    help="LEFT.mp4 RIGHT.mp4, or one SBS.mp4 with --side-by-side; writes <stem>_disp.mp4")
     p.add_argument("--side-by-side", action="store_true", help="--video is one side-by-side video")
@@ -99,14 +100,33 @@ def _save_options(args: argparse.Namespace, max_disp: float) -> Any:
                        max_disp=max_disp)
 
 
+def check_options(args: argparse.Namespace) -> None:
+    """Refuse option combinations that would otherwise be silently ignored or meaningless."""
+    if args.max_disp is not None and not (math.isfinite(args.max_disp) and args.max_disp > 0):
+        raise DeepPrunerInputError(f"--max-disp: must be a positive finite number, got {args.max_disp}")
+    if args.side_by_side and args.video is None:
+        raise DeepPrunerInputError("--side-by-side: only used with --video SBS.mp4")
+    if args.backend == "onnxruntime":
+        # The ONNX file holds the weights and runs in float32: these options would be ignored.
+        if args.model is not None and not str(args.model).lower().endswith(".onnx"):
+            raise DeepPrunerInputError(
+                f"--model {args.model}: a preset or PyTorch checkpoint cannot run with --backend "
+                "onnxruntime; give the exported file with --onnx FILE")
+        if args.preset is not None:
+            raise DeepPrunerInputError("--preset: only used with --backend torch (the ONNX file fixes the model)")
+        if args.precision is not None:
+            raise DeepPrunerInputError("--precision: only used with --backend torch (ONNX runs in float32)")
+    elif args.onnx is not None:
+        raise DeepPrunerInputError(f"--onnx {args.onnx}: only used with --backend onnxruntime")
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner predict``; returns the exit code."""
     from ..inference.loading import load_predictor
     from ..inference.pairs import find_pairs
     from ..inference.running import run_pairs
 
-    if args.max_disp is not None and not args.max_disp > 0:
-        raise DeepPrunerInputError(f"--max-disp: must be positive, got {args.max_disp}")
+    check_options(args)
     if args.video is None:
         if args.left is None or args.right is None:
             raise DeepPrunerInputError("predict: needs LEFT and RIGHT (or --video)")
@@ -128,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact")
     else:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
-                                   args.precision)
+                                   args.precision or "fp32")
     max_disp = float(args.max_disp or predictor.config.max_disp)
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
@@ -160,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
 
         written = run_pairs_ray(pairs, out_dir, options, predictor, model=args.model, preset=args.preset,
                                 device=args.device, backend=args.backend, onnx=args.onnx,
-                                precision=args.precision, seed=args.seed, workers=args.ray_workers,
+                                precision=args.precision or "fp32", seed=args.seed, workers=args.ray_workers,
                                 address=args.ray, progress=progress)
     else:
         written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,

@@ -18,7 +18,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 
-DATASET_CHOICES = ("sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d", "synthetic")
+from ..data import DATASETS
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -32,11 +32,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--config", default="best-sceneflow", metavar="PRESET_OR_FILE",
                    help="network preset (best-kitti, best-sceneflow, fast-kitti, fast-sceneflow) "
                         "or a JSON file of training / network fields (default: best-sceneflow)")
-    p.add_argument("--dataset", default=None, choices=DATASET_CHOICES,
+    p.add_argument("--dataset", default=None, choices=DATASETS,
                    help="training set (default: the config file's, else sceneflow)")
     p.add_argument("--root", default=None, metavar="DIR", help="training set folder")
     p.add_argument("--split", default=None, metavar="NAME", help="training split (reader specific)")
-    p.add_argument("--val-dataset", default=None, choices=DATASET_CHOICES, help="validation set")
+    p.add_argument("--val-dataset", default=None, choices=DATASETS, help="validation set")
     p.add_argument("--val-root", default=None, metavar="DIR", help="validation set folder")
     p.add_argument("--val-split", default=None, metavar="NAME", help="validation split")
     p.add_argument("--val-limit", type=int, default=None, metavar="N",
@@ -127,6 +127,18 @@ def config_from_args(args: argparse.Namespace):
     return load_train_config(args.config, **overrides)
 
 
+def check_batch_norm(config: Any) -> None:
+    """Refuse batch 1 with training-mode batch norm (its statistics of one sample are noise).
+
+    SyncBatchNorm across several processes pools the statistics, so it is allowed there.
+    """
+    pooled = config.sync_bn and int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if config.batch_size == 1 and not config.freeze_bn and not pooled:
+        raise DeepPrunerInputError(
+            "--batch-size 1: batch norm would train on one sample per process; add --freeze-bn "
+            "(batch norm in eval mode, as for fine-tuning) or use a batch of at least 2")
+
+
 def run(args: argparse.Namespace) -> int:
     """Build the config, train, print a one-line summary; 3 if the loss diverged."""
     import torch
@@ -139,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
             raise DeepPrunerInputError(f"--threads must be positive, got {args.threads}")
         torch.set_num_threads(args.threads)
     config = config_from_args(args)
+    check_batch_norm(config)
     try:
         summary = train(config, resume=args.resume, progress=not args.quiet, device=args.device)
     except TrainingDiverged as exc:

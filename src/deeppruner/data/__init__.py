@@ -18,7 +18,8 @@ from .kitti import Kitti2012, Kitti2015, KittiCombined
 from .middlebury import ETH3D, Middlebury
 from .sceneflow import SceneFlow
 from .synthetic import SyntheticConfig, SyntheticStereo, generate_pair, write_sceneflow_layout
-from .torch_dataset import StereoTorchDataset, normalize_image
+from ..io import normalize_image
+from .torch_dataset import StereoTorchDataset
 
 DATASETS: tuple[str, ...] = ("sceneflow", "kitti2012", "kitti2015", "middlebury", "eth3d",
                              "synthetic")

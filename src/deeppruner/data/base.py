@@ -10,10 +10,6 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from ..errors import DeepPrunerInputError
-from ..io import read_image
-
-IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".ppm", ".bmp", ".webp")
-
 
 @dataclass
 class StereoSample:
@@ -125,31 +121,6 @@ def require_file(path: Path, what: str) -> Path:
     if not path.is_file():
         raise DeepPrunerInputError(f"{path}: {what} not found")
     return path
-
-
-def list_images(folder: Path) -> list[Path]:
-    """Image files directly inside ``folder``, sorted by name."""
-    return sorted(p for p in folder.iterdir()
-                  if p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith("."))
-
-
-def find_image(folder: Path, stem: str, what: str) -> Path:
-    """The image ``folder/stem.<any image suffix>``; png preferred."""
-    for suffix in IMAGE_SUFFIXES:
-        candidate = folder / f"{stem}{suffix}"
-        if candidate.is_file():
-            return candidate
-    raise DeepPrunerInputError(f"{folder / (stem + '.png')}: {what} not found")
-
-
-def read_pair(left: Path, right: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read a left/right image pair, checking that they have the same size."""
-    a, b = read_image(left), read_image(right)
-    if a.shape != b.shape:
-        raise DeepPrunerInputError(
-            f"{right}: right image is {b.shape[1]}x{b.shape[0]}, left image {left.name} is "
-            f"{a.shape[1]}x{a.shape[0]}")
-    return a, b
 
 
 def read_mask(path: Path, test: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:

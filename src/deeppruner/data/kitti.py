@@ -42,8 +42,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DeepPrunerInputError
-from ..io import read_kitti_disparity
-from .base import (ConcatDataset, StereoDataset, StereoSample, read_mask, read_pair,
+from ..io import read_pair, read_kitti_disparity
+from .base import (ConcatDataset, StereoDataset, StereoSample, read_mask,
                    require_dir, require_file, root_path)
 
 TRAIN_COUNT = 160  # first 160 frame ids train, the rest validate

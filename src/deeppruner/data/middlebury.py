@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DeepPrunerInputError
-from ..io import read_disparity
-from .base import (StereoDataset, StereoSample, parse_key_values, read_mask, read_pair,
+from ..io import read_pair, read_disparity
+from .base import (StereoDataset, StereoSample, parse_key_values, read_mask,
                    require_dir, require_file, root_path)
 
 

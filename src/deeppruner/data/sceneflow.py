@@ -29,8 +29,8 @@ import os
 from pathlib import Path
 
 from ..errors import DeepPrunerInputError
-from ..io import read_disparity
-from .base import (IMAGE_SUFFIXES, StereoDataset, StereoSample, read_mask, read_pair,
+from ..io import IMAGE_SUFFIXES, read_disparity, read_pair
+from .base import (StereoDataset, StereoSample, read_mask,
                    require_dir, root_path)
 
 SPLITS = ("all", "train", "test")

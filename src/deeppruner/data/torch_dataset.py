@@ -9,7 +9,7 @@ Per sample, in this order (each step can be switched off):
 3. ``occlusion_patch``: with probability 0.5 a random rectangle of the *right* image is
    replaced by its mean colour, so the network sees matches without support (as in
    HSMNet / RAFT-Stereo training);
-4. ImageNet normalisation (mean 0.485, 0.456, 0.406; std 0.229, 0.224, 0.225).
+4. ImageNet normalisation (:func:`deeppruner.io.normalize_image`).
 
 Randomness comes from torch's generator, so ``torch.manual_seed`` and DataLoader worker
 seeding make runs reproducible and workers differ.
@@ -23,18 +23,9 @@ import numpy as np
 import torch
 
 from ..errors import DeepPrunerInputError
+from ..io import normalize_image
 from .base import StereoDataset, StereoSample
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-
-
-def normalize_image(image: np.ndarray) -> torch.Tensor:
-    """HxWx3 uint8 (or float 0..255) -> (3, H, W) float32 tensor, ImageNet-normalised."""
-    t = torch.from_numpy(np.ascontiguousarray(image, dtype=np.float32)).permute(2, 0, 1) / 255.0
-    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
-    return (t - mean) / std
 
 
 def _rng() -> np.random.Generator:

@@ -37,11 +37,10 @@ import torch
 from torch import nn
 
 from ..errors import DeepPrunerInputError
-from ..io import PathLike, atomic_write
+from ..io import PathLike, atomic_write, normalize_image
 from ..network.execution import Executable
 from .predictor import Predictor
 from ..network.patchmatch import make_patch_match_noise
-from .memory import padded_size
 
 __all__ = ["ExportWrapper", "OnnxPredictor", "export_model", "export_onnx", "export_torchscript",
            "example_inputs", "ONNX_OPSET"]
@@ -87,7 +86,7 @@ class ExportWrapper(nn.Module):
 def _check_size(config: Any, height: int, width: int) -> tuple[int, int]:
     if height < 1 or width < 1:
         raise DeepPrunerInputError(f"--height/--width must be positive, got {height}x{width}")
-    ph, pw = padded_size(config, height, width)
+    ph, pw = config.padded_size(height, width)
     if (ph, pw) != (height, width):
         warnings.warn(f"export size {height}x{width} rounded up to the network size {ph}x{pw}",
                       stacklevel=3)
@@ -206,19 +205,14 @@ class OnnxPredictor(Predictor):
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Disparity and uncertainty (float32 HxW) with the same seeded noise as the torch path."""
-        from ..network.model import IMAGENET_MEAN, IMAGENET_STD
-
         h, w = left_rgb.shape[:2]
         if h > self.height or w > self.width:
             raise DeepPrunerInputError(
                 f"image of {w}x{h} is larger than the exported {self.width}x{self.height}")
-        mean = np.asarray(IMAGENET_MEAN, np.float32).reshape(1, 1, 3)
-        std = np.asarray(IMAGENET_STD, np.float32).reshape(1, 1, 3)
         padded = []
         for img in (left_rgb, right_rgb):
-            x = (img.astype(np.float32) / np.float32(255.0) - mean) / std
             canvas = np.zeros((1, 3, self.height, self.width), np.float32)
-            canvas[0, :, self.height - h:, :w] = x.transpose(2, 0, 1)
+            canvas[0, :, self.height - h:, :w] = normalize_image(img).numpy()
             padded.append(canvas)
         noise = [n.numpy() for n in make_patch_match_noise(self.config, self.height, self.width, seed)]
         disparity, uncertainty = self.run(padded[0], padded[1], noise)

@@ -20,15 +20,9 @@ _BYTES_PER_PIXEL = {"fast": 1500, "best": 5000}
 _FIXED_BYTES = 400 * 2 ** 20
 
 
-def padded_size(config: Any, height: int, width: int) -> tuple[int, int]:
-    """Network input size for an image: up to ``config.size_multiple``, at least ``min_size``."""
-    m, lo = config.size_multiple, getattr(config, "min_size", 256)
-    return max(lo, -(-height // m) * m), max(lo, -(-width // m) * m)
-
-
 def estimate_memory_bytes(config: Any, height: int, width: int) -> int:
     """Rough peak memory of one inference at ``height`` x ``width`` (see the module docstring)."""
-    ph, pw = padded_size(config, height, width)
+    ph, pw = config.padded_size(height, width)
     return _FIXED_BYTES + _BYTES_PER_PIXEL.get(config.variant, 5000) * ph * pw
 
 

@@ -2,7 +2,7 @@
 
 * **Pairs** (:func:`find_pairs`): LEFT and RIGHT are two image files, two folders (pairs are
   matched by file name; a file without a partner is an error naming it) or two glob patterns
-  (matched by file name the same way).
+  (matched by the text their wildcards matched, see :func:`glob_key`).
 * **Sizes**: any height and width from :data:`MIN_IMAGE_SIDE` (16) px up are accepted; the
   model pads to its size multiple (at least 256) and crops back, so 100x100 works.  Smaller
   images (a 1-pixel-high strip, say) are rejected: padding them to 256 would leave almost no
@@ -12,17 +12,16 @@
 from __future__ import annotations
 
 import glob
+import re
 from pathlib import Path
-from typing import Any, Sequence
-
-import numpy as np
+from typing import Any, Callable, Sequence
 
 from ..errors import DeepPrunerInputError
-from ..io import PathLike, read_image
+from ..io import IMAGE_SUFFIXES, PathLike, read_image, read_pair
 from .memory import check_memory
 
-IMAGE_SUFFIXES: tuple[str, ...] = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif",
-                                   ".tiff", ".webp")
+__all__ = ["find_pairs", "glob_key", "check_pair_sizes", "read_pair", "validate_pairs", "MIN_IMAGE_SIDE"]
+
 MIN_IMAGE_SIDE = 16
 
 
@@ -30,29 +29,77 @@ def _is_glob(text: str) -> bool:
     return any(ch in text for ch in "*?[")
 
 
+def _is_image(path: Path) -> bool:
+    return path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES and not path.name.startswith(".")
+
+
 def _images_in(folder: Path) -> list[Path]:
-    return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    return sorted(p for p in folder.iterdir() if _is_image(p))
+
+
+def _glob_regex(pattern: str) -> re.Pattern[str]:
+    """``pattern`` as a regular expression with one group per wildcard (``*``, ``?``, ``[...]``)."""
+    out, i = [], 0
+    while i < len(pattern):
+        ch = pattern[i]
+        if ch == "*":
+            while i + 1 < len(pattern) and pattern[i + 1] == "*":
+                i += 1
+            out.append("([^/]*)")
+        elif ch == "?":
+            out.append("([^/])")
+        elif ch == "[" and pattern.find("]", i + (3 if pattern[i + 1:i + 2] == "!" else 2)) > 0:
+            close = pattern.find("]", i + (3 if pattern[i + 1:i + 2] == "!" else 2))
+            body = pattern[i + 1:close].replace("\\", "\\\\")
+            body = "^" + body[1:] if body.startswith("!") else body.replace("^", "\\^")
+            out.append(f"([{body}])")
+            i = close
+        else:
+            out.append(re.escape(ch))
+        i += 1
+    return re.compile("".join(out) + r"\Z")
+
+
+def glob_key(pattern: str, path: PathLike) -> tuple[str, ...]:
+    """The texts ``pattern``'s wildcards matched in ``path`` (what pairs a left with a right).
+
+    ``glob_key("L/*_left.png", "L/0001_left.png") == ("0001",)``, so ``L/*_left.png`` pairs
+    with ``R/*_right.png`` file by file.
+    """
+    match = _glob_regex(pattern).match(str(path))
+    if match is None:  # glob.glob only returns matching paths; a normalised path may differ
+        raise DeepPrunerInputError(f"{path}: does not match the pattern {pattern}")
+    return match.groups()
+
+
+def _match_by_key(lefts: dict[tuple[str, ...], Path], rights: dict[tuple[str, ...], Path],
+                  left_src: str, right_src: str,
+                  what: Callable[[tuple[str, ...]], str]) -> list[tuple[Path, Path]]:
+    """Pairs of equal keys; a file without a partner is an error naming the other side's source."""
+    for key, p in lefts.items():
+        if key not in rights:
+            raise DeepPrunerInputError(f"{p}: no right image {what(key)} in {right_src}")
+    for key, p in rights.items():
+        if key not in lefts:
+            raise DeepPrunerInputError(f"{p}: no left image {what(key)} in {left_src}")
+    return [(lefts[k], rights[k]) for k in sorted(lefts, key=lambda k: lefts[k])]
 
 
 def _match_by_name(lefts: list[Path], rights: list[Path], left_src: str,
                    right_src: str) -> list[tuple[Path, Path]]:
-    right_by_name = {p.name: p for p in rights}
-    left_names = {p.name for p in lefts}
-    for p in lefts:
-        if p.name not in right_by_name:
-            raise DeepPrunerInputError(f"{p}: no right image named {p.name!r} in {right_src}")
-    for p in rights:
-        if p.name not in left_names:
-            raise DeepPrunerInputError(f"{p}: no left image named {p.name!r} in {left_src}")
-    return [(p, right_by_name[p.name]) for p in lefts]
+    return _match_by_key({(p.name,): p for p in lefts}, {(p.name,): p for p in rights},
+                         left_src, right_src, lambda key: f"named {key[0]!r}")
 
 
 def find_pairs(left: PathLike, right: PathLike) -> list[tuple[Path, Path]]:
     """Stereo pairs from two image files, two folders or two glob patterns.
 
-    Folders and globs are matched by file name (``left/000001.png`` with
-    ``right/000001.png``); a file without a partner raises :class:`DeepPrunerInputError`
-    naming it, as do missing paths and empty folders or patterns.
+    Folders are matched by file name (``left/000001.png`` with ``right/000001.png``); glob
+    patterns by the text their wildcards matched (``L/*_left.png`` pairs ``L/7_left.png`` with
+    ``R/7_right.png`` of ``R/*_right.png``), so both need the same number of wildcards.  Both
+    modes take only files with an image suffix (:data:`~deeppruner.io.IMAGE_SUFFIXES`).  A
+    file without a partner raises :class:`DeepPrunerInputError` naming it and the folder or
+    pattern searched, as do missing paths and empty folders or patterns.
     """
     left_s, right_s = str(left), str(right)
     if _is_glob(left_s) or _is_glob(right_s):
@@ -60,12 +107,20 @@ def find_pairs(left: PathLike, right: PathLike) -> list[tuple[Path, Path]]:
             raise DeepPrunerInputError(
                 f"{left_s if not _is_glob(left_s) else right_s}: LEFT and RIGHT must both be glob "
                 "patterns, both folders or both files")
-        lefts = sorted(Path(p) for p in glob.glob(left_s) if Path(p).is_file())
-        rights = sorted(Path(p) for p in glob.glob(right_s) if Path(p).is_file())
-        for pattern, found in ((left_s, lefts), (right_s, rights)):
+        sides = []
+        for pattern in (left_s, right_s):
+            found = sorted(Path(p) for p in glob.glob(pattern) if _is_image(Path(p)))
             if not found:
-                raise DeepPrunerInputError(f"{pattern}: glob pattern matches no files")
-        return _match_by_name(lefts, rights, right_s, left_s)
+                raise DeepPrunerInputError(
+                    f"{pattern}: glob pattern matches no image files ({', '.join(IMAGE_SUFFIXES)})")
+            sides.append({glob_key(pattern, p): p for p in found})
+        n_left, n_right = (_glob_regex(p).groups for p in (left_s, right_s))
+        if n_left != n_right:
+            raise DeepPrunerInputError(
+                f"{right_s}: has {n_right} wildcard(s) but {left_s} has {n_left}; pairs are matched "
+                "by the text the wildcards match, so both patterns need the same number")
+        return _match_by_key(sides[0], sides[1], left_s, right_s,
+                             lambda key: "matching " + "/".join(repr(k) for k in key))
     lp, rp = Path(left_s), Path(right_s)
     for p in (lp, rp):
         if not p.exists():
@@ -80,7 +135,7 @@ def find_pairs(left: PathLike, right: PathLike) -> list[tuple[Path, Path]]:
     for folder, found in ((lp, lefts), (rp, rights)):
         if not found:
             raise DeepPrunerInputError(f"{folder}: folder holds no images ({', '.join(IMAGE_SUFFIXES)})")
-    return _match_by_name(lefts, rights, str(rp), str(lp))
+    return _match_by_name(lefts, rights, str(lp), str(rp))
 
 
 def peek_image_size(path: PathLike) -> tuple[int, int] | None:
@@ -111,16 +166,14 @@ def check_pair_sizes(left: PathLike, right: PathLike, left_size: tuple[int, int]
                 f"least {MIN_IMAGE_SIDE} px for stereo matching")
 
 
-def read_pair(left: PathLike, right: PathLike) -> tuple[np.ndarray, np.ndarray]:
-    """Both views as HxWx3 uint8 RGB, with size checks naming both files."""
-    left_rgb, right_rgb = read_image(left), read_image(right)
-    check_pair_sizes(left, right, left_rgb.shape[:2], right_rgb.shape[:2])
-    return left_rgb, right_rgb
-
-
 def validate_pairs(pairs: Sequence[tuple[Path, Path]], predictor: Any,
                    device: str = "cpu") -> None:
-    """Check every pair's sizes and memory from headers, before anything is computed."""
+    """Check every pair before anything is computed or written.
+
+    First the sizes and memory of all pairs from their headers (fast), then every image is
+    decoded in full, so that a non-image or a truncated file anywhere in a folder or glob
+    stops the run before its first output.
+    """
     limit = predictor.max_image_size()
     for left, right in pairs:
         ls, rs = peek_image_size(left), peek_image_size(right)
@@ -132,3 +185,6 @@ def validate_pairs(pairs: Sequence[tuple[Path, Path]], predictor: Any,
                 f"{left}: image is {ls[1]}x{ls[0]} but the exported model takes at most "
                 f"{limit[1]}x{limit[0]} (width x height); export again with a larger --height/--width")
         check_memory(left, predictor.config, ls[0], ls[1], device)
+    for left, right in pairs:
+        for path in (left, right):
+            read_image(path)  # decodes every pixel; raises a one-line error for a bad file

@@ -50,12 +50,22 @@ def _open_reader(iio: Any, path: PathLike) -> Any:
         raise DeepPrunerInputError(f"{path}: not a readable video ({first})") from None
 
 
+def _frame_count(reader: Any, path: PathLike) -> int:
+    """Exact number of frames (ffmpeg decodes the stream to count; headers can be wrong)."""
+    try:
+        return int(reader.count_frames())
+    except Exception as exc:  # noqa: BLE001 - ffmpeg reports any failure as OSError/RuntimeError
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DeepPrunerInputError(f"{path}: cannot count the video's frames ({first})") from None
+
+
 def frame_pairs(left: PathLike, right: PathLike | None = None,
                 side_by_side: bool = False) -> tuple[float, Iterator[tuple[np.ndarray, np.ndarray]]]:
     """(frames per second, iterator of (left, right) HxWx3 uint8 frames).
 
     With ``side_by_side`` only ``left`` is read and each frame is split in two halves
-    (an odd width drops the middle column).  Two videos stop at the shorter one.
+    (an odd width drops the middle column).  Two videos must have the same number of
+    frames (counted before the first frame is read).
     """
     iio = _imageio()
     if side_by_side == (right is not None):
@@ -63,6 +73,14 @@ def frame_pairs(left: PathLike, right: PathLike | None = None,
             "--video: give LEFT.mp4 RIGHT.mp4, or one SBS.mp4 with --side-by-side")
     readers = [_open_reader(iio, left)] + ([] if right is None else [_open_reader(iio, right)])
     fps = float(readers[0].get_meta_data().get("fps") or 25.0)
+    if right is not None:
+        counts = [_frame_count(r, p) for r, p in zip(readers, (left, right))]
+        if counts[0] != counts[1]:
+            for r in readers:
+                r.close()
+            raise DeepPrunerInputError(
+                f"{left} has {counts[0]} frames but {right} has {counts[1]}; the two views must "
+                "have one length")
 
     def generate() -> Iterator[tuple[np.ndarray, np.ndarray]]:
         try:
@@ -72,12 +90,19 @@ def frame_pairs(left: PathLike, right: PathLike | None = None,
                     yield (np.ascontiguousarray(frame[:, :half, :3]),
                            np.ascontiguousarray(frame[:, frame.shape[1] - half:, :3]))
             else:
-                for a, b in zip(readers[0], readers[1]):
+                ends = object()
+                right_frames = iter(readers[1])
+                for a in readers[0]:
+                    b = next(right_frames, ends)
+                    if b is ends:
+                        raise DeepPrunerInputError(f"{right}: ends before {left}; the two views must have one length")
                     if a.shape != b.shape:
                         raise DeepPrunerInputError(
                             f"{left} frames are {a.shape[1]}x{a.shape[0]} but {right} frames are "
                             f"{b.shape[1]}x{b.shape[0]}; the two views must have one size")
                     yield np.ascontiguousarray(a[:, :, :3]), np.ascontiguousarray(b[:, :, :3])
+                if next(right_frames, ends) is not ends:
+                    raise DeepPrunerInputError(f"{left}: ends before {right}; the two views must have one length")
         finally:
             for r in readers:
                 r.close()

@@ -98,6 +98,12 @@ class DeepPrunerConfig:
         """Smallest input height and width (the largest SPP pooling window must fit)."""
         return 256
 
+    def padded_size(self, height: int, width: int) -> tuple[int, int]:
+        """Network input size for a ``height`` x ``width`` image: rounded up to
+        :attr:`size_multiple`, at least :attr:`min_size` (what ``predict`` pads to)."""
+        m, lo = self.size_multiple, self.min_size
+        return max(lo, -(-height // m) * m), max(lo, -(-width // m) * m)
+
     @property
     def refinement_planes(self) -> tuple[int, ...]:
         """Channels of the left-image features used by each refinement stage, coarse first."""

@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..io import normalize_image
 from .aggregation import CostAggregator
 from .config import DEFAULT_PRESET, DeepPrunerConfig
 from .costvolume import cost_volume
@@ -27,8 +28,6 @@ from .warping import CorrelationVolume
 from .pruning import ConfidenceRangePredictor, stretch_range, uniform_samples, with_range_ends
 from .refinement import Refinement, upsample_disparity
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 @dataclass
@@ -230,19 +229,13 @@ class DeepPruner(Executable, nn.Module):
     # ------------------------------------------------------------------ numpy API
     def padded_size(self, height: int, width: int) -> tuple[int, int]:
         """Network input size used by :meth:`predict` for an image of ``height`` x ``width``."""
-        m, lo = self.config.size_multiple, self.config.min_size
-        return max(lo, -(-height // m) * m), max(lo, -(-width // m) * m)
+        return self.config.padded_size(height, width)
 
     def prepare(self, image: np.ndarray) -> torch.Tensor:
         """HxWx3 uint8 RGB -> ImageNet-normalised (1, 3, H, W) float tensor on the model's device."""
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"expected an HxWx3 uint8 RGB image, got shape {image.shape} dtype {image.dtype}")
-        device = next(self.parameters()).device
-        # np.array copies: decoded images may be read-only, which torch.from_numpy warns about.
-        tensor = torch.from_numpy(np.array(image)).to(device).permute(2, 0, 1).float().div_(255.0)
-        mean = torch.tensor(IMAGENET_MEAN, device=device).view(3, 1, 1)
-        std = torch.tensor(IMAGENET_STD, device=device).view(3, 1, 1)
-        return ((tensor - mean) / std).unsqueeze(0)
+        return normalize_image(image, next(self.parameters()).device).unsqueeze(0)
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 patch_match_noise: Sequence[torch.Tensor] | None = None) -> tuple[np.ndarray, np.ndarray]:
