@@ -134,3 +134,42 @@ def test_write_image_and_atomic_write(tmp_path):
         tmp.write_text("done")
     assert target.read_text() == "done"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["g.png", "t.txt"]
+
+
+def test_atomic_write_modes(tmp_path):
+    """One helper: ordinary outputs get open()'s 0666 & ~umask, checkpoints 0600."""
+    import os
+
+    from deeppruner import DeepPruner, DeepPrunerConfig
+    from deeppruner.network.weights import save_weights
+
+    old = os.umask(0o022)
+    try:
+        write_image(tmp_path / "a.png", np.zeros((4, 4, 3), np.uint8))
+        with atomic_write(tmp_path / "b.bin", mode=0o640) as tmp:
+            tmp.write_bytes(b"x")
+        save_weights(DeepPruner(DeepPrunerConfig.preset("fast-kitti")), tmp_path / "w.pt")
+    finally:
+        os.umask(old)
+    modes = {p.name: p.stat().st_mode & 0o777 for p in tmp_path.iterdir()}
+    assert modes == {"a.png": 0o644, "b.bin": 0o640, "w.pt": 0o600}
+
+
+def test_read_pair_names_both_files(tmp_path):
+    from deeppruner.io import read_pair
+
+    write_image(tmp_path / "l.png", np.zeros((4, 6, 3), np.uint8))
+    write_image(tmp_path / "r.png", np.zeros((4, 5, 3), np.uint8))
+    with pytest.raises(DeepPrunerInputError, match=r"l.png is 6x4 but .*r.png is 5x4"):
+        read_pair(tmp_path / "l.png", tmp_path / "r.png")
+
+
+def test_normalize_image_is_imagenet_and_accepts_float():
+    from deeppruner.io import IMAGENET_MEAN, IMAGENET_STD, normalize_image
+
+    img = np.array([[[0, 128, 255]]], np.uint8)
+    out = normalize_image(img)
+    expected = [(v / 255.0 - m) / s for v, m, s in zip((0, 128, 255), IMAGENET_MEAN, IMAGENET_STD)]
+    assert out.shape == (3, 1, 1) and out.dtype.is_floating_point
+    assert out.flatten().tolist() == pytest.approx(expected, rel=1e-6)
+    assert normalize_image(img.astype(np.float32)).flatten().tolist() == out.flatten().tolist()

@@ -186,3 +186,65 @@ def test_unknown_preset():
 def test_config_roundtrip():
     cfg = DeepPrunerConfig.preset("best-sceneflow").replace(use_refinement=False)
     assert DeepPrunerConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_padded_size_rounds_up_to_the_multiple_and_the_minimum():
+    fast, best = DeepPrunerConfig.preset("fast-kitti"), DeepPrunerConfig.preset("best-kitti")
+    assert fast.padded_size(375, 1242) == (384, 1280)
+    assert best.padded_size(375, 1242) == (384, 1248)
+    assert fast.padded_size(100, 100) == (256, 256)
+    assert best.padded_size(257, 288) == (288, 288)
+    assert DeepPruner(best).padded_size(257, 288) == (288, 288)  # the model asks its config
+
+
+def test_predict_pads_top_right_and_crops_bottom_left(monkeypatch):
+    """A stand-in forward reveals where predict() puts the image and where it crops from.
+
+    The stand-in returns the padded left image's first channel as the disparity and its
+    second as the upper bound, so the crop must give back exactly the normalised input; the
+    padding it sees must be zeros above and to the right of the image.
+    """
+    from deeppruner.network.model import DeepPrunerOutput
+
+    model = DeepPruner(DeepPrunerConfig.preset("fast-kitti"))
+    h, w = 100, 130
+    rng = np.random.default_rng(5)
+    left = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    seen = {}
+
+    def fake_forward(left_t, right_t, patch_match_noise=None, return_intermediates=False):
+        seen["left"] = left_t.clone()
+        zero = torch.zeros_like(left_t[:, 0])
+        return DeepPrunerOutput(disparity=left_t[:, 0], refined_disparity=left_t[:, 0], ca_disparity=zero,
+                                min_disparity=zero, max_disparity=left_t[:, 1])
+
+    monkeypatch.setattr(model, "forward", fake_forward)
+    disparity, uncertainty = model.predict(left, left)
+    normalised = model.prepare(left)[0]
+    padded = seen["left"][0]
+    assert padded.shape == (3, 256, 256)
+    ph = padded.shape[1]
+    assert torch.equal(padded[:, ph - h:, :w], normalised)
+    assert not padded[:, :ph - h].any() and not padded[:, :, w:].any()
+    np.testing.assert_array_equal(disparity, normalised[0].numpy())
+    np.testing.assert_array_equal(uncertainty, normalised[1].abs().numpy())
+
+
+def test_predict_of_an_odd_size_equals_the_network_on_the_padded_image():
+    """The real network on a hand-padded image (zeros top and right, as the README says)."""
+    torch.manual_seed(0)
+    model = load_model("fast-kitti")
+    rng = np.random.default_rng(2)
+    h, w = 200, 230
+    left = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    right = np.roll(left, -3, axis=1)
+    noise = [torch.rand(1, 12, 32, 32)]
+    disparity, uncertainty = model.predict(left, right, patch_match_noise=noise)
+    canvas = [torch.zeros(1, 3, 256, 256) for _ in range(2)]
+    for c, img in zip(canvas, (left, right)):
+        c[:, :, 256 - h:, :w] = model.prepare(img)
+    with torch.no_grad():
+        out = model(*canvas, patch_match_noise=noise)
+    np.testing.assert_allclose(disparity, out.disparity[0, 256 - h:, :w].numpy(), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(uncertainty, out.uncertainty[0, 256 - h:, :w].numpy(), rtol=0, atol=1e-5)
+    assert np.abs(disparity - out.disparity[0, :h, 256 - w:].numpy()).max() > 1e-3  # the crop corner matters
