@@ -13,6 +13,9 @@ torch.set_num_threads(2)
 CASES = [("official_best_kitti_256x512_s0.pt", "best-kitti"),
          ("official_fast_sceneflow_256x512_s0.pt", "fast-sceneflow")]
 
+# bfloat16 convolutions need AVX512-BF16 or AMX; elsewhere --precision bf16 is a clear error.
+HAS_BF16 = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
 GOLDEN_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "golden"
 
 

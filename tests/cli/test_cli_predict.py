@@ -107,12 +107,20 @@ def test_default_is_png16_only_and_seed_changes_noise(tmp_path, ckpt, model):
     np.testing.assert_array_equal(np.load(tmp_path / "o" / "a_disp.npy"), disp3)
 
 
-def test_precision_modes(tmp_path, ckpt, model):
-    """Default fp32 kernels give the exact model's map up to rounding; bf16 runs and stays close."""
+def test_precision_modes(tmp_path, ckpt, model, capsys):
+    """Default fp32 kernels give the exact model's map up to rounding; bf16 runs and stays close.
+
+    On CPUs without bfloat16 (no AVX512-BF16 / AMX) ``--precision bf16`` must be the clear
+    one-line error instead.
+    """
     lp, rp = _save_pair(tmp_path, "p.png", 256, 320)
     exact, _ = _reference(model, lp, rp)
     maps = {}
-    for precision in ("default", "bf16"):
+    if not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        assert _main("predict", lp, rp, "-o", tmp_path / "bf", "--model", ckpt, "--precision", "bf16") == 2
+        assert "--precision bf16: this CPU has no bfloat16 support" in capsys.readouterr().err
+        assert _files(tmp_path / "bf") == []
+    for precision in ("default", "bf16") if torch.ops.mkldnn._is_mkldnn_bf16_supported() else ("default",):
         extra = () if precision == "default" else ("--precision", precision)
         out = tmp_path / precision
         assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy", "--quiet", *extra) == 0
@@ -121,8 +129,9 @@ def test_precision_modes(tmp_path, ckpt, model):
     # Summation order only: no pixel moves by more than a few hundredths here (an integer
     # sample flip would, and is allowed for at most a tiny share of pixels).
     assert fp32_diff.mean() < 0.01 and (fp32_diff > 0.05).mean() < 0.01
-    assert not np.array_equal(maps["bf16"], exact) and np.isfinite(maps["bf16"]).all()
-    assert np.abs(maps["bf16"] - exact).mean() < 1.0
+    if "bf16" in maps:
+        assert not np.array_equal(maps["bf16"], exact) and np.isfinite(maps["bf16"]).all()
+        assert np.abs(maps["bf16"] - exact).mean() < 1.0
 
 
 def test_folder_mode_matches_by_name_with_progress(tmp_path, ckpt, capsys):

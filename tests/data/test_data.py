@@ -232,19 +232,37 @@ class _Tiny(StereoDataset):
 
 def test_torch_adapter_crop_normalise_and_pad():
     torch.manual_seed(0)
+    source = _Tiny(40, 50)[0]
     ds = StereoTorchDataset(_Tiny(40, 50), crop_size=(16, 24), augment=False)
-    item = ds[0]
-    assert item["left"].shape == (3, 16, 24) and item["right"].shape == (3, 16, 24)
-    assert item["disparity"].shape == (16, 24) and item["valid"].dtype == torch.bool
-    assert torch.equal(item["left"], item["right"])  # no augmentation: views identical
+    seen = set()
+    for _ in range(6):
+        item = ds[0]
+        assert item["left"].shape == (3, 16, 24) and item["valid"].dtype == torch.bool
+        assert torch.equal(item["left"], item["right"])  # no augmentation: views identical
+        # The crop is one window of the source, the same window for every array.
+        disp = item["disparity"].numpy()
+        where = [(y, x) for y in range(40 - 16 + 1) for x in range(50 - 24 + 1)
+                 if np.array_equal(source.disparity[y:y + 16, x:x + 24], disp)]
+        assert len(where) == 1
+        y, x = where[0]
+        seen.add((y, x))
+        window = np.s_[y:y + 16, x:x + 24]
+        expected_left = (source.left[window] / 255.0 - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225])
+        np.testing.assert_allclose(item["left"].permute(1, 2, 0).numpy(), expected_left, atol=1e-5)
+        assert item["valid"].all() and torch.equal(item["noc"], item["valid"])
+    assert len(seen) > 1  # random crops, not always the corner
     full = StereoTorchDataset(_Tiny(40, 50), crop_size=None, augment=False)[0]
-    img = _Tiny(40, 50)[0].left
-    expect = (img[0, 0, 0] / 255.0 - 0.485) / 0.229
-    assert abs(float(full["left"][0, 0, 0]) - expect) < 1e-5
+    np.testing.assert_array_equal(full["disparity"].numpy(), source.disparity)
+    tiny = _Tiny(10, 12)[0]
     padded = StereoTorchDataset(_Tiny(10, 12), crop_size=(16, 24), augment=False)[0]
     assert padded["left"].shape == (3, 16, 24)
+    # Bottom and right zero padding: data kept top-left, padded pixels invalid with disparity 0.
+    np.testing.assert_array_equal(padded["disparity"][:10, :12].numpy(), tiny.disparity)
+    assert not padded["disparity"][10:].any() and not padded["disparity"][:, 12:].any()
     assert not padded["valid"][10:].any() and not padded["valid"][:, 12:].any()
     assert padded["valid"][:10, :12].all()
+    zero = torch.tensor([-0.485 / 0.229, -0.456 / 0.224, -0.406 / 0.225]).view(3, 1, 1)
+    assert torch.allclose(padded["left"][:, 10:], zero.expand(3, 6, 24), atol=1e-6)
 
 
 def test_torch_adapter_augmentation_and_loader():

@@ -66,9 +66,34 @@ def test_evaluate_cli_end_to_end(tmp_path, capsys):
     assert rc == 0
     report = json.loads(out.read_text())
     assert report["count"] == 2 and report["dataset"] == "synthetic"
-    assert {"epe_all", "d1_all", "bad3_noc"} <= set(report["mean"])
     assert all(e["seconds"] > 0 for e in report["per_image"])
-    assert "sparsification" in report and np.isfinite(report["sparsification"]["d1"]["ause"])
+    # Values, recomputed independently: the default model and seed on each pair, the metrics
+    # by hand (numpy), the means over pairs and the sparsification curve's AUSE.
+    from deeppruner.data import open_dataset
+    from deeppruner.inference.loading import load_predictor
+
+    predictor = load_predictor(None)
+    samples = list(open_dataset("synthetic", root))
+    assert [e["name"] for e in report["per_image"]] == [s.name for s in samples]
+    epes, d1s, auses = [], [], []
+    for sample, entry in zip(samples, report["per_image"]):
+        disp, unc = predictor.predict(sample.left, sample.right, seed=0)
+        valid = sample.valid & np.isfinite(sample.disparity)
+        err = np.abs(disp.astype(np.float64) - sample.disparity)[valid]
+        epes.append(err.mean())
+        d1s.append(100 * ((err > 3) & (err > 0.05 * sample.disparity[valid])).mean())
+        noc = sample.extra["noc"] & valid
+        m = entry["metrics"]
+        assert m["epe_all"] == pytest.approx(epes[-1], rel=1e-6)
+        assert m["d1_all"] == pytest.approx(d1s[-1], abs=1e-9)
+        assert m["epe_noc"] == pytest.approx(np.abs(disp.astype(np.float64) - sample.disparity)[noc].mean(), rel=1e-6)
+        assert m["bad3_noc"] == pytest.approx(100 * (np.abs(disp - sample.disparity)[noc] > 3).mean(), abs=1e-9)
+        auses.append(entry["ause_d1"])
+    assert report["mean"]["epe_all"] == pytest.approx(np.mean(epes), rel=1e-6)
+    assert report["mean"]["d1_all"] == pytest.approx(np.mean(d1s), rel=1e-6)
+    assert report["sparsification"]["d1"]["ause"] == pytest.approx(np.mean(auses), rel=1e-6)
+    # The embedded model is weak but trained: far from the ~55 px of random weights (README).
+    assert 1.0 < report["mean"]["epe_all"] < 30.0
 
 
 def test_evaluate_cli_bad_input(tmp_path, capsys):

@@ -56,8 +56,15 @@ def test_all_invalid_raises():
 def test_non_finite_prediction_counts_as_error():
     pred = PRED.copy()
     pred[0, 0] = np.nan
-    assert d1(pred, GT) == pytest.approx(50.0)
-    assert np.isfinite(epe(pred, GT))
+    pred[0, 3] = np.inf
+    # errors: nan -> counted at 1e6, 4, 4, inf -> 1e6; D1 outliers: the two non-finite and the third
+    assert d1(pred, GT) == pytest.approx(75.0)
+    assert epe(pred, GT) == pytest.approx((1e6 + 4 + 4 + 1e6) / 4)
+    assert bad_pixel(pred, GT, threshold=3) == pytest.approx(100.0)
+    assert bad_pixel(pred, GT, threshold=5) == pytest.approx(50.0)
+    m = compute_metrics(pred, GT)
+    assert m["epe_all"] == pytest.approx((1e6 + 4 + 4 + 1e6) / 4) and m["d1_all"] == pytest.approx(75.0)
+    assert m["bad0.5_all"] == pytest.approx(100.0) and m["bad4_all"] == pytest.approx(50.0)
 
 
 def test_sparsification_by_hand():

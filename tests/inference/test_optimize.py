@@ -24,7 +24,7 @@ from deeppruner.inference.optimize import (FactoredConv3d, FusedResidualBlock, I
                                            SingleOutputConv3d, fuse_batchnorm, optimize_for_inference)
 from deeppruner.network.patchmatch import patch_match_1d
 from deeppruner.network.warping import CorrelationVolume, correlation, warp_right
-from conftest import CASES, load_golden, rel_err
+from conftest import CASES, HAS_BF16, load_golden, rel_err
 
 STAGES = ("feature_extraction", "range_predictor", "aggregation", "refinement")
 
@@ -210,6 +210,12 @@ def test_optimised_stages_match_plain_on_fixtures(golden_run):
             assert rel_err(ours[:1], ref) < 1e-4, variant
 
 
+# Measured (2-core Xeon, torch 2.13, oneDNN fp32): mean |optimised - official| 0.037 px for
+# best-kitti and 0.294 px for fast-sceneflow, 0.56 % / 6.4 % of pixels off by more than 1 px.
+# The bounds leave room for another CPU's kernel choice (other rounding, other flips).
+END_TO_END_BOUND = {"best": (0.1, 0.02), "fast": (0.5, 0.12)}  # (mean px, share > 1 px)
+
+
 def test_optimised_end_to_end_on_fixtures(golden_run):
     """End to end only integer-sample flips separate the paths: bound their effect."""
     data, model, _, _ = golden_run
@@ -220,19 +226,61 @@ def test_optimised_end_to_end_on_fixtures(golden_run):
     expected = outputs.get("refined_disparity_1", outputs["refined_disparity"])
     assert rel_err(out.min_disparity, outputs["min_disparity"]) < 1e-4
     assert rel_err(out.max_disparity, outputs["max_disparity"]) < 1e-4
-    assert (out.disparity - expected).abs().mean().item() < 1.0
+    error = (out.disparity - expected).abs()
+    mean_bound, share_bound = END_TO_END_BOUND[model.config.variant]
+    assert error.mean().item() < mean_bound, error.mean().item()
+    assert (error > 1).float().mean().item() < share_bound
 
 
 def test_bfloat16_runs_within_tolerance(golden_dir):
+    """|bf16 - fp32| within measured bounds; on CPUs without bfloat16, the clear error instead."""
+    from deeppruner import DeepPrunerInputError
+    from deeppruner.inference.precision import apply_precision
+
     # CI time: bfloat16 is checked on the Fast fixture only.
     data, model = load_golden(golden_dir, *CASES[1])
+    if not HAS_BF16:
+        with pytest.raises(DeepPrunerInputError, match="--precision bf16: this CPU has no bfloat16 support"):
+            apply_precision(model, "bf16")
+        return
     fast = optimize_for_inference(model, dtype=torch.bfloat16)
+    fp32 = optimize_for_inference(model)
     with torch.inference_mode():
         features = fast.feature_extraction(torch.cat((data["left"], data["right"])))
         out = fast(data["left"], data["right"], patch_match_noise=data["patch_match_noise"])
-    # bfloat16 keeps 8 mantissa bits; through ~50 layers features drift by a few per cent.
-    assert rel_err(features[0][:1], data["features_left"][0]) < 0.1
-    assert torch.isfinite(out.disparity).all()
+        ref = fp32(data["left"], data["right"], patch_match_noise=data["patch_match_noise"])
+    # bfloat16 keeps 8 mantissa bits; through ~50 layers features drift by a few per cent
+    # (measured 0.030 relative).
+    assert rel_err(features[0][:1], data["features_left"][0]) < 0.05
+    # The fixture's images are noise, where matching is ambiguous and bf16 rounding moves
+    # PatchMatch's choices: measured mean |bf16 - fp32| 18.5 px (lower bound 0.35 px).
+    assert (out.disparity - ref.disparity).abs().mean().item() < 25.0
+    assert (out.min_disparity - ref.min_disparity).abs().mean().item() < 1.0
+    # On a natural pair (the embedded demo, embedded model) the maps agree closely:
+    # measured mean 0.23 px, max 4.6 px.
+    from importlib import resources
+
+    from deeppruner.inference.loading import load_predictor
+    from deeppruner.io import read_image
+
+    assets = resources.files("deeppruner") / "assets"
+    left, right = (read_image(str(assets / f"demo_{side}.png")) for side in ("left", "right"))
+    maps = [load_predictor(None, precision=p).predict(left, right)[0] for p in ("fp32", "bf16")]
+    diff = abs(maps[1] - maps[0])
+    assert 0 < diff.mean() < 0.5 and diff.max() < 12.0, (diff.mean(), diff.max())
+
+
+def test_bf16_on_a_cpu_without_it_is_a_clear_error(monkeypatch, tmp_path, capsys):
+    """The branch CPUs without AVX512-BF16 take, tried here on any CPU."""
+    from deeppruner import DeepPruner, DeepPrunerConfig, cli
+
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)
+    from deeppruner.inference.precision import apply_precision
+
+    with pytest.raises(ValueError, match="--precision bf16: this CPU has no bfloat16 support"):
+        apply_precision(DeepPruner(DeepPrunerConfig.preset("fast-kitti")).eval(), "bf16")
+    assert cli.main(["demo", "--precision", "bf16", "-o", str(tmp_path / "demo")]) == 2
+    assert "--precision bf16: this CPU has no bfloat16 support" in capsys.readouterr().err
 
 
 def test_apply_precision_modes():

@@ -16,12 +16,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from deeppruner import DeepPruner
 from deeppruner.cli import build_parser, main
-from deeppruner.data import SyntheticStereo
+from deeppruner.data import SyntheticStereo, open_dataset, write_sceneflow_layout
+from deeppruner.io import read_pfm, write_pfm
 from deeppruner.network.patchmatch import make_patch_match_noise
 from deeppruner.network.losses import compute_loss
 from deeppruner.training.checkpoints import CHECKPOINT_NAME, FINAL_WEIGHTS_NAME
@@ -73,11 +75,29 @@ def _losses(run: Path) -> dict[int, float]:
     return {e["step"]: e["loss"] for e in map(json.loads, lines) if e["kind"] == "train"}
 
 
+# Share of each training pair's rows without ground truth: all different, so the two DDP
+# ranks always hold different numbers of valid pixels and the loss weighting matters.
+INVALID_ROWS = (0.1, 0.6, 0.3, 0.8)
+
+
+def _partly_invalid_pairs(root: Path) -> Path:
+    """The synthetic pairs of :func:`_base_config` on disk, top rows of each disparity set to inf."""
+    write_sceneflow_layout(root, len(INVALID_ROWS), SIZE, seed=3)
+    files = sorted((root / "disparity").rglob("*.pfm"))
+    assert len(files) == len(INVALID_ROWS)
+    for path, share in zip(files, INVALID_ROWS):
+        disp = read_pfm(path)
+        disp[: int(share * disp.shape[0])] = np.inf
+        write_pfm(path, disp)
+    return root
+
+
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory) -> tuple[Path, TrainConfig]:
     """One process, global batch 2, STEPS steps, one thread (as the subprocesses use)."""
     root = tmp_path_factory.mktemp("reference")
-    config = _base_config(root / "run", batch_size=2)
+    data = _partly_invalid_pairs(root / "data")
+    config = _base_config(root / "run", batch_size=2, root=str(data))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -157,6 +177,10 @@ def test_ddp_matches_one_process_with_the_same_global_batch(tmp_path: Path, refe
     assert gap < 0.05 * update, (gap, update)
     off = sum(int(((ddp[k] - ref[k]).abs() > 1e-4).sum()) for k in ref)
     assert off < 0.01 * sum(v.numel() for v in ref.values()), off
+    # The ground truth really is partly invalid, differently per pair (what makes the
+    # per-rank weighting by valid pixels matter; equal counts would hide a wrong weighting).
+    valid = [float(s.valid.mean()) for s in open_dataset("synthetic", config.root)]
+    assert len(set(valid)) == len(valid) and max(valid) < 0.95 and min(valid) < 0.3, valid
     ddp_losses, ref_losses = _losses(tmp_path / "ddp"), _losses(ref_dir)
     assert ddp_losses.keys() == ref_losses.keys() == set(range(1, STEPS + 1))
     assert abs(ddp_losses[1] - ref_losses[1]) < 1e-5 * ref_losses[1]  # same weights, same batch
@@ -175,14 +199,16 @@ def test_sigkill_then_resume_reproduces_the_uninterrupted_run(tmp_path: Path, re
         while not ckpt_path.exists() and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
         assert ckpt_path.exists(), proc.stderr.read().decode() if proc.poll() is not None else "no checkpoint"
+        # The kill must land mid-run: a child that already finished would prove nothing.
+        assert proc.poll() is None, "the training run finished before it could be killed"
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.kill()
         proc.wait()
     killed = torch.load(ckpt_path, map_location="cpu", weights_only=True)
-    assert 1 <= killed["step"] <= STEPS
+    assert 1 <= killed["step"] < STEPS, killed["step"]
     assert isinstance(killed["rng"]["torch"], torch.Tensor)
-    assert (tmp_path / "run" / FINAL_WEIGHTS_NAME).exists() == (killed["step"] == STEPS)
+    assert not (tmp_path / "run" / FINAL_WEIGHTS_NAME).exists()
 
     result = subprocess.run(_cli("--config", str(cfg_file), "--resume"), env=_env(), capture_output=True,
                             text=True, timeout=300)
