@@ -1,0 +1,214 @@
+"""A small mutation tester: change one operator or constant at a time, run the fast tests.
+
+mutmut 3 copies the project into ``mutants/`` and rewrites it with trampolines, which did
+not fit the src layout, the tests' ``../shared/golden`` lookup and a 20-minute CPU budget;
+this script does the classic thing instead.  For each target (a module, optionally limited
+to some functions) every mutable AST node gets one mutant:
+
+* arithmetic ``+ - * / // %`` swapped (``+``<->``-``, ``*``<->``/``, ``//``->``/``, ``%``->``*``),
+* comparisons ``< <= > >= == !=`` swapped with their neighbour or negation,
+* ``and``<->``or``, ``not x``->``x``, unary minus dropped,
+* numeric constants ``c`` -> ``c + 1`` (and ``0.5`` -> ``1.5``; ``0`` -> ``1``), ``True``<->``False``,
+* slice bounds ``a[x:]`` -> ``a[:x]``.
+
+Each mutant is written over a private copy of ``src/`` (the checkout is never touched) and
+the target's test command runs with that copy first on ``PYTHONPATH``; a mutant survives if
+the tests still pass.  Usage::
+
+    python benchmarks/mutation.py --out benchmarks/results/mutation.txt [--only io]
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import copy
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Target:
+    """A module to mutate, the functions to limit it to (None: all) and its fast tests."""
+
+    name: str
+    path: str
+    functions: tuple[str, ...] | None
+    tests: tuple[str, ...]
+    stride: int = 1  # run every stride-th mutant (CPU budget); the report says how many ran
+
+
+TARGETS = (
+    Target("model", "src/deeppruner/network/model.py",
+           ("padded_size", "prepare", "predict", "_check_input", "uncertainty", "_to_full_resolution"),
+           ("tests/network/test_model.py", "-k", "padded or pads_top or bad_sizes or rejects_mismatched"), 2),
+    Target("config", "src/deeppruner/network/config.py", ("padded_size", "size_multiple", "min_size", "scale"),
+           ("tests/network/test_model.py", "-k", "padded")),
+    Target("metrics", "src/deeppruner/evaluation/metrics.py", None, ("tests/evaluation/test_metrics.py",), 4),
+    Target("io", "src/deeppruner/io.py", None, ("tests/test_io.py",), 4),
+    Target("crop", "src/deeppruner/data/torch_dataset.py", ("_crop", "__getitem__"),
+           ("tests/data/test_data.py", "-k", "adapter"), 2),
+    Target("losses-before", "src/deeppruner/network/losses.py", None,
+           ("tests/network/test_model.py", "-k", "loss and not gradient"), 2),
+    Target("losses", "src/deeppruner/network/losses.py", None,
+           ("tests/network/test_model.py", "tests/network/test_losses.py", "-k", "loss and not gradient"), 2),
+)
+
+_BIN = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult,
+        ast.FloorDiv: ast.Div, ast.Mod: ast.Mult, ast.Pow: ast.Mult}
+_CMP = {ast.Lt: ast.LtE, ast.LtE: ast.Lt, ast.Gt: ast.GtE, ast.GtE: ast.Gt, ast.Eq: ast.NotEq,
+        ast.NotEq: ast.Eq, ast.Is: ast.IsNot, ast.IsNot: ast.Is, ast.In: ast.NotIn, ast.NotIn: ast.In}
+
+
+def _mutable(node: ast.AST) -> str | None:
+    """A description of the mutation ``node`` takes, or None."""
+    if isinstance(node, ast.BinOp) and type(node.op) in _BIN:
+        return f"{type(node.op).__name__} -> {_BIN[type(node.op)].__name__}"
+    if isinstance(node, ast.Compare) and type(node.ops[0]) in _CMP:
+        return f"{type(node.ops[0]).__name__} -> {_CMP[type(node.ops[0])].__name__}"
+    if isinstance(node, ast.BoolOp):
+        return "and <-> or"
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.Not, ast.USub)):
+        return f"drop {type(node.op).__name__}"
+    if isinstance(node, ast.Constant) and type(node.value) in (int, float, bool):
+        return f"constant {node.value!r}"
+    if isinstance(node, ast.Slice) and (node.lower is None) != (node.upper is None) and node.step is None:
+        return "slice [x:] <-> [:x]"
+    return None
+
+
+def _apply(node: ast.AST) -> ast.AST:
+    """The mutated copy of ``node``."""
+    new = copy.deepcopy(node)
+    if isinstance(new, ast.BinOp):
+        new.op = _BIN[type(new.op)]()
+    elif isinstance(new, ast.Compare):
+        new.ops[0] = _CMP[type(new.ops[0])]()
+    elif isinstance(new, ast.BoolOp):
+        new.op = ast.Or() if isinstance(new.op, ast.And) else ast.And()
+    elif isinstance(new, ast.UnaryOp):
+        return new.operand
+    elif isinstance(new, ast.Constant):
+        v = new.value
+        new.value = (not v) if isinstance(v, bool) else v + 1
+    elif isinstance(new, ast.Slice):
+        new.lower, new.upper = new.upper, new.lower
+    return new
+
+
+def _scopes(tree: ast.Module, functions: tuple[str, ...] | None) -> list[ast.AST]:
+    if functions is None:
+        return [n for n in tree.body if not isinstance(n, (ast.Import, ast.ImportFrom))
+                and not (isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant))]
+    return [n for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and n.name in functions]
+
+
+def _is_docstring(node: ast.AST, parents: dict[ast.AST, ast.AST]) -> bool:
+    parent = parents.get(node)
+    return isinstance(parent, ast.Expr) and isinstance(node, ast.Constant)
+
+
+def mutants(source: str, functions: tuple[str, ...] | None) -> list[tuple[int, str, str]]:
+    """(line, description, mutated source) for every mutable node in the scopes."""
+    tree = ast.parse(source)
+    parents = {child: parent for parent in ast.walk(tree) for child in ast.iter_child_nodes(parent)}
+    seen: set[int] = set()
+    sites: list[ast.AST] = []
+    for scope in _scopes(tree, functions):
+        for node in ast.walk(scope):
+            # Skip annotations and default-argument types: not behaviour.
+            if id(node) in seen or _is_docstring(node, parents) or isinstance(parents.get(node), ast.arg):
+                continue
+            seen.add(id(node))
+            if _mutable(node) is not None:
+                sites.append(node)
+    out = []
+    for site in sites:
+        parent = parents[site]
+        replacement = _apply(site)
+        for field, value in ast.iter_fields(parent):
+            if value is site:
+                setattr(parent, field, replacement)
+                text = ast.unparse(tree)
+                setattr(parent, field, site)
+                break
+            if isinstance(value, list) and any(v is site for v in value):
+                i = next(i for i, v in enumerate(value) if v is site)
+                value[i] = replacement
+                text = ast.unparse(tree)
+                value[i] = site
+                break
+        else:
+            continue
+        out.append((site.lineno, _mutable(site) or "", text))
+    return out
+
+
+def run_target(target: Target, work: Path, timeout: float, log) -> tuple[int, list[str]]:
+    """Run every mutant of ``target``; returns (killed count, surviving mutant descriptions)."""
+    path = work / target.path
+    original = path.read_text(encoding="utf-8")
+    env = dict(os.environ, PYTHONPATH=str(work / "src"), OMP_NUM_THREADS="2")
+    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *target.tests]
+    base = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
+    if base.returncode != 0:
+        raise SystemExit(f"{target.name}: tests fail without mutation:\n{base.stdout[-2000:]}")
+    killed, survivors = 0, []
+    items = mutants(original, target.functions)[::target.stride]
+    for line, what, text in items:
+        path.write_text(text, encoding="utf-8")
+        try:
+            done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
+            dead = done.returncode != 0
+        except subprocess.TimeoutExpired:
+            dead = True
+        finally:
+            path.write_text(original, encoding="utf-8")
+        if dead:
+            killed += 1
+        else:
+            code = original.splitlines()[line - 1].strip()
+            survivors.append(f"{target.path}:{line}: {what}: {code}")
+            print(f"  SURVIVED {survivors[-1]}", file=log, flush=True)
+    print(f"{target.name}: {len(items)} mutants, {killed} killed, {len(survivors)} survived", file=log, flush=True)
+    return killed, survivors
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="*", default=None, help="target names to run")
+    parser.add_argument("--timeout", type=float, default=120.0, help="seconds per test run")
+    parser.add_argument("--out", default=None, help="also write the report here")
+    args = parser.parse_args()
+    targets = [t for t in TARGETS if args.only is None or t.name in args.only]
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="deeppruner-mutation-") as tmp:
+        work = Path(tmp)
+        shutil.copytree(ROOT / "src", work / "src", ignore=shutil.ignore_patterns("*.egg-info", "__pycache__"))
+        shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__"))
+        shutil.copy(ROOT / "pyproject.toml", work / "pyproject.toml")
+        lines: list[str] = []
+        for target in targets:
+            killed, survivors = run_target(target, work, args.timeout, sys.stdout)
+            lines.append(f"{target.name}: {killed + len(survivors)} mutants, {killed} killed, "
+                         f"{len(survivors)} survived")
+            lines += [f"  {s}" for s in survivors]
+    lines.append(f"total {time.perf_counter() - start:.0f} s")
+    report = "\n".join(lines) + "\n"
+    print(report)
+    if args.out:
+        Path(args.out).write_text(report, encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
