@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DeepPrunerInputError
+from ..io import IMAGE_SUFFIXES
 
 __all__ = ["PHOTO_SOURCES", "load_photo", "photo_set"]
 
@@ -42,7 +43,6 @@ PHOTO_SOURCES: dict[str, tuple[str, str, tuple[str, ...], str]] = {
                 "pip install scikit-image"),
 }
 
-_IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
 # Large wallpapers are shrunk on load: textures are crops of at most a few hundred pixels, and
 # keeping 4K images in memory in every DataLoader worker would cost hundreds of MB.
 _MAX_SIDE = 1024
@@ -80,10 +80,10 @@ def _folder_files(folder: str) -> list[Path]:
     root = Path(folder).expanduser()
     if not root.is_dir():
         raise DeepPrunerInputError(f"synthetic: texture folder {folder} does not exist")
-    files = sorted(p for p in root.rglob("*") if p.suffix.lower() in _IMAGE_SUFFIXES)
+    files = sorted(p for p in root.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES)
     if not files:
         raise DeepPrunerInputError(f"synthetic: texture folder {folder} holds no images "
-                                   f"({', '.join(_IMAGE_SUFFIXES)})")
+                                   f"({', '.join(IMAGE_SUFFIXES)})")
     return files
 
 
