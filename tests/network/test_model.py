@@ -132,7 +132,7 @@ def test_predict_crop_matches_padded_forward():
 
 def test_predict_rejects_mismatched_sizes():
     model = load_model("fast-kitti")
-    with pytest.raises(ValueError, match="differ in size"):
+    with pytest.raises(ValueError, match=r"differ in size: \(64, 64\) vs \(64, 65\)"):
         model.predict(np.zeros((64, 64, 3), np.uint8), np.zeros((64, 65, 3), np.uint8))
 
 
@@ -201,7 +201,8 @@ def test_predict_pads_top_right_and_crops_bottom_left(monkeypatch):
     """A stand-in forward reveals where predict() puts the image and where it crops from.
 
     The stand-in returns the padded left image's first channel as the disparity and its
-    second as the upper bound, so the crop must give back exactly the normalised input; the
+    second and third as the upper and lower bounds, so the crop must give back exactly the
+    normalised input (and the uncertainty |upper - lower|); the
     padding it sees must be zeros above and to the right of the image.
     """
     from deeppruner.network.model import DeepPrunerOutput
@@ -216,7 +217,7 @@ def test_predict_pads_top_right_and_crops_bottom_left(monkeypatch):
         seen["left"] = left_t.clone()
         zero = torch.zeros_like(left_t[:, 0])
         return DeepPrunerOutput(disparity=left_t[:, 0], refined_disparity=left_t[:, 0], ca_disparity=zero,
-                                min_disparity=zero, max_disparity=left_t[:, 1])
+                                min_disparity=left_t[:, 2], max_disparity=left_t[:, 1])
 
     monkeypatch.setattr(model, "forward", fake_forward)
     disparity, uncertainty = model.predict(left, left)
@@ -227,7 +228,7 @@ def test_predict_pads_top_right_and_crops_bottom_left(monkeypatch):
     assert torch.equal(padded[:, ph - h:, :w], normalised)
     assert not padded[:, :ph - h].any() and not padded[:, :, w:].any()
     np.testing.assert_array_equal(disparity, normalised[0].numpy())
-    np.testing.assert_array_equal(uncertainty, normalised[1].abs().numpy())
+    np.testing.assert_array_equal(uncertainty, (normalised[1] - normalised[2]).abs().numpy())
 
 
 def test_predict_of_an_odd_size_equals_the_network_on_the_padded_image():
