@@ -11,9 +11,10 @@ to some functions) every mutable AST node gets one mutant:
 * numeric constants ``c`` -> ``c + 1`` (and ``0.5`` -> ``1.5``; ``0`` -> ``1``), ``True``<->``False``,
 * slice bounds ``a[x:]`` -> ``a[:x]``.
 
-Each mutant is written over a private copy of ``src/`` (the checkout is never touched) and
-the target's test command runs with that copy first on ``PYTHONPATH``; a mutant survives if
-the tests still pass.  Usage::
+Each mutant is written over a private copy of ``src/`` and ``tests/`` (the checkout is never
+touched); one worker process per target imports torch and pytest once and, per mutant, drops
+the package from ``sys.modules`` and runs the target's tests with ``pytest.main`` (``-x``); a
+mutant survives if the tests still pass.  Usage::
 
     python benchmarks/mutation.py --out benchmarks/results/mutation.txt [--only io]
 """
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import copy
 import os
 import shutil
@@ -49,17 +51,15 @@ class Target:
 TARGETS = (
     Target("model", "src/deeppruner/network/model.py",
            ("padded_size", "prepare", "predict", "_check_input", "uncertainty", "_to_full_resolution"),
-           ("tests/network/test_model.py", "-k", "padded or pads_top or bad_sizes or rejects_mismatched"), 2),
+           ("tests/network/test_model.py", "-k", "padded or pads_top or bad_sizes or rejects_mismatched"), 3),
     Target("config", "src/deeppruner/network/config.py", ("padded_size", "size_multiple", "min_size", "scale"),
            ("tests/network/test_model.py", "-k", "padded")),
-    Target("metrics", "src/deeppruner/evaluation/metrics.py", None, ("tests/evaluation/test_metrics.py",), 4),
-    Target("io", "src/deeppruner/io.py", None, ("tests/test_io.py",), 4),
+    Target("metrics", "src/deeppruner/evaluation/metrics.py", None, ("tests/evaluation/test_metrics.py",), 6),
+    Target("io", "src/deeppruner/io.py", None, ("tests/test_io.py",), 6),
     Target("crop", "src/deeppruner/data/torch_dataset.py", ("_crop", "__getitem__"),
-           ("tests/data/test_data.py", "-k", "adapter"), 2),
-    Target("losses-before", "src/deeppruner/network/losses.py", None,
-           ("tests/network/test_model.py", "-k", "loss and not gradient"), 2),
+           ("tests/data/test_data.py", "-k", "adapter"), 3),
     Target("losses", "src/deeppruner/network/losses.py", None,
-           ("tests/network/test_model.py", "tests/network/test_losses.py", "-k", "loss and not gradient"), 2),
+           ("tests/network/test_losses.py", "tests/network/test_model.py", "-k", "loss and not gradient and not masks")),
 )
 
 _BIN = {ast.Add: ast.Sub, ast.Sub: ast.Add, ast.Mult: ast.Div, ast.Div: ast.Mult,
@@ -153,42 +153,71 @@ def mutants(source: str, functions: tuple[str, ...] | None) -> list[tuple[int, s
     return out
 
 
-def run_target(target: Target, work: Path, timeout: float, log) -> tuple[int, list[str]]:
-    """Run every mutant of ``target``; returns (killed count, surviving mutant descriptions)."""
+def _worker(target_name: str, work: Path) -> int:
+    """Run every mutant of one target in this process (torch and pytest imported once).
+
+    Before each test run the package and test modules are dropped from ``sys.modules`` so the
+    mutated file is imported afresh.  Prints ``KILLED``/``SURVIVED`` lines for the parent.
+    """
+    import pytest
+
+    target = next(t for t in TARGETS if t.name == target_name)
     path = work / target.path
     original = path.read_text(encoding="utf-8")
-    env = dict(os.environ, PYTHONPATH=str(work / "src"), OMP_NUM_THREADS="2")
-    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *target.tests]
-    base = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
-    if base.returncode != 0:
-        raise SystemExit(f"{target.name}: tests fail without mutation:\n{base.stdout[-2000:]}")
-    killed, survivors = 0, []
-    items = mutants(original, target.functions)[::target.stride]
-    for line, what, text in items:
+    args = ["-q", "-x", "-p", "no:cacheprovider", "-p", "no:randomly", *target.tests]
+
+    def run_tests() -> int:
+        for name in [m for m in sys.modules if m.startswith(("deeppruner", "conftest", "test_"))
+                     or m.startswith(("tests.", "cli.", "network.", "data.", "evaluation."))]:
+            del sys.modules[name]
+        with open(os.devnull, "w") as sink, contextlib.redirect_stdout(sink):
+            return int(pytest.main(args))
+
+    os.chdir(work)
+    sys.path.insert(0, str(work / "src"))
+    if run_tests() != 0:
+        print(f"BASELINE-FAILS {target.name}", flush=True)
+        return 1
+    for line, what, text in mutants(original, target.functions)[::target.stride]:
         path.write_text(text, encoding="utf-8")
         try:
-            done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
-            dead = done.returncode != 0
-        except subprocess.TimeoutExpired:
+            dead = run_tests() != 0
+        except BaseException:  # noqa: BLE001 - a mutant that breaks the import kills itself
             dead = True
         finally:
             path.write_text(original, encoding="utf-8")
-        if dead:
-            killed += 1
-        else:
-            code = original.splitlines()[line - 1].strip()
-            survivors.append(f"{target.path}:{line}: {what}: {code}")
-            print(f"  SURVIVED {survivors[-1]}", file=log, flush=True)
-    print(f"{target.name}: {len(items)} mutants, {killed} killed, {len(survivors)} survived", file=log, flush=True)
+        code = original.splitlines()[line - 1].strip()
+        print(f"{'KILLED' if dead else 'SURVIVED'} {target.path}:{line}: {what}: {code}", flush=True)
+    return 0
+
+
+def run_target(target: Target, work: Path, timeout: float, log) -> tuple[int, list[str]]:
+    """Run every mutant of ``target`` in one worker process; returns (killed, survivors)."""
+    env = dict(os.environ, PYTHONPATH=str(work / "src"), OMP_NUM_THREADS="2")
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", target.name, "--work", str(work)]
+    done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
+    lines = done.stdout.splitlines()
+    if any(line.startswith("BASELINE-FAILS") for line in lines) or done.returncode != 0:
+        raise SystemExit(f"{target.name}: worker failed:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
+    killed = sum(line.startswith("KILLED ") for line in lines)
+    survivors = [line.removeprefix("SURVIVED ") for line in lines if line.startswith("SURVIVED ")]
+    for s in survivors:
+        print(f"  SURVIVED {s}", file=log, flush=True)
+    print(f"{target.name}: {killed + len(survivors)} mutants, {killed} killed, {len(survivors)} survived",
+          file=log, flush=True)
     return killed, survivors
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="*", default=None, help="target names to run")
-    parser.add_argument("--timeout", type=float, default=120.0, help="seconds per test run")
+    parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per target")
     parser.add_argument("--out", default=None, help="also write the report here")
+    parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--work", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.worker:
+        return _worker(args.worker, Path(args.work))
     targets = [t for t in TARGETS if args.only is None or t.name in args.only]
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="deeppruner-mutation-") as tmp:

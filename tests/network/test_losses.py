@@ -84,3 +84,20 @@ def test_mask_is_open_interval_and_finite():
 def test_smooth_l1_switches_at_one():
     x = torch.tensor([-1.0, 0.999, 1.0, 1.001])
     assert smooth_l1(x).tolist() == pytest.approx([0.5, 0.5 * 0.999 ** 2, 0.5, 0.501])
+
+
+def test_defaults_are_the_papers():
+    """lambda = 0.315 and max_disp = 192 when not given; sub-pixel targets are supervised."""
+    from deeppruner.network.losses import lower_bound_loss, upper_bound_loss
+
+    x = torch.tensor([-2.0, 0.5, 3.0])
+    assert torch.equal(lower_bound_loss(x), lower_bound_loss(x, 0.315))
+    assert torch.equal(upper_bound_loss(x), upper_bound_loss(x, 0.315))
+    out = _output(False)
+    edges = torch.tensor([[[10.0, 20.0, 30.0, 0.0, 192.0, 0.0]]])
+    assert compute_loss("paper", out, edges)[0].item() == pytest.approx(compute_loss("paper", out, T)[0].item())
+    small = torch.tensor([[[10.0, 20.0, 30.0, 0.5, 191.5, 0.0]]])  # 0.5 and 191.5 px count
+    total, terms = compute_loss("paper", out, small)
+    mask = torch.tensor([[[True, True, True, True, True, False]]])
+    assert total.item() == pytest.approx(paper_loss(out, small, mask)[0].item())
+    assert total.item() != pytest.approx(compute_loss("paper", out, T)[0].item())
