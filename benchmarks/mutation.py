@@ -174,6 +174,9 @@ def _worker(target_name: str, work: Path) -> int:
             return int(pytest.main(args))
 
     os.chdir(work)
+    sys.dont_write_bytecode = True
+    for cache in work.rglob("__pycache__"):
+        shutil.rmtree(cache)
     sys.path.insert(0, str(work / "src"))
     if run_tests() != 0:
         print(f"BASELINE-FAILS {target.name}", flush=True)
@@ -193,7 +196,9 @@ def _worker(target_name: str, work: Path) -> int:
 
 def run_target(target: Target, work: Path, timeout: float, log) -> tuple[int, list[str]]:
     """Run every mutant of ``target`` in one worker process; returns (killed, survivors)."""
-    env = dict(os.environ, PYTHONPATH=str(work / "src"), OMP_NUM_THREADS="2")
+    # No bytecode: a mutant of the same length written within the same second as the file it
+    # replaces would otherwise be run from the stale .pyc (the cache checks mtime and size).
+    env = dict(os.environ, PYTHONPATH=str(work / "src"), OMP_NUM_THREADS="2", PYTHONDONTWRITEBYTECODE="1")
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", target.name, "--work", str(work)]
     done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
     lines = done.stdout.splitlines()

@@ -114,3 +114,45 @@ def test_plot_sparsification(tmp_path):
     s = sparsification(PRED, GT, np.abs(PRED - GT))
     plot_sparsification(s, tmp_path / "sp.png")
     assert (tmp_path / "sp.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_d1_thresholds_are_strict():
+    """KITTI D1: error > 3 px AND > 5 % of the truth, both strictly."""
+    gt = np.array([[10.0, 100.0, 100.0, 100.0]], np.float32)
+    pred = gt + np.array([[3.0, 5.0, 5.5, 2.9]], np.float32)
+    # 3 px at 10 px: not > 3; 5 px at 100: not > 5 %; 5.5 px: outlier; 2.9 px: no
+    assert d1(pred, gt) == pytest.approx(25.0)
+    assert bad_pixel(pred, gt, threshold=3.0) == pytest.approx(50.0)
+
+
+def test_sparsification_values_and_ause_span_by_hand():
+    gt = np.zeros((1, 4), np.float32)
+    pred = np.array([[1.0, 2.0, 3.0, 4.0]], np.float32)  # errors 1, 2, 3, 4
+    # Worst possible uncertainty (most certain = largest error), fractions not starting at 0.
+    s = sparsification(pred, gt, uncertainty=-pred, fractions=[0.25, 0.5, 0.75])
+    np.testing.assert_allclose(s.curve, [3.0, 3.5, 4.0])     # means of the 3, 2, 1 kept
+    np.testing.assert_allclose(s.oracle, [2.0, 1.5, 1.0])
+    # trapezoid of (1, 2, 3) over 0.25..0.75 is 1.0, divided by the span 0.5
+    assert s.ause == pytest.approx(2.0)
+    assert s.reduction_at(0.5) == pytest.approx(100 * (3.0 - 3.5) / 3.0)
+    flat = sparsification(gt + 0.0, gt, uncertainty=pred, fractions=[0, 0.5])
+    assert flat.reduction_at(0.5) == 0.0  # a zero curve has nothing to reduce
+    broken = pred.copy()
+    broken[0, 0] = np.nan  # counted as a 1e6 px error, most uncertain
+    s = sparsification(broken, gt, uncertainty=pred, fractions=[0.0])
+    assert s.curve[0] == pytest.approx((1e6 + 2 + 3 + 4) / 4)
+
+
+def test_error_map_colours_follow_the_bins():
+    from deeppruner.evaluation.metrics import _ERROR_BINS, _ERROR_COLOURS
+
+    gt = np.full((1, 4), 10.0, np.float32)
+    pred = gt + np.array([[0.3, 2.5, 40.0, 0.0]], np.float32)
+    valid = np.array([[True, True, True, False]])
+    image = error_map_image(pred, gt, valid)
+    assert image.shape == (1, 4, 3) and image.dtype == np.uint8
+    expected = [int(np.searchsorted(_ERROR_BINS, e, side="right") - 1) for e in (0.3, 2.5, 40.0)]
+    assert expected == [1, 4, len(_ERROR_BINS) - 1]
+    for x, k in enumerate(expected):
+        np.testing.assert_array_equal(image[0, x], _ERROR_COLOURS[k])
+    np.testing.assert_array_equal(image[0, 3], [0, 0, 0])
