@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
+
+from ..io import atomic_write
 
 LOG_NAME = "log.jsonl"
 
@@ -27,9 +28,8 @@ class RunLog:
             # Forget what the killed run logged after its last checkpoint: those steps rerun.
             kept = [line for line in self.path.read_text(encoding="utf-8").splitlines()
                     if line.strip() and _json_step(line) <= resume_step]
-            tmp = self.path.with_suffix(".tmp")
-            tmp.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
-            os.replace(tmp, self.path)
+            with atomic_write(self.path) as tmp:
+                tmp.write_text("".join(line + "\n" for line in kept), encoding="utf-8")
         elif resume_step is None and self.path.exists():
             self.path.unlink()
         try:
