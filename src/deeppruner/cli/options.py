@@ -5,14 +5,23 @@ from __future__ import annotations
 from typing import Any
 
 
-def add_precision_option(parser: Any, default: str | None = "fp32") -> None:
+def add_random_weights_option(parser: Any) -> None:
+    """``--random-weights``: run a preset that ships no trained weights with untrained ones."""
+    parser.add_argument("--random-weights", action="store_true",
+                        help="use untrained (seeded random) weights for a preset that ships no "
+                             "trained ones, e.g. to time it; its disparities are meaningless")
+
+
+def add_precision_option(parser: Any, default: str | None = "auto") -> None:
     """The ``--precision`` option shared by predict, evaluate and demo.
 
-    ``default=None`` lets a command tell an explicit ``--precision`` from the default (fp32).
+    ``default=None`` lets a command tell an explicit ``--precision`` from the default (auto).
     """
-    parser.add_argument("--precision", default=default, choices=("exact", "fp32", "bf16"),
-                        help="exact: the official code's float operations (equal to the reference "
-                             "fixtures); fp32 (default): optimised float32 kernels, the same up to "
+    parser.add_argument("--precision", default=default, choices=("auto", "exact", "fp32", "bf16"),
+                        help="auto (default): bf16 on CPUs with AVX512-BF16 / AMX, else fp32 "
+                             "(deeppruner.inference.DEFAULT_PRECISION); "
+                             "exact: the official code's float operations (equal to the reference "
+                             "fixtures); fp32: optimised float32 kernels, the same up to "
                              "rounding (about 1.7-2x faster on a CPU); bf16: bfloat16 convolutions, "
                              "about 3x faster again on CPUs with AMX / AVX512-BF16, slightly "
                              "different outputs")

@@ -15,7 +15,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_PRESET
-from .options import add_precision_option
+from .options import add_precision_option, add_random_weights_option
 
 DEFAULT_OUT_DIR = "deeppruner-output"
 
@@ -34,9 +34,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output-dir", default=DEFAULT_OUT_DIR, metavar="OUT_DIR",
                    help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
-                   help="preset name (default weights) or checkpoint file (default: " + DEFAULT_PRESET + ")")
+                   help="preset name (default weights), checkpoint file, or an exported .onnx file "
+                        "(run with onnxruntime) (default: " + DEFAULT_PRESET + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model "
-                   "(default: read from the checkpoint)")
+                   "(default: read from the checkpoint), or the preset to run instead of --model")
+    add_random_weights_option(p)
     p.add_argument("--format", default="png16", metavar="FORMATS",
                    help="comma-separated disparity formats: png16 (KITTI), pfm, npy (default: png16)")
     p.add_argument("--color", action="store_true", help="also write <stem>_disp_color.png")
@@ -54,9 +56,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--max-disp", type=float, default=None, metavar="D",
                    help="top of the colour scale in pixels (default: the model's max_disp, 192)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
-    p.add_argument("--backend", default="torch", choices=("torch", "onnxruntime"),
-                   help="run the PyTorch model or an exported ONNX file (default: torch)")
-    p.add_argument("--onnx", default=None, metavar="FILE", help="ONNX file for --backend onnxruntime")
+    p.add_argument("--backend", default=None, choices=("torch", "onnxruntime"),
+                   help="run the PyTorch model or an exported ONNX file (default: onnxruntime for "
+                        "an .onnx --model or --onnx FILE, else torch)")
+    p.add_argument("--onnx", default=None, metavar="FILE",
+                   help="ONNX file for --backend onnxruntime (same as --model FILE.onnx)")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default: 0)")
     add_precision_option(p, default=None)
     p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
@@ -106,7 +110,10 @@ def check_options(args: argparse.Namespace) -> None:
         raise DeepPrunerInputError(f"--max-disp: must be a positive finite number, got {args.max_disp}")
     if args.side_by_side and args.video is None:
         raise DeepPrunerInputError("--side-by-side: only used with --video SBS.mp4")
-    if args.backend == "onnxruntime":
+    from ..inference.loading import resolve_backend
+
+    backend, _ = resolve_backend(args.model, args.backend, args.onnx)  # --onnx / --model x.onnx: onnxruntime
+    if backend == "onnxruntime":
         # The ONNX file holds the weights and runs in float32: these options would be ignored.
         if args.model is not None and not str(args.model).lower().endswith(".onnx"):
             raise DeepPrunerInputError(
@@ -116,6 +123,9 @@ def check_options(args: argparse.Namespace) -> None:
             raise DeepPrunerInputError("--preset: only used with --backend torch (the ONNX file fixes the model)")
         if args.precision is not None:
             raise DeepPrunerInputError("--precision: only used with --backend torch (ONNX runs in float32)")
+        if args.random_weights:
+            raise DeepPrunerInputError("--random-weights: only used with --backend torch (the ONNX file "
+                                       "holds its weights)")
     elif args.onnx is not None:
         raise DeepPrunerInputError(f"--onnx {args.onnx}: only used with --backend onnxruntime")
 
@@ -123,14 +133,16 @@ def check_options(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner predict``; returns the exit code."""
     from ..inference.loading import load_predictor
-    from ..inference.pairs import find_pairs
+    from ..inference.pairs import check_pair_headers, find_pairs
     from ..inference.running import run_pairs
+    from ..io import check_output_dir
 
     check_options(args)
     if args.video is None:
         if args.left is None or args.right is None:
             raise DeepPrunerInputError("predict: needs LEFT and RIGHT (or --video)")
         pairs = find_pairs(args.left, args.right)
+        check_pair_headers(pairs)  # unreadable, mismatched or huge images: refused before the model loads
     else:
         if args.left is not None:
             raise DeepPrunerInputError("--video: LEFT/RIGHT images cannot be combined with --video")
@@ -142,13 +154,15 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError("--ray-workers: only used with --ray")
     # Options are checked before the (slow) model load so mistakes fail fast.
     options = _save_options(args, args.max_disp or 192.0)
+    check_output_dir(args.output_dir, "-o/--output-dir")
     if args.ray is not None:
         # The driver needs only the config (pair checks, colour scale): the plain model on the CPU;
         # the Ray actors load the real one.
-        predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact")
+        predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact",
+                                   random_weights=args.random_weights)
     else:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
-                                   args.precision or "fp32")
+                                   args.precision or "auto", random_weights=args.random_weights)
     max_disp = float(args.max_disp or predictor.config.max_disp)
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
@@ -175,16 +189,28 @@ def run(args: argparse.Namespace) -> int:
 
         todo = pending_pairs(pairs, out_dir, options)
         skipped, pairs = len(pairs) - len(todo), todo
-    if args.ray is not None:
-        from ..inference.distributed import run_pairs_ray
+    import warnings
 
-        written = run_pairs_ray(pairs, out_dir, options, predictor, model=args.model, preset=args.preset,
-                                device=args.device, backend=args.backend, onnx=args.onnx,
-                                precision=args.precision or "fp32", seed=args.seed, workers=args.ray_workers,
-                                address=args.ray, progress=progress)
-    else:
-        written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
-                            progress=progress)
+    from ..io import OutputRangeWarning
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", OutputRangeWarning)
+        if args.ray is not None:
+            from ..inference.distributed import run_pairs_ray
+
+            written = run_pairs_ray(pairs, out_dir, options, predictor, model=args.model, preset=args.preset,
+                                    device=args.device, backend=args.backend, onnx=args.onnx,
+                                    precision=args.precision or "auto", seed=args.seed, workers=args.ray_workers,
+                                    address=args.ray, progress=progress,
+                                    random_weights=args.random_weights)
+        else:
+            written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
+                                progress=progress)
+    for w in caught:
+        if issubclass(w.category, OutputRangeWarning):
+            print(f"deeppruner predict: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     if progress:
         note = f" ({skipped} skipped: outputs exist)" if args.skip_existing else ""
         print(f"{len(pairs)} pair(s) -> {len(written)} file(s) in {out_dir}{note}")

@@ -69,18 +69,20 @@ class DemoReport:
     ground_truth: Path | None = None
     size: tuple[int, int] = DEMO_SIZE
     notes: list[str] = field(default_factory=list)
+    precision: str = "exact"
 
 
 def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu",
-             precision: str = "fp32") -> DemoReport:
+             precision: str = "auto") -> DemoReport:
     """Run ``load_model(preset)`` on the shipped pair and write disparity, colour and uncertainty.
 
-    ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS`.
+    ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS` (``auto``:
+    :func:`~deeppruner.inference.precision.resolve_precision`; the report says which ran).
 
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
     """
-    from ..network.model import load_model
+    from ..network.model import RANDOM_WEIGHTS, default_weights_path, load_model
     from .pairs import read_pair
     from .precision import apply_precision
     from .predictor import TorchPredictor
@@ -89,7 +91,9 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     assets = demo_asset_paths()
     timings: dict[str, float] = {}
     start = time.perf_counter()
-    predictor = TorchPredictor(apply_precision(load_model(preset, device=device), precision))
+    # Without shipped weights the demo still runs, and says so loudly (DemoReport.trained).
+    weights = None if default_weights_path(preset) is not None else RANDOM_WEIGHTS
+    predictor = TorchPredictor(apply_precision(load_model(preset, weights, device=device), precision))
     timings["load"] = time.perf_counter() - start
     left, right = read_pair(assets["left"], assets["right"])
     start = time.perf_counter()
@@ -106,5 +110,5 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     source = predictor.weights_source
     return DemoReport(timings, paths, source, trained=source != "random initialisation",
                       disparity=disparity, ground_truth=assets["gt"] if assets["gt"].is_file() else None,
-                      size=left.shape[:2])
+                      size=left.shape[:2], precision=predictor.precision)
 

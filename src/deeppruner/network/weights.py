@@ -92,7 +92,9 @@ def extract_state_dict(data: Mapping[str, Any], path: str | os.PathLike[str]) ->
 
 
 def guess_variant(state_dict: Mapping[str, torch.Tensor]) -> str | None:
-    """'best' or 'fast' from the weights' structure, or None if it cannot be told."""
+    """'best', 'fast' or 'psmnet' from the weights' structure, or None if it cannot be told."""
+    if any(k.startswith(("classif3.", "hourglasses.2.")) for k in state_dict):
+        return "psmnet"
     if any(k.startswith("refinement.stages.1.") for k in state_dict):
         return "fast"
     if any(k.startswith("feature_extraction.branch1.") for k in state_dict):
@@ -100,13 +102,35 @@ def guess_variant(state_dict: Mapping[str, torch.Tensor]) -> str | None:
     return None
 
 
-def load_weights(model: torch.nn.Module, path: str | os.PathLike[str]) -> None:
+def checkpoint_config(data: Mapping[str, Any], path: str | os.PathLike[str]) -> DeepPrunerConfig | None:
+    """The full network configuration a checkpoint of ours stores (``"config"``), else None.
+
+    Official checkpoints store none (None).  A ``"config"`` entry that is not a valid
+    configuration is a one-line :class:`DeepPrunerInputError`: guessing would silently give
+    another network than the one trained.
+    """
+    raw = data.get("config")
+    if raw is None:
+        return None
+    if not isinstance(raw, Mapping):
+        raise DeepPrunerInputError(f"{path}: checkpoint 'config' entry is a {type(raw).__name__}, not a dict")
+    try:
+        return DeepPrunerConfig.from_dict(dict(raw))
+    except (TypeError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise DeepPrunerInputError(f"{path}: checkpoint 'config' is not a DeepPruner configuration ({first})") from None
+
+
+def load_weights(model: torch.nn.Module, path: str | os.PathLike[str],
+                 data: Mapping[str, Any] | None = None) -> None:
     """Load a checkpoint file into ``model`` (strictly: every key and shape must match).
 
-    Raises :class:`DeepPrunerInputError` (a ``ValueError``) naming the file and the first
+    ``data`` is the file's contents when the caller has read it already.  Raises
+    :class:`DeepPrunerInputError` (a ``ValueError``) naming the file and the first
     mismatching keys for a wrong-variant, foreign or corrupt checkpoint.
     """
-    data = read_checkpoint(path)
+    if data is None:
+        data = read_checkpoint(path)
     state = extract_state_dict(data, path)
     config: DeepPrunerConfig = model.config  # type: ignore[assignment]
     variant = guess_variant(state)
@@ -141,11 +165,18 @@ def save_weights(model: torch.nn.Module, path: str | os.PathLike[str], half: boo
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> None:
-    """``torch.save`` through :func:`deeppruner.io.atomic_write`, readable by the owner only (0600)."""
-    from ..io import atomic_write
+    """``torch.save`` through :func:`deeppruner.io.atomic_write`, readable by the owner only (0600).
+
+    An ``OSError`` (disk full, read-only folder, a file where the folder should be) is a
+    one-line :class:`DeepPrunerInputError` naming ``path``; no partial file is left.
+    """
+    from ..io import _reason, atomic_write
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DeepPrunerInputError(f"{path}: cannot write ({_reason(exc)})") from None
     with atomic_write(path, mode=0o600) as tmp:
         torch.save(obj, tmp)
 

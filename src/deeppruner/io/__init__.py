@@ -13,16 +13,15 @@ a partial file under the final name.  Bad input raises
 
 from __future__ import annotations
 
-import contextlib
 import os
 import re
-import tempfile
 from pathlib import Path
-from typing import Any, Iterator, Union
+from typing import Any, Union
 
 import numpy as np
 
-from .errors import DeepPrunerInputError
+from ..errors import DeepPrunerInputError
+from .files import _reason, atomic_write, check_output_dir, check_output_file, read_bytes, read_text
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -31,15 +30,25 @@ __all__ = [
     "IMAGENET_MEAN",
     "IMAGENET_STD",
     "atomic_write",
+    "check_output_dir",
+    "check_output_file",
+    "read_bytes",
+    "read_text",
     "normalize_image",
     "read_pair",
     "read_pfm",
     "write_pfm",
     "read_kitti_disparity",
     "write_kitti_disparity",
+    "write_depth_png",
+    "OutputRangeWarning",
+    "DEPTH_PNG_SCALE",
     "read_image",
     "write_image",
     "read_disparity",
+    "image_size",
+    "read_raw_image",
+    "MAX_IMAGE_PIXELS",
 ]
 
 #: File suffixes taken as images where a folder or glob is scanned (predict, dataset readers).
@@ -50,54 +59,6 @@ IMAGENET_MEAN: tuple[float, float, float] = (0.485, 0.456, 0.406)
 IMAGENET_STD: tuple[float, float, float] = (0.229, 0.224, 0.225)
 
 _PFM_HEADER = re.compile(rb"\A(P[Ff])\s+(\d+)\s+(\d+)\s+([-+0-9.eEinfINFa]+)\s")
-
-
-def _current_umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-@contextlib.contextmanager
-def atomic_write(path: PathLike, mode: int | None = None) -> Iterator[Path]:
-    """Yield a temporary path next to ``path``; rename it onto ``path`` only on success.
-
-    The result gets permission bits ``mode``, by default those a plain ``open()`` gives
-    (0666 less the umask, usually 0644); checkpoints pass 0o600.  The temporary name keeps
-    the file's suffix so format detection by extension still works.  On any exception the
-    temporary file is removed and the exception propagates.
-    """
-    final = Path(path)
-    folder = final.parent if str(final.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{final.name}.", suffix=f".tmp{final.suffix}",
-                                    dir=folder)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        os.chmod(tmp, 0o666 & ~_current_umask() if mode is None else mode)
-        os.replace(tmp, final)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-
-
-def read_bytes(path: PathLike, what: str) -> bytes:
-    """Whole file contents; a missing or unreadable file is a one-line error naming ``what``."""
-    try:
-        return Path(path).read_bytes()
-    except FileNotFoundError:
-        raise DeepPrunerInputError(f"{path}: {what} file not found") from None
-    except IsADirectoryError:
-        raise DeepPrunerInputError(f"{path}: is a folder, expected a {what} file") from None
-    except OSError as exc:
-        raise DeepPrunerInputError(f"{path}: cannot read {what} file ({exc.strerror})") from None
-
-
-def read_text(path: PathLike, what: str) -> str:
-    """A text file's contents (UTF-8, undecodable bytes replaced), errors as :func:`read_bytes`."""
-    return read_bytes(path, what).decode("utf-8", errors="replace")
 
 
 # --------------------------------------------------------------------------- PFM
@@ -157,7 +118,23 @@ def write_pfm(path: PathLike, array: np.ndarray, little_endian: bool = True) -> 
 
 # --------------------------------------------------------------------------- KITTI PNG
 
-def _open_pil(path: PathLike):  # -> PIL.Image.Image, loaded
+#: Most pixels an image file may declare (Pillow's own decompression-bomb threshold).  Larger
+#: images are refused from the header, before any pixel is decoded.
+MAX_IMAGE_PIXELS = 89_478_485
+
+
+def _refuse_large(path: PathLike, width: int, height: int) -> None:
+    """Raise if a header declares more than :data:`MAX_IMAGE_PIXELS` pixels."""
+    if width * height > MAX_IMAGE_PIXELS:
+        raise DeepPrunerInputError(
+            f"{path}: image is {width}x{height} ({width * height / 1e6:.1f} Mpixel), more than the "
+            f"{MAX_IMAGE_PIXELS / 1e6:.1f} Mpixel limit; refused before decoding")
+
+
+def _open_header(path: PathLike):  # -> PIL.Image.Image, header read, pixels not decoded
+    """Open an image file and check its declared size; nothing is decoded yet."""
+    import warnings
+
     from PIL import Image, UnidentifiedImageError
 
     p = Path(path)
@@ -166,28 +143,73 @@ def _open_pil(path: PathLike):  # -> PIL.Image.Image, loaded
     if p.is_dir():
         raise DeepPrunerInputError(f"{path}: is a folder, expected an image file")
     try:
-        img = Image.open(p)
-        img.load()
+        with warnings.catch_warnings():
+            # Pillow warns (and past twice its limit raises) on huge sizes: both are refusals here.
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            img = Image.open(p)
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        found = re.search(r"\((\d+) pixels\)", str(exc))
+        size = f"{int(found.group(1)) / 1e6:.1f} Mpixel" if found else "too many pixels"
+        raise DeepPrunerInputError(
+            f"{path}: image declares {size}, more than the {MAX_IMAGE_PIXELS / 1e6:.1f} Mpixel limit; "
+            "refused before decoding") from None
     except UnidentifiedImageError:
         raise DeepPrunerInputError(
             f"{path}: not a readable image (cannot identify image file)") from None
-    except (OSError, SyntaxError, ValueError) as exc:
-        # Pillow reports truncated or corrupt data as OSError/SyntaxError with its own text.
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise DeepPrunerInputError(f"{path}: not a readable image ({reason})") from None
-    if img.width == 0 or img.height == 0:
-        raise DeepPrunerInputError(f"{path}: image has zero size")
+    except Exception as exc:  # noqa: BLE001 - a corrupt header may raise anything inside Pillow
+        raise DeepPrunerInputError(f"{path}: not a readable image ({_reason(exc)})") from None
+    width, height = img.size
+    if width <= 0 or height <= 0:
+        img.close()
+        raise DeepPrunerInputError(f"{path}: image has zero size ({width}x{height})")
+    try:
+        _refuse_large(path, width, height)
+    except DeepPrunerInputError:
+        img.close()
+        raise
     return img
+
+
+def image_size(path: PathLike) -> tuple[int, int]:
+    """(height, width) of an image file from its header, without decoding pixels.
+
+    Raises :class:`DeepPrunerInputError` for a missing, unidentifiable, zero-size or
+    too-large (:data:`MAX_IMAGE_PIXELS`) image.
+    """
+    img = _open_header(path)
+    with img:
+        return img.height, img.width
+
+
+def _decoded(path: PathLike, convert):  # convert: PIL.Image.Image -> np.ndarray
+    """Open, check the header, decode and convert an image; any decoder failure is one line."""
+    img = _open_header(path)
+    with img:
+        try:
+            img.load()
+            return convert(img)
+        except DeepPrunerInputError:
+            raise
+        except MemoryError:
+            raise DeepPrunerInputError(f"{path}: not enough memory to decode this image") from None
+        except Exception as exc:  # noqa: BLE001 - Pillow reports corrupt data with many types
+            raise DeepPrunerInputError(f"{path}: not a readable image ({_reason(exc)})") from None
 
 
 def read_kitti_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a KITTI 16-bit disparity PNG: (disparity float32 = value/256, valid = value > 0)."""
-    img = _open_pil(path)
-    if img.mode not in ("I;16", "I;16B", "I;16L", "I", "L"):
-        raise DeepPrunerInputError(
-            f"{path}: not a KITTI disparity map (expected 16-bit grey PNG, got mode {img.mode})")
-    raw = np.asarray(img).astype(np.int64)
-    if raw.ndim != 2:
+    def values(img) -> np.ndarray:
+        if img.mode == "L":
+            # An 8-bit map divided by 256 would be a disparity below 1 px everywhere.
+            raise DeepPrunerInputError(
+                f"{path}: 8-bit image, not a KITTI disparity map (expected a 16-bit grey PNG, value/256)")
+        if img.mode not in ("I;16", "I;16B", "I;16L", "I"):
+            raise DeepPrunerInputError(
+                f"{path}: not a KITTI disparity map (expected 16-bit grey PNG, got mode {img.mode})")
+        return np.asarray(img).astype(np.int64)
+
+    raw = _decoded(path, values)
+    if raw.ndim != 2 or raw.size == 0:
         raise DeepPrunerInputError(f"{path}: not a KITTI disparity map (not single-channel)")
     valid = raw > 0
     disp = (raw.astype(np.float32) / np.float32(256.0)).astype(np.float32)
@@ -195,17 +217,63 @@ def read_kitti_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     return disp, valid
 
 
+class OutputRangeWarning(UserWarning):
+    """Some values do not fit a 16-bit PNG encoding; the message says how many and what was done."""
+
+
 def write_kitti_disparity(path: PathLike, disp: np.ndarray) -> None:
-    """Write a disparity map as KITTI 16-bit PNG; NaN, inf and non-positive values become 0."""
+    """Write a disparity map as KITTI 16-bit PNG; NaN, inf and non-positive values become 0.
+
+    Values above 65535 / 256 = 255.996 px cannot be stored: they are written as 65535 and an
+    :class:`OutputRangeWarning` says how many there were (use PFM/NPY for such maps).
+    """
     from PIL import Image
 
     d = np.asarray(disp, dtype=np.float64)
     if d.ndim != 2 or d.size == 0:
         raise DeepPrunerInputError(f"{path}: disparity must be HxW, got shape {d.shape}")
     d = np.where(np.isfinite(d) & (d > 0), d, 0.0)
-    value = np.clip(np.round(d * 256.0), 0, 65535).astype(np.uint16)
+    scaled = np.round(d * 256.0)
+    over = int((scaled > 65535).sum())
+    if over:
+        import warnings
+
+        warnings.warn(f"{path}: {over} pixel(s) above 255.996 px clipped to 255.996 in the 16-bit "
+                      "PNG; --format pfm or npy keep them", OutputRangeWarning, stacklevel=2)
+    value = np.clip(scaled, 0, 65535).astype(np.uint16)
     with atomic_write(path) as tmp:
         Image.fromarray(value).save(tmp, format="PNG")
+
+
+DEPTH_PNG_SCALE = 1000.0
+"""Depth PNG values per unit of depth: millimetres when the baseline is in metres."""
+
+
+def write_depth_png(path: PathLike, depth: np.ndarray) -> int:
+    """Write depth as a 16-bit PNG of ``round(depth * 1000)`` (millimetres for metres), 0 = none.
+
+    Depth beyond 65.535 (m) cannot be stored; such pixels are written as 0 ("no depth", never
+    a wrong saturated 65.535) and an :class:`OutputRangeWarning` gives their count.  Returns
+    that count.  Read back with ``value / 1000``.
+    """
+    from PIL import Image
+
+    z = np.asarray(depth, dtype=np.float64)
+    if z.ndim != 2 or z.size == 0:
+        raise DeepPrunerInputError(f"{path}: depth must be HxW, got shape {z.shape}")
+    scaled = np.round(np.where(np.isfinite(z) & (z > 0), z, 0.0) * DEPTH_PNG_SCALE)
+    beyond = scaled > 65535
+    count = int(beyond.sum())
+    if count:
+        import warnings
+
+        warnings.warn(f"{path}: {count} pixel(s) deeper than {65535 / DEPTH_PNG_SCALE:g} written as 0 "
+                      "(no depth) in the 16-bit PNG; --format pfm or npy keep them",
+                      OutputRangeWarning, stacklevel=2)
+    value = np.where(beyond, 0, scaled).astype(np.uint16)
+    with atomic_write(path) as tmp:
+        Image.fromarray(value).save(tmp, format="PNG")
+    return count
 
 
 # --------------------------------------------------------------------------- images
@@ -235,7 +303,7 @@ def _to_rgb8(img, path: PathLike) -> np.ndarray:
 
 def read_image(path: PathLike) -> np.ndarray:
     """Read an image file as HxWx3 uint8 RGB (grey, palette, RGBA, 16-bit are converted)."""
-    return _to_rgb8(_open_pil(path), path)
+    return _decoded(path, lambda img: _to_rgb8(img, path))
 
 
 def read_pair(left: PathLike, right: PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -271,6 +339,11 @@ def write_image(path: PathLike, array: np.ndarray) -> None:
     fmt = Image.registered_extensions().get(Path(path).suffix.lower(), "PNG")
     with atomic_write(path) as tmp:
         Image.fromarray(np.ascontiguousarray(arr)).save(tmp, format=fmt)
+
+
+def read_raw_image(path: PathLike) -> np.ndarray:
+    """An image's stored values as an array (any mode, no conversion), e.g. for mask files."""
+    return _decoded(path, lambda img: np.asarray(img))
 
 
 def read_disparity(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
