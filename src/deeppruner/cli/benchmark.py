@@ -77,6 +77,9 @@ def run(args: argparse.Namespace) -> int:
     if args.repeat < 1 or args.warmup < 0 or args.rounds < 1 or args.threads < 1 or args.accuracy < 0:
         raise DeepPrunerInputError("--repeat, --rounds and --threads must be at least 1, --warmup and "
                                    "--accuracy at least 0")
+    for name in ("height", "width"):
+        if getattr(args, name) < 1:
+            raise DeepPrunerInputError(f"--{name} must be at least 1, got {getattr(args, name)}")
     if args.device == "cuda":
         import torch
 

@@ -1,5 +1,7 @@
 """Options shared by several sub-commands of the ``deeppruner`` command line."""
 
+from __future__ import annotations
+
 from typing import Any
 
 
@@ -10,9 +12,12 @@ def add_random_weights_option(parser: Any) -> None:
                              "trained ones, e.g. to time it; its disparities are meaningless")
 
 
-def add_precision_option(parser: Any) -> None:
-    """The ``--precision`` option shared by predict, evaluate and demo."""
-    parser.add_argument("--precision", default="auto", choices=("auto", "exact", "fp32", "bf16"),
+def add_precision_option(parser: Any, default: str | None = "auto") -> None:
+    """The ``--precision`` option shared by predict, evaluate and demo.
+
+    ``default=None`` lets a command tell an explicit ``--precision`` from the default (auto).
+    """
+    parser.add_argument("--precision", default=default, choices=("auto", "exact", "fp32", "bf16"),
                         help="auto (default): bf16 on CPUs with AVX512-BF16 / AMX, else fp32 "
                              "(deeppruner.inference.DEFAULT_PRECISION); "
                              "exact: the official code's float operations (equal to the reference "

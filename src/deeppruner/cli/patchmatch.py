@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,10 +73,8 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(f"--filter-size must be a positive odd number, got {args.filter_size}")
     if args.samples < 1:
         raise DeepPrunerInputError(f"--samples must be at least 1, got {args.samples}")
-    if args.filter_size < 1 or args.filter_size % 2 == 0:
-        raise DeepPrunerInputError(f"--filter-size must be a positive odd number, got {args.filter_size}")
-    if args.temperature is not None and not args.temperature > 0:
-        raise DeepPrunerInputError(f"--temperature must be positive, got {args.temperature}")
+    if args.temperature is not None and not (math.isfinite(args.temperature) and args.temperature > 0):
+        raise DeepPrunerInputError(f"--temperature must be a positive number, got {args.temperature:g}")
     image_a = _to_tensor(read_image(args.image_a))
     image_b = _to_tensor(read_image(args.image_b))
     out = Path(args.output)

@@ -83,9 +83,6 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
     """
     from ..network.model import RANDOM_WEIGHTS, default_weights_path, load_model
-    from .running import PairResult, SaveOptions, save_prediction
-    from .predictor import TorchPredictor
-    from .precision import apply_precision
     from .pairs import read_pair
     from .precision import apply_precision
     from .predictor import TorchPredictor

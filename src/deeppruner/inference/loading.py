@@ -94,6 +94,9 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
             raise DeepPrunerInputError(
                 "--backend onnxruntime: needs an ONNX file, --model FILE.onnx or --onnx FILE "
                 "(see deeppruner export)")
+        if random_weights:
+            raise DeepPrunerInputError("--random-weights: only used with --backend torch "
+                                       "(the ONNX file holds its weights)")
         from .export import OnnxPredictor
 
         return OnnxPredictor(onnx_path, device=device)

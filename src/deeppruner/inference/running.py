@@ -127,12 +127,10 @@ def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir:
     """
     validate_pairs(pairs, predictor, device)
     if options.calibration is not None:
-        from .pairs import peek_image_size
+        from ..io import image_size
 
-        for left, _ in pairs:
-            size = peek_image_size(left)
-            if size is not None:
-                options.calibration.check_image(left, *size)
+        for left, _ in pairs:  # headers only: validate_pairs has read them without error
+            options.calibration.check_image(left, *image_size(left))
     stems: dict[Path, Path] = {}
     for left, _ in pairs:
         stem = output_stem(out_dir, left)

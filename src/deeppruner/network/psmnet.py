@@ -52,6 +52,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..io import normalize_image
 from .config import DeepPrunerConfig
 from .execution import Executable
 from .features import FeatureExtractor
@@ -61,10 +62,6 @@ __all__ = ["PSMNet", "PSMNetConfig", "PSMNetOutput", "PSMNET_STAGES", "concatena
            "regress_disparity"]
 
 PSMNET_STAGES = ("feature_extraction", "cost_volume", "cost_aggregation", "regression")
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-
 
 @dataclass(frozen=True)
 class PSMNetConfig:
@@ -104,6 +101,11 @@ class PSMNetConfig:
     def min_size(self) -> int:
         """Smallest input height and width: the 64-pixel SPP pooling window at 1/4 must fit."""
         return 256
+
+    def padded_size(self, height: int, width: int) -> tuple[int, int]:
+        """Network input size for a ``height`` x ``width`` image: rounded up to
+        :attr:`size_multiple`, at least :attr:`min_size` (what ``predict`` pads to)."""
+        return DeepPrunerConfig.padded_size(self, height, width)  # type: ignore[arg-type]
 
     def replace(self, **changes: Any) -> "PSMNetConfig":
         """Return a copy with some fields changed."""
@@ -313,18 +315,13 @@ class PSMNet(Executable, nn.Module):
     # ------------------------------------------------------------------ numpy API (as DeepPruner's)
     def padded_size(self, height: int, width: int) -> tuple[int, int]:
         """Network input size used by :meth:`predict` for an image of ``height`` x ``width``."""
-        m, lo = self.config.size_multiple, self.config.min_size
-        return max(lo, -(-height // m) * m), max(lo, -(-width // m) * m)
+        return self.config.padded_size(height, width)
 
     def prepare(self, image: np.ndarray) -> torch.Tensor:
         """HxWx3 uint8 RGB -> ImageNet-normalised (1, 3, H, W) float tensor on the model's device."""
         if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
             raise ValueError(f"expected an HxWx3 uint8 RGB image, got shape {image.shape} dtype {image.dtype}")
-        device = next(self.parameters()).device
-        tensor = torch.from_numpy(np.array(image)).to(device).permute(2, 0, 1).float().div_(255.0)
-        mean = torch.tensor(IMAGENET_MEAN, device=device).view(3, 1, 1)
-        std = torch.tensor(IMAGENET_STD, device=device).view(3, 1, 1)
-        return ((tensor - mean) / std).unsqueeze(0)
+        return normalize_image(image, next(self.parameters()).device).unsqueeze(0)
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray, patch_match_noise: Any = None,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

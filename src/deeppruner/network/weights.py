@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -166,27 +165,20 @@ def save_weights(model: torch.nn.Module, path: str | os.PathLike[str], half: boo
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> None:
-    """``torch.save`` to a temporary file in the same folder, then rename over ``path``.
+    """``torch.save`` through :func:`deeppruner.io.atomic_write`, readable by the owner only (0600).
 
     An ``OSError`` (disk full, read-only folder, a file where the folder should be) is a
     one-line :class:`DeepPrunerInputError` naming ``path``; no partial file is left.
     """
+    from ..io import _reason, atomic_write
+
     path = Path(path)
-    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
+    except OSError as exc:
+        raise DeepPrunerInputError(f"{path}: cannot write ({_reason(exc)})") from None
+    with atomic_write(path, mode=0o600) as tmp:
         torch.save(obj, tmp)
-        os.replace(tmp, path)
-    except BaseException as exc:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
-        if isinstance(exc, OSError):
-            text = str(exc).strip()
-            reason = exc.strerror or (text.splitlines()[0] if text else type(exc).__name__)
-            raise DeepPrunerInputError(f"{path}: cannot write ({reason})") from None
-        raise
 
 
 def load_psmnet_features(model: torch.nn.Module, path: str | os.PathLike[str]) -> int:
