@@ -121,8 +121,11 @@ def test_frozen_feature_batch_norm_keeps_statistics_but_trains_weights(tmp_path:
     assert any(not torch.equal(before[k], after[k]) for k in weights)
 
 
-@pytest.mark.skipif(not BF16, reason="asserted by test_bf16_training_refused_without_cpu_support")
 def test_bf16_keeps_disparities_float32_and_tracks_float32_losses(tmp_path: Path) -> None:
+    if not BF16:  # this CPU cannot: training must say so (checked in test_bf16_run_trains_and_resumes)
+        with pytest.raises(DeepPrunerInputError, match="no bfloat16 support"):
+            train(_config(tmp_path / "run", bf16=True), progress=False)
+        return
     torch.manual_seed(0)
     model = DeepPruner(DeepPrunerConfig.preset("fast-kitti")).train()
     left, right = torch.randn(2, 3, 256, 256), torch.randn(2, 3, 256, 256)
@@ -138,12 +141,6 @@ def test_bf16_keeps_disparities_float32_and_tracks_float32_losses(tmp_path: Path
     assert torch.isfinite(bf16_loss)
     # Measured on this pair: |bf16 - fp32| / fp32 = 0.5 %; integer samples can move, so 10 % is the bound.
     assert abs(float(bf16_loss) - float(fp32_loss)) / float(fp32_loss) < 0.10
-
-
-@pytest.mark.skipif(BF16, reason="this CPU supports bfloat16; asserted by the test above")
-def test_bf16_training_refused_without_cpu_support(tmp_path: Path) -> None:
-    with pytest.raises(DeepPrunerInputError, match="no bfloat16 support"):
-        train(_config(tmp_path / "run", bf16=True), progress=False)
 
 
 def test_bf16_run_trains_and_resumes(tmp_path: Path) -> None:
