@@ -31,7 +31,7 @@ def test_hub_load_other_preset_and_checkpoint(tmp_path):
     from deeppruner.network.weights import save_weights
 
     torch.manual_seed(4)
-    source = deeppruner.load_model("best-sceneflow")
+    source = deeppruner.load_model("best-sceneflow", weights="random")
     path = tmp_path / "best.pt"
     save_weights(source, path)
     model = torch.hub.load(str(REPO), "deeppruner", preset="best-sceneflow", weights=str(path), source="local")

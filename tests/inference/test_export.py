@@ -71,7 +71,9 @@ def test_predict_with_onnxruntime_backend_matches_torch(tmp_path, ckpt, onnx_fil
     common = [str(tmp_path / "l.png"), str(tmp_path / "r.png"), "--format", "npy", "--quiet"]
     assert cli.main(["predict", *common, "-o", str(tmp_path / "ort"), "--backend", "onnxruntime",
                      "--onnx", str(onnx_file)]) == 0
-    assert cli.main(["predict", *common, "-o", str(tmp_path / "pt"), "--model", str(ckpt)]) == 0
+    # The ONNX graph is traced from the exact kernels, so the PyTorch side runs them too.
+    assert cli.main(["predict", *common, "-o", str(tmp_path / "pt"), "--model", str(ckpt),
+                     "--precision", "exact"]) == 0
     a, b = np.load(tmp_path / "ort" / "l_disp.npy"), np.load(tmp_path / "pt" / "l_disp.npy")
     assert a.shape == (100, 126)
     assert _rel(a, b) < 1e-4

@@ -212,7 +212,7 @@ def test_optimised_stages_match_plain_on_fixtures(golden_run):
 
 # Measured (2-core Xeon, torch 2.13, oneDNN fp32) on the vendored fixtures (tests/fixtures):
 # mean |optimised - official| 0.342 px for best-kitti and 6e-5 px for fast-sceneflow, 8.4 % / 0 %
-# of pixels off by more than 1 px (on the earlier shared/golden recordings: 0.037 / 0.294 px,
+# of pixels off by more than 1 px (on the earlier, larger official recordings: 0.037 / 0.294 px,
 # 0.56 % / 6.4 %, so a few sample flips can move Fast as far).  The bounds leave room for
 # another CPU's kernel choice (other rounding, other flips).
 END_TO_END_BOUND = {"best": (0.6, 0.15), "fast": (0.5, 0.12)}  # (mean px, share > 1 px)
@@ -262,7 +262,7 @@ def test_bfloat16_runs_within_tolerance(golden_dir):
     assert rel_err(features[0][:1], data["features_left"][0]) < 0.05
     # The fixture's images are noise, where matching is ambiguous and bf16 rounding moves
     # PatchMatch's choices: measured mean |bf16 - fp32| 18.5 px (lower bound 0.35 px) on the earlier
-    # shared/golden recording; on the vendored fixture (tests/fixtures) the lower bound moves 2.30 px.
+    # larger official recording; on the vendored fixture (tests/fixtures) the lower bound moves 2.30 px.
     assert (out.disparity - ref.disparity).abs().mean().item() < 25.0
     assert (out.min_disparity - ref.min_disparity).abs().mean().item() < 3.5
     # On a natural pair (the embedded demo, embedded model) the maps agree closely:
