@@ -1,4 +1,4 @@
-"""A fresh clone's tests need nothing outside the repository (no ``../shared`` beside it)."""
+"""A fresh clone's tests need nothing outside the repository (no sibling fixture folder beside it)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,9 @@ from pathlib import Path
 import conftest
 
 REPO = Path(__file__).resolve().parents[1]
-FORBIDDEN = ("shared/golden", "../shared", '"shared"', "'shared'")
+# Spelled in pieces so that this checker does not itself match the patterns it forbids.
+_NAME = "sha" + "red"
+FORBIDDEN = (f"{_NAME}/golden", f"../{_NAME}", f'"{_NAME}"', f"'{_NAME}'")
 
 
 def test_fixtures_are_inside_the_repository():
