@@ -114,3 +114,36 @@ def test_benchmark_json_in_a_missing_folder_is_refused_before_measuring(tmp_path
     err = capsys.readouterr().err
     assert err.startswith("deeppruner benchmark: error: ") and err.count("\n") == 1
     assert "nonexistent/x.json: cannot write --json: folder" in err
+
+
+def test_compare_plain_also_times_plain_psmnet_and_reports_both_ratios(tmp_path, monkeypatch):
+    """``--compare-plain`` adds plain PSMNet (the official code's stand-in); each ratio uses its own PSMNet."""
+    import dataclasses
+
+    import deeppruner.evaluation.bench as bench
+
+    seconds = {("fast-kitti", "deeppruner", False): 1.0, ("fast-kitti", "deeppruner", True): 3.0,
+               ("psmnet", "psmnet", False): 4.0, ("psmnet", "psmnet", True): 20.0}
+
+    def fake_interleaved(specs, rounds, runner):
+        out = []
+        for spec in specs:
+            s = seconds[(spec.preset, spec.network, spec.plain)]
+            out.append({"spec": dataclasses.asdict(spec), "label": spec.label(), "times_s": [s], "median_s": s,
+                        "min_s": s, "max_s": s, "stages_s": {}, "peak_memory_mib": 10.0 * s})
+        return out
+
+    monkeypatch.setattr(bench, "run_interleaved", fake_interleaved)
+    out = tmp_path / "bench.json"
+    assert main(["benchmark", "--model", "fast-kitti", "--compare", "psmnet", "--compare-plain", "--no-baseline",
+                 "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    labels = [r["label"] for r in report["results"]]
+    assert labels == ["fast-kitti deeppruner opt-" + report["summary"]["precision"], "fast-kitti deeppruner plain",
+                      "psmnet opt-" + report["summary"]["precision"], "psmnet plain"]
+    fast = report["summary"]["per_network"]["fast-kitti"]
+    assert fast["speedup_vs_plain"] == pytest.approx(3.0)
+    assert fast["speedup_vs_psmnet"] == pytest.approx(4.0)
+    assert fast["speedup_vs_psmnet_plain"] == pytest.approx(20.0)
+    assert fast["memory_vs_psmnet"] == pytest.approx(0.25)
+    assert report["summary"]["per_network"]["psmnet"]["speedup_vs_plain"] == pytest.approx(5.0)

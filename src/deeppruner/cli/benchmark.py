@@ -39,7 +39,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--plain", action="store_true",
                    help="measure the plain (unoptimised) models with the reference warping kernels")
     p.add_argument("--compare-plain", action="store_true",
-                   help="also measure the plain DeepPruner(s), for the optimised-vs-plain ratio")
+                   help="also measure the plain models (the official code's kernels and float order, fp32), "
+                        "for the optimised-vs-plain ratios, PSMNet's included")
     p.add_argument("--precision", default="auto", choices=("auto", "fp32", "bf16"),
                    help="optimised models: convolution precision; auto (default): bf16 on CPUs with "
                         "AVX512-BF16 / AMX, else fp32 (bf16 changes outputs slightly)")
@@ -102,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
     for name in names:
         if name == "psmnet":
             specs.append(BenchSpec(preset="psmnet", network="psmnet", plain=args.plain, **common))
+            if args.compare_plain and not args.plain:  # the official PSMNet code's float order and kernels
+                specs.append(BenchSpec(preset="psmnet", network="psmnet", plain=True, **common))
             continue
         specs.append(BenchSpec(preset=name, network="deeppruner", plain=args.plain, **common))
         if args.compare_plain and not args.plain:
@@ -162,7 +165,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _ratios(names: list[str], results: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    """Per network: speed-ups over its full-range baseline, its plain path and PSMNet; memory ratio."""
+    """Per network: speed-ups over its full-range baseline, its plain path and PSMNet; memory ratio.
+
+    ``speedup_vs_psmnet`` compares with PSMNet measured the way this network is (optimised, or
+    plain under ``--plain``); ``speedup_vs_psmnet_plain`` with plain PSMNet, the stand-in for
+    the official PSMNet code, when ``--compare-plain`` measured it.
+    """
     def find(preset: str, network: str, plain: bool | None = None) -> dict[str, Any] | None:
         for r in results:
             spec = r["spec"]
@@ -170,7 +178,10 @@ def _ratios(names: list[str], results: list[dict[str, Any]]) -> dict[str, dict[s
                 return r
         return None
 
-    psmnet = find("psmnet", "psmnet")
+    psmnet = find("psmnet", "psmnet")  # the first one: measured like the other networks
+    psmnet_plain = find("psmnet", "psmnet", True)
+    if psmnet_plain is psmnet:
+        psmnet_plain = None
     out: dict[str, dict[str, Any]] = {}
     for name in names:
         network = "psmnet" if name == "psmnet" else "deeppruner"
@@ -188,5 +199,7 @@ def _ratios(names: list[str], results: list[dict[str, Any]]) -> dict[str, dict[s
             entry["speedup_vs_psmnet"] = psmnet["median_s"] / main["median_s"]
             entry["memory_vs_psmnet"] = main["peak_memory_mib"] / psmnet["peak_memory_mib"] \
                 if psmnet["peak_memory_mib"] > 0 else float("nan")
+        if psmnet_plain is not None and name != "psmnet":
+            entry["speedup_vs_psmnet_plain"] = psmnet_plain["median_s"] / main["median_s"]
         out[name] = entry
     return out
