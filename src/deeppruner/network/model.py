@@ -14,16 +14,15 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from ..io import normalize_image
 from .aggregation import CostAggregator
 from .config import DEFAULT_PRESET, DeepPrunerConfig
 from .costvolume import cost_volume
 from .execution import Executable
 from .features import FeatureExtractor
 from .patchmatch import make_patch_match_noise, patch_match_1d
+from .prediction import PaddedPredictor
 from .warping import CorrelationVolume
 from .pruning import ConfidenceRangePredictor, stretch_range, uniform_samples, with_range_ends
 from .refinement import Refinement, upsample_disparity
@@ -56,7 +55,7 @@ class DeepPrunerOutput:
         return (self.max_disparity - self.min_disparity).abs()
 
 
-class DeepPruner(Executable, nn.Module):
+class DeepPruner(Executable, PaddedPredictor, nn.Module):
     """DeepPruner (Duggal et al., ICCV 2019) for one :class:`DeepPrunerConfig`.
 
     How it runs (kernels, threads, factored volumes) is ``self.execution``, an
@@ -217,28 +216,10 @@ class DeepPruner(Executable, nn.Module):
             disparity = upsample_disparity(disparity, 2)
         return disparity
 
-    def _check_input(self, left: torch.Tensor, right: torch.Tensor) -> None:
-        cfg = self.config
-        if left.dim() != 4 or left.shape[1] != 3 or left.shape != right.shape:
-            raise ValueError(f"left and right must both be (B, 3, H, W) of one shape, got "
-                             f"{tuple(left.shape)} and {tuple(right.shape)}")
-        h, w = left.shape[-2:]
-        m = cfg.size_multiple
-        if h % m or w % m or h < cfg.min_size or w < cfg.min_size:
-            raise ValueError(f"DeepPruner-{cfg.variant} needs H and W that are multiples of {m} and at "
-                             f"least {cfg.min_size}, got {h}x{w}; use predict() to pad any size")
+    def _network_name(self) -> str:
+        return f"DeepPruner-{self.config.variant}"
 
     # ------------------------------------------------------------------ numpy API
-    def padded_size(self, height: int, width: int) -> tuple[int, int]:
-        """Network input size used by :meth:`predict` for an image of ``height`` x ``width``."""
-        return self.config.padded_size(height, width)
-
-    def prepare(self, image: np.ndarray) -> torch.Tensor:
-        """HxWx3 uint8 RGB -> ImageNet-normalised (1, 3, H, W) float tensor on the model's device."""
-        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise ValueError(f"expected an HxWx3 uint8 RGB image, got shape {image.shape} dtype {image.dtype}")
-        return normalize_image(image, next(self.parameters()).device).unsqueeze(0)
-
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 patch_match_noise: Sequence[torch.Tensor] | None = None,
                 seed: int | None = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -254,26 +235,13 @@ class DeepPruner(Executable, nn.Module):
         and equal the command line's for the same seed.  ``seed=None`` draws them from torch's
         global generator instead.
         """
-        if left_rgb.shape != right_rgb.shape:
-            raise ValueError(f"left and right images differ in size: {left_rgb.shape[:2]} vs {right_rgb.shape[:2]}")
-        h, w = left_rgb.shape[:2]
-        ph, pw = self.padded_size(h, w)
-        if patch_match_noise is None and seed is not None:
-            device = next(self.parameters()).device
-            patch_match_noise = [n.to(device) for n in make_patch_match_noise(self.config, ph, pw, seed)]
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.inference_mode():
-                left = F.pad(self.prepare(left_rgb), (0, pw - w, ph - h, 0))
-                right = F.pad(self.prepare(right_rgb), (0, pw - w, ph - h, 0))
-                out = self(left, right, patch_match_noise=patch_match_noise)
-                disparity = out.disparity[0, ph - h:, :w]
-                uncertainty = out.uncertainty[0, ph - h:, :w]
-        finally:
-            self.train(was_training)
-        return (disparity.float().cpu().numpy().astype(np.float32),
-                uncertainty.float().cpu().numpy().astype(np.float32))
+        def run(left: torch.Tensor, right: torch.Tensor) -> DeepPrunerOutput:
+            noise = patch_match_noise
+            if noise is None and seed is not None:  # sized for the padded input
+                noise = [n.to(left.device) for n in make_patch_match_noise(self.config, *left.shape[-2:], seed)]
+            return self(left, right, patch_match_noise=noise)
+
+        return self._predict_padded(left_rgb, right_rgb, run)
 
 
 DEFAULT_WEIGHTS: dict[str, str] = {"best-kitti": "best_kitti_synthetic.pt", "fast-kitti": "fast_kitti_synthetic.pt"}

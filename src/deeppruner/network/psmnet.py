@@ -52,11 +52,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..io import normalize_image
 from .config import DeepPrunerConfig
 from .execution import Executable
 from .features import FeatureExtractor
 from .layers import init_weights
+from .prediction import PaddedPredictor
 
 __all__ = ["PSMNet", "PSMNetConfig", "PSMNetOutput", "PSMNET_STAGES", "concatenation_volume",
            "regress_disparity"]
@@ -229,7 +229,7 @@ def regress_disparity(scores: torch.Tensor, max_disp: int, size: tuple[int, int]
 
 # ----------------------------------------------------------------------------- the network
 
-class PSMNet(Executable, nn.Module):
+class PSMNet(Executable, PaddedPredictor, nn.Module):
     """PSMNet, stacked-hourglass variant; ``forward(left, right)`` -> :class:`PSMNetOutput`."""
 
     def __init__(self, config: PSMNetConfig | None = None) -> None:
@@ -301,28 +301,10 @@ class PSMNet(Executable, nn.Module):
             scores.append(total)
         return scores
 
-    def _check_input(self, left: torch.Tensor, right: torch.Tensor) -> None:
-        cfg = self.config
-        if left.dim() != 4 or left.shape[1] != 3 or left.shape != right.shape:
-            raise ValueError(f"left and right must both be (B, 3, H, W) of one shape, got "
-                             f"{tuple(left.shape)} and {tuple(right.shape)}")
-        h, w = left.shape[-2:]
-        m = cfg.size_multiple
-        if h % m or w % m or h < cfg.min_size or w < cfg.min_size:
-            raise ValueError(f"PSMNet needs H and W that are multiples of {m} and at least {cfg.min_size}, "
-                             f"got {h}x{w}; use predict() to pad any size")
+    def _network_name(self) -> str:
+        return "PSMNet"
 
     # ------------------------------------------------------------------ numpy API (as DeepPruner's)
-    def padded_size(self, height: int, width: int) -> tuple[int, int]:
-        """Network input size used by :meth:`predict` for an image of ``height`` x ``width``."""
-        return self.config.padded_size(height, width)
-
-    def prepare(self, image: np.ndarray) -> torch.Tensor:
-        """HxWx3 uint8 RGB -> ImageNet-normalised (1, 3, H, W) float tensor on the model's device."""
-        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise ValueError(f"expected an HxWx3 uint8 RGB image, got shape {image.shape} dtype {image.dtype}")
-        return normalize_image(image, next(self.parameters()).device).unsqueeze(0)
-
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray, patch_match_noise: Any = None,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Disparity and uncertainty (float32 HxW, input pixels) for uint8 HxWx3 images of any size.
@@ -334,20 +316,5 @@ class PSMNet(Executable, nn.Module):
         the command-line tools' common call and, like ``seed``, is ignored (PSMNet draws no
         random numbers).
         """
-        if left_rgb.shape != right_rgb.shape:
-            raise ValueError(f"left and right images differ in size: {left_rgb.shape[:2]} vs {right_rgb.shape[:2]}")
-        h, w = left_rgb.shape[:2]
-        ph, pw = self.padded_size(h, w)
-        was_training = self.training
-        self.eval()
-        try:
-            with torch.inference_mode():
-                left = F.pad(self.prepare(left_rgb), (0, pw - w, ph - h, 0))
-                right = F.pad(self.prepare(right_rgb), (0, pw - w, ph - h, 0))
-                out = self(left, right, return_uncertainty=True)
-                disparity = out.disparity[0, ph - h:, :w]
-                uncertainty = out.uncertainty[0, ph - h:, :w]
-        finally:
-            self.train(was_training)
-        return (disparity.float().cpu().numpy().astype(np.float32),
-                uncertainty.float().cpu().numpy().astype(np.float32))
+        return self._predict_padded(left_rgb, right_rgb,
+                                    lambda left, right: self(left, right, return_uncertainty=True))
