@@ -25,60 +25,25 @@ from .costvolume import cost_volume
 from .execution import Executable
 from .features import FeatureExtractor
 from .layers import init_weights, soft_argmax
+from .psmnet import StackedHourglass, conv_bn_3d, score_head
 from .refinement import upsample_disparity
-
-
-def _conv3d_bn(in_planes: int, out_planes: int, stride: int = 1, relu: bool = True) -> nn.Sequential:
-    layers: list[nn.Module] = [nn.Conv3d(in_planes, out_planes, 3, stride=stride, padding=1, bias=False),
-                               nn.BatchNorm3d(out_planes)]
-    if relu:
-        layers.append(nn.ReLU(inplace=True))
-    return nn.Sequential(*layers)
-
-
-def _deconv3d_bn(in_planes: int, out_planes: int) -> nn.Sequential:
-    return nn.Sequential(nn.ConvTranspose3d(in_planes, out_planes, 3, stride=2, padding=1, output_padding=1,
-                                            bias=False), nn.BatchNorm3d(out_planes))
-
-
-class _Hourglass(nn.Module):
-    """One PSMNet hourglass: two stride-2 stages over (D, H, W), skips from the previous one."""
-
-    def __init__(self, planes: int) -> None:
-        super().__init__()
-        self.down1 = _conv3d_bn(planes, planes * 2, stride=2)
-        self.down1b = _conv3d_bn(planes * 2, planes * 2, relu=False)
-        self.down2 = _conv3d_bn(planes * 2, planes * 2, stride=2)
-        self.down2b = _conv3d_bn(planes * 2, planes * 2)
-        self.up1 = _deconv3d_bn(planes * 2, planes * 2)
-        self.up2 = _deconv3d_bn(planes * 2, planes)
-
-    def forward(self, x: torch.Tensor, pre_skip: torch.Tensor | None, post_skip: torch.Tensor | None
-                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Returns (output, pre, post); ``pre``/``post`` feed the next hourglass's skips."""
-        pre = self.down1b(self.down1(x))
-        pre = torch.relu(pre + post_skip if post_skip is not None else pre)
-        deep = self.down2b(self.down2(pre))
-        post = self.up1(deep)
-        post = torch.relu(post + (pre_skip if pre_skip is not None else pre))
-        return self.up2(post), pre, post
 
 
 class StackedHourglassAggregation(nn.Module):
     """PSMNet's 3D aggregation: stem, three stacked hourglasses, summed per-stage scores.
 
     Maps a (B, C, D, h, w) volume to (B, D, h, w) matching scores (inference path: the three
-    score heads are summed, as PSMNet does at test time).
+    score heads are summed, as PSMNet does at test time).  The blocks are
+    :mod:`deeppruner.network.psmnet`'s; only the running sum of the heads' scores is kept
+    (:class:`~deeppruner.network.psmnet.PSMNet` keeps each head's, which its training needs).
     """
 
     def __init__(self, volume_planes: int, planes: int = 32) -> None:
         super().__init__()
-        self.stem = nn.Sequential(_conv3d_bn(volume_planes, planes), _conv3d_bn(planes, planes))
-        self.stem_res = nn.Sequential(_conv3d_bn(planes, planes), _conv3d_bn(planes, planes, relu=False))
-        self.hourglasses = nn.ModuleList([_Hourglass(planes) for _ in range(3)])
-        self.heads = nn.ModuleList([nn.Sequential(_conv3d_bn(planes, planes),
-                                                  nn.Conv3d(planes, 1, 3, padding=1, bias=False))
-                                    for _ in range(3)])
+        self.stem = nn.Sequential(conv_bn_3d(volume_planes, planes), conv_bn_3d(planes, planes))
+        self.stem_res = nn.Sequential(conv_bn_3d(planes, planes), conv_bn_3d(planes, planes, relu=False))
+        self.hourglasses = nn.ModuleList([StackedHourglass(planes) for _ in range(3)])
+        self.heads = nn.ModuleList([score_head(planes) for _ in range(3)])
         init_weights(self)
 
     def forward(self, volume: torch.Tensor) -> torch.Tensor:
