@@ -6,7 +6,7 @@ The pairs go through a Ray Data pipeline of three stages:
 2. **predict** (``--ray-workers`` actors, each holding one model, loaded once by
    :func:`deeppruner.inference.loading.load_predictor`; one GPU per actor with ``--device cuda``):
    the same predictor, same seed;
-3. **write** (Ray tasks): :func:`deeppruner.inference.running.save_prediction`, the writer of the
+3. **write** (Ray tasks): :func:`deeppruner.inference.running.write_result`, the writer of the
    local run, under the same names in the same folder.
 
 So the files, their names and their contents equal a local ``deeppruner predict``.  All
@@ -32,7 +32,7 @@ from ..errors import DeepPrunerInputError
 from .loading import load_predictor
 from .pairs import read_pair, validate_pairs
 from .predictor import Predictor
-from .running import PairResult, SaveOptions, output_stem, save_prediction
+from .running import PairResult, SaveOptions, check_output_names, output_stem, write_result
 
 __all__ = ["expected_outputs", "pending_pairs", "run_pairs_ray", "LOCAL"]
 
@@ -107,8 +107,7 @@ class _Writer:
         result = PairResult(Path(row["left"]), Path(row["right"]), np.asarray(row["left_rgb"]),
                             np.asarray(row["disparity"], dtype=np.float32),
                             np.asarray(row["uncertainty"], dtype=np.float32), float(row["seconds"]))
-        Path(self.out_dir).mkdir(parents=True, exist_ok=True)
-        paths = save_prediction(output_stem(self.out_dir, result.left_path), result, self.options)
+        paths = write_result(self.out_dir, result, self.options)
         return {"left": row["left"], "written": json.dumps([str(p) for p in paths]),
                 "seconds": float(row["seconds"])}
 
@@ -131,13 +130,7 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
     if workers < 1:
         raise DeepPrunerInputError(f"--ray-workers: must be at least 1, got {workers}")
     validate_pairs(pairs, checker, device if not str(device).startswith("cuda") else "cpu")
-    stems: dict[Path, Path] = {}
-    for left, _ in pairs:
-        stem = output_stem(out_dir, left)
-        if stem in stems:
-            raise DeepPrunerInputError(
-                f"{left}: same output name as {stems[stem]}; predict them into separate folders")
-        stems[stem] = left
+    check_output_names(pairs, out_dir)
     if not pairs:
         return []
     try:

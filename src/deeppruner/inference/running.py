@@ -117,20 +117,11 @@ def save_prediction(stem: PathLike, result: PairResult, options: SaveOptions) ->
     return written
 
 
-def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir: PathLike,
-              options: SaveOptions, seed: int = 0, device: str = "cpu", progress: bool = True,
-              on_result: Callable[[PairResult, list[Path]], None] | None = None) -> list[Path]:
-    """Validate all pairs, then predict and save each; returns every written path.
+def check_output_names(pairs: Sequence[tuple[Path, Path]], out_dir: PathLike) -> None:
+    """Refuse pairs whose outputs would share a name in ``out_dir``.
 
-    Output stems must be unique (two left images with one name in different folders would
-    overwrite each other), so that is checked first too.
+    Two left images with one name in different folders would overwrite each other's files.
     """
-    validate_pairs(pairs, predictor, device)
-    if options.calibration is not None:
-        from ..io import image_size
-
-        for left, _ in pairs:  # headers only: validate_pairs has read them without error
-            options.calibration.check_image(left, *image_size(left))
     stems: dict[Path, Path] = {}
     for left, _ in pairs:
         stem = output_stem(out_dir, left)
@@ -138,13 +129,37 @@ def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir:
             raise DeepPrunerInputError(
                 f"{left}: same output name as {stems[stem]}; predict them into separate folders")
         stems[stem] = left
+
+
+def write_result(out_dir: PathLike, result: PairResult, options: SaveOptions) -> list[Path]:
+    """Save one pair's outputs under :func:`output_stem` in ``out_dir`` (created if missing).
+
+    Returns the written paths (:func:`save_prediction`).
+    """
+    try:
+        os.makedirs(out_dir, exist_ok=True)
+    except OSError as exc:
+        raise DeepPrunerInputError(f"{out_dir}: cannot create the output folder ({exc.strerror})") from None
+    return save_prediction(output_stem(out_dir, result.left_path), result, options)
+
+
+def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir: PathLike,
+              options: SaveOptions, seed: int = 0, device: str = "cpu", progress: bool = True,
+              on_result: Callable[[PairResult, list[Path]], None] | None = None) -> list[Path]:
+    """Validate all pairs, then predict and save each; returns every written path.
+
+    Output stems must be unique (:func:`check_output_names`), so that is checked first too.
+    """
+    validate_pairs(pairs, predictor, device)
+    if options.calibration is not None:
+        from ..io import image_size
+
+        for left, _ in pairs:  # headers only: validate_pairs has read them without error
+            options.calibration.check_image(left, *image_size(left))
+    check_output_names(pairs, out_dir)
     written: list[Path] = []
     for result in predict_pairs(predictor, pairs, seed=seed, progress=progress):
-        try:
-            os.makedirs(out_dir, exist_ok=True)
-        except OSError as exc:
-            raise DeepPrunerInputError(f"{out_dir}: cannot create the output folder ({exc.strerror})") from None
-        paths = save_prediction(output_stem(out_dir, result.left_path), result, options)
+        paths = write_result(out_dir, result, options)
         written += paths
         if on_result is not None:
             on_result(result, paths)
