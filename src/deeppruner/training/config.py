@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from ..data.synthetic.config import str_tuple
 from ..errors import DeepPrunerInputError
 from ..network.config import PRESETS, DeepPrunerConfig
 from ..network.losses import LOSSES
@@ -141,8 +142,9 @@ class TrainConfig:
         object.__setattr__(self, "crop", tuple(int(v) for v in self.crop))
         object.__setattr__(self, "synthetic_size", tuple(int(v) for v in self.synthetic_size))
         object.__setattr__(self, "betas", tuple(float(v) for v in self.betas))
-        object.__setattr__(self, "synthetic_textures", tuple(str(v) for v in self.synthetic_textures))
-        object.__setattr__(self, "synthetic_texture_dirs", tuple(str(v) for v in self.synthetic_texture_dirs))
+        # The synthetic generator's texture fields, normalised as SyntheticConfig does.
+        object.__setattr__(self, "synthetic_textures", str_tuple(self.synthetic_textures))
+        object.__setattr__(self, "synthetic_texture_dirs", str_tuple(self.synthetic_texture_dirs))
         object.__setattr__(self, "model", dict(self.model))
         model_config = self.model_config()
         m, lo = model_config.size_multiple, model_config.min_size

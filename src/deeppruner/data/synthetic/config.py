@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from dataclasses import replace
 import os
+from typing import Iterable
 
 
 
@@ -13,6 +14,16 @@ LATEST_VERSION = 2
 
 
 _TEXTURE_SOURCES = ("matplotlib",)
+
+
+def str_tuple(value: str | os.PathLike[str] | Iterable[str | os.PathLike[str]]) -> tuple[str, ...]:
+    """Texture sources or folders as a hashable tuple of str, for a frozen config field.
+
+    They may come as one name or path, or as a list of them (command line, JSON); a single
+    string is one entry, not a sequence of characters.
+    """
+    values = (value,) if isinstance(value, (str, os.PathLike)) else value
+    return tuple(str(v) for v in values)
 
 
 @dataclass(frozen=True)
@@ -61,11 +72,8 @@ class SyntheticConfig:
     vertical_shift: float = 0.5
 
     def __post_init__(self) -> None:
-        # Folders may come as one string or a list (CLI/JSON); store a hashable tuple of str.
         for key in ("texture_sources", "texture_dirs"):
-            val = getattr(self, key)
-            val = (val,) if isinstance(val, (str, os.PathLike)) else val
-            object.__setattr__(self, key, tuple(str(v) for v in val))
+            object.__setattr__(self, key, str_tuple(getattr(self, key)))
 
     def resolved_max_disp(self) -> float:
         """The maximum disparity in pixels."""
