@@ -38,14 +38,18 @@ __all__ = [
 ]
 
 
+def _check_shape(name: str, array: np.ndarray, gt: np.ndarray) -> None:
+    """Refuse a per-pixel ``array`` (prediction, uncertainty, mask) of another shape than ``gt``."""
+    if array.shape != gt.shape:
+        raise DeepPrunerInputError(f"{name} shape {array.shape} does not match ground truth shape {gt.shape}")
+
+
 def _valid_mask(gt: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
     """Pixels with finite ground truth (and ``valid``, whose shape must match ``gt``)."""
     if valid is None:
         return np.isfinite(gt)
     valid = np.asarray(valid, bool)
-    if valid.shape != gt.shape:
-        raise DeepPrunerInputError(
-            f"valid mask shape {valid.shape} does not match ground truth shape {gt.shape}")
+    _check_shape("valid mask", valid, gt)
     return valid & np.isfinite(gt)
 
 
@@ -53,9 +57,7 @@ def _prepare(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None
              ) -> tuple[np.ndarray, np.ndarray]:
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
-    if pred.shape != gt.shape:
-        raise DeepPrunerInputError(
-            f"prediction shape {pred.shape} does not match ground truth shape {gt.shape}")
+    _check_shape("prediction", pred, gt)
     mask = _valid_mask(gt, valid)
     if not mask.any():
         raise DeepPrunerInputError("no valid ground-truth pixels to evaluate (all-invalid mask)")
@@ -195,9 +197,7 @@ def sparsification(pred: np.ndarray, gt: np.ndarray, uncertainty: np.ndarray,
         raise DeepPrunerInputError(f"sparsification metric must be 'epe' or 'd1', got {metric!r}")
     gt = np.asarray(gt, dtype=np.float64)
     unc = np.asarray(uncertainty, dtype=np.float64)
-    if unc.shape != gt.shape:
-        raise DeepPrunerInputError(
-            f"uncertainty shape {unc.shape} does not match ground truth shape {gt.shape}")
+    _check_shape("uncertainty", unc, gt)
     mask = _valid_mask(gt, valid)
     err, g = _prepare(pred, gt, mask)
     u = np.nan_to_num(unc[mask], nan=np.inf)  # unknown uncertainty = most uncertain
