@@ -16,7 +16,7 @@ import torch
 
 from ..errors import DeepPrunerInputError
 from .psmnet import PSMNet, PSMNetConfig
-from .weights import read_checkpoint
+from .weights import check_state_fits, read_checkpoint
 
 __all__ = ["OFFICIAL_NAME_MAP", "from_official_psmnet_names", "load_psmnet", "load_psmnet_weights"]
 
@@ -98,16 +98,9 @@ def load_psmnet_weights(model: PSMNet, path: str | os.PathLike[str]) -> None:
         raise DeepPrunerInputError(f"{path}: checkpoint contains no weight tensors")
     tensors = from_official_psmnet_names(tensors, path)
     own = model.state_dict()
-    optional = {k for k in own if k.endswith("num_batches_tracked")}
-    missing = [k for k in own if k not in tensors and k not in optional]
-    unexpected = [k for k in tensors if k not in own]
-    wrong_shape = [k for k in own if k in tensors and tuple(tensors[k].shape) != tuple(own[k].shape)]
-    if missing or unexpected or wrong_shape:
-        parts = []
-        for label, keys in (("missing", missing), ("unexpected", unexpected), ("wrong shape", wrong_shape)):
-            if keys:
-                parts.append(f"{label}: {', '.join(keys[:3])}{' ...' if len(keys) > 3 else ''} ({len(keys)} keys)")
-        raise DeepPrunerInputError(f"{path}: weights do not fit PSMNet: " + "; ".join(parts))
+    # The released file lacks the batch norms' num_batches_tracked counters.
+    optional = frozenset(k for k in own if k.endswith("num_batches_tracked"))
+    check_state_fits(tensors, own, path, "PSMNet", optional)
     full = {k: (tensors[k] if k in tensors else own[k]).to(own[k].dtype) for k in own}
     model.load_state_dict(full, strict=True)
     model.weights_source = str(path)

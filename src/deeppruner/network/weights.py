@@ -121,6 +121,25 @@ def checkpoint_config(data: Mapping[str, Any], path: str | os.PathLike[str]) -> 
         raise DeepPrunerInputError(f"{path}: checkpoint 'config' is not a DeepPruner configuration ({first})") from None
 
 
+def check_state_fits(state: Mapping[str, torch.Tensor], own: Mapping[str, torch.Tensor],
+                     path: str | os.PathLike[str], network: str, optional: frozenset[str] = frozenset()) -> None:
+    """Refuse ``state`` unless it has exactly ``own``'s keys (``optional`` ones may be absent)
+    with equal shapes.
+
+    The one-line :class:`DeepPrunerInputError` names ``path`` and ``network`` and lists the
+    first few missing, unexpected and wrong-shape keys of each kind, with their counts.
+    """
+    missing = [k for k in own if k not in state and k not in optional]
+    unexpected = [k for k in state if k not in own]
+    wrong_shape = [k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
+    if missing or unexpected or wrong_shape:
+        parts = []
+        for label, keys in (("missing", missing), ("unexpected", unexpected), ("wrong shape", wrong_shape)):
+            if keys:
+                parts.append(f"{label}: {', '.join(keys[:3])}{' ...' if len(keys) > 3 else ''} ({len(keys)} keys)")
+        raise DeepPrunerInputError(f"{path}: weights do not fit {network}: " + "; ".join(parts))
+
+
 def load_weights(model: torch.nn.Module, path: str | os.PathLike[str],
                  data: Mapping[str, Any] | None = None) -> None:
     """Load a checkpoint file into ``model`` (strictly: every key and shape must match).
@@ -138,15 +157,7 @@ def load_weights(model: torch.nn.Module, path: str | os.PathLike[str],
         raise DeepPrunerInputError(
             f"{path}: this is a DeepPruner-{variant} checkpoint, but the model is DeepPruner-{config.variant}")
     own = model.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    wrong_shape = [k for k in own if k in state and tuple(state[k].shape) != tuple(own[k].shape)]
-    if missing or unexpected or wrong_shape:
-        parts = []
-        for label, keys in (("missing", missing), ("unexpected", unexpected), ("wrong shape", wrong_shape)):
-            if keys:
-                parts.append(f"{label}: {', '.join(keys[:3])}{' ...' if len(keys) > 3 else ''} ({len(keys)} keys)")
-        raise DeepPrunerInputError(f"{path}: weights do not fit DeepPruner-{config.variant}: " + "; ".join(parts))
+    check_state_fits(state, own, path, f"DeepPruner-{config.variant}")
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()}, strict=True)
     model.weights_source = str(path)
 
