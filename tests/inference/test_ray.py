@@ -77,3 +77,15 @@ def test_ray_option_errors(folders, capsys):
     assert cli.main(["predict", str(folders / "L"), str(folders / "R"), "--ray", "--ray-workers", "0",
                      "--quiet"]) == 2
     assert "--ray-workers: must be at least 1" in capsys.readouterr().err
+
+
+def test_ray_checks_the_calibration_against_the_images_before_anything(folders, tmp_path, capsys):
+    """A KITTI calibration for 1242x375 images is refused for 256x256 pairs on the Ray path too."""
+    calib = tmp_path / "calib_cam_to_cam.txt"
+    calib.write_text("S_rect_02: 1242 375\nP_rect_02: 721.5 0 609.6 0 0 721.5 172.9 0 0 0 1 0\n"
+                     "S_rect_03: 1242 375\nP_rect_03: 721.5 0 609.6 -384.4 0 721.5 172.9 0 0 0 1 0\n")
+    out = tmp_path / "out"
+    assert cli.main(["predict", str(folders / "L"), str(folders / "R"), "-o", str(out), "--ray", "--depth",
+                     "--calib", str(calib), "--quiet"]) == 2
+    assert "is for 1242x375" in capsys.readouterr().err
+    assert not out.exists() or not any(out.iterdir())

@@ -30,9 +30,9 @@ import numpy as np
 
 from ..errors import DeepPrunerInputError
 from .loading import load_predictor
-from .pairs import read_pair, validate_pairs
+from .pairs import read_pair
 from .predictor import Predictor
-from .running import PairResult, SaveOptions, check_output_names, output_stem, write_result
+from .running import PairResult, SaveOptions, check_run, output_stem, write_result
 
 __all__ = ["expected_outputs", "pending_pairs", "run_pairs_ray", "LOCAL"]
 
@@ -129,8 +129,7 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
     """
     if workers < 1:
         raise DeepPrunerInputError(f"--ray-workers: must be at least 1, got {workers}")
-    validate_pairs(pairs, checker, device if not str(device).startswith("cuda") else "cpu")
-    check_output_names(pairs, out_dir)
+    check_run(pairs, checker, device if not str(device).startswith("cuda") else "cpu", out_dir, options)
     if not pairs:
         return []
     try:

@@ -143,13 +143,9 @@ def write_result(out_dir: PathLike, result: PairResult, options: SaveOptions) ->
     return save_prediction(output_stem(out_dir, result.left_path), result, options)
 
 
-def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir: PathLike,
-              options: SaveOptions, seed: int = 0, device: str = "cpu", progress: bool = True,
-              on_result: Callable[[PairResult, list[Path]], None] | None = None) -> list[Path]:
-    """Validate all pairs, then predict and save each; returns every written path.
-
-    Output stems must be unique (:func:`check_output_names`), so that is checked first too.
-    """
+def check_run(pairs: Sequence[tuple[Path, Path]], predictor: Predictor, device: str, out_dir: PathLike,
+              options: SaveOptions) -> None:
+    """Every check a run makes before its first output: the pairs, the calibration's image size, unique names."""
     validate_pairs(pairs, predictor, device)
     if options.calibration is not None:
         from ..io import image_size
@@ -157,6 +153,17 @@ def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir:
         for left, _ in pairs:  # headers only: validate_pairs has read them without error
             options.calibration.check_image(left, *image_size(left))
     check_output_names(pairs, out_dir)
+
+
+def run_pairs(predictor: Predictor, pairs: Sequence[tuple[Path, Path]], out_dir: PathLike,
+              options: SaveOptions, seed: int = 0, device: str = "cpu", progress: bool = True,
+              on_result: Callable[[PairResult, list[Path]], None] | None = None) -> list[Path]:
+    """Validate all pairs, then predict and save each; returns every written path.
+
+    Output stems must be unique (:func:`check_output_names`), so that is checked first too
+    (:func:`check_run`).
+    """
+    check_run(pairs, predictor, device, out_dir, options)
     written: list[Path] = []
     for result in predict_pairs(predictor, pairs, seed=seed, progress=progress):
         paths = write_result(out_dir, result, options)
