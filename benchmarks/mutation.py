@@ -16,7 +16,11 @@ touched); one worker process per target imports torch and pytest once and, per m
 the package from ``sys.modules`` and runs the target's tests with ``pytest.main`` (``-x``); a
 mutant survives if the tests still pass.  Usage::
 
-    python benchmarks/mutation.py --out benchmarks/results/mutation.txt [--only io]
+    python benchmarks/mutation.py --out benchmarks/results/mutation.txt [--only io] [--stride 2]
+    python benchmarks/mutation.py --only io --ids 17 42     # rerun two mutants of a report
+
+Each report line names its mutant ``#n`` (index among all the target's mutants, stable while
+the source is unchanged).  ``OMP_NUM_THREADS`` is passed on (default 2).
 """
 
 from __future__ import annotations
@@ -48,17 +52,31 @@ class Target:
     stride: int = 1  # run every stride-th mutant (CPU budget); the report says how many ran
 
 
+_MODEL_TESTS = tuple(f"tests/network/test_model.py::{name}" for name in (
+    # Fast ones first: with -x most mutants die in the first second.
+    "test_padded_size_rounds_up_to_the_multiple_and_the_minimum",
+    "test_predict_pads_top_right_and_crops_bottom_left",
+    "test_predict_rejects_mismatched_sizes",
+    "test_bad_sizes_and_noise_rejected",
+    "test_predict_crop_matches_padded_forward",
+    "test_predict_of_an_odd_size_equals_the_network_on_the_padded_image"))
+
 TARGETS = (
     Target("model", "src/deeppruner/network/model.py",
            ("padded_size", "prepare", "predict", "_check_input", "uncertainty", "_to_full_resolution"),
-           ("tests/network/test_model.py", "-k", "padded or pads_top or bad_sizes or rejects_mismatched"), 3),
+           _MODEL_TESTS),
     Target("config", "src/deeppruner/network/config.py", ("padded_size", "size_multiple", "min_size", "scale"),
            ("tests/network/test_model.py", "-k", "padded")),
-    Target("metrics", "src/deeppruner/evaluation/metrics.py", None, ("tests/evaluation/test_metrics.py",), 6),
-    Target("io", "src/deeppruner/io/__init__.py", None, ("tests/test_io.py",), 6),
-    Target("io-files", "src/deeppruner/io/files.py", None, ("tests/test_io.py",), 6),
+    Target("metrics", "src/deeppruner/evaluation/metrics.py", None, ("tests/evaluation/test_metrics.py",)),
+    # The readers/writers (PFM, KITTI PNG, depth PNG, images) live in io/__init__.py, the atomic
+    # writes and output checks in io/files.py.  The fuzz file's predict-through-the-CLI test
+    # (9 s, loads a model) is left out; its reader-level tests are in.
+    Target("io", "src/deeppruner/io/__init__.py", None,
+           ("tests/test_io.py", "tests/test_io_fuzz.py", "-k", "not through_predict")),
+    Target("io-files", "src/deeppruner/io/files.py", None,
+           ("tests/test_io.py", "tests/test_io_fuzz.py", "-k", "not through_predict")),
     Target("crop", "src/deeppruner/data/torch_dataset.py", ("_crop", "__getitem__"),
-           ("tests/data/test_data.py", "-k", "adapter"), 3),
+           ("tests/data/test_data.py", "-k", "adapter")),
     Target("losses", "src/deeppruner/network/losses.py", None,
            ("tests/network/test_losses.py", "tests/network/test_model.py", "-k", "loss and not gradient and not masks")),
 )
@@ -154,7 +172,7 @@ def mutants(source: str, functions: tuple[str, ...] | None) -> list[tuple[int, s
     return out
 
 
-def _worker(target_name: str, work: Path) -> int:
+def _worker(target_name: str, work: Path, stride: int | None, ids: list[int] | None) -> int:
     """Run every mutant of one target in this process (torch and pytest imported once).
 
     Before each test run the package and test modules are dropped from ``sys.modules`` so the
@@ -182,7 +200,10 @@ def _worker(target_name: str, work: Path) -> int:
     if run_tests() != 0:
         print(f"BASELINE-FAILS {target.name}", flush=True)
         return 1
-    for line, what, text in mutants(original, target.functions)[::target.stride]:
+    every = list(enumerate(mutants(original, target.functions)))
+    chosen = [every[i] for i in ids] if ids else every[::stride or target.stride]
+    print(f"TOTAL {len(every)}", flush=True)
+    for index, (line, what, text) in chosen:
         path.write_text(text, encoding="utf-8")
         try:
             dead = run_tests() != 0
@@ -191,27 +212,41 @@ def _worker(target_name: str, work: Path) -> int:
         finally:
             path.write_text(original, encoding="utf-8")
         code = original.splitlines()[line - 1].strip()
-        print(f"{'KILLED' if dead else 'SURVIVED'} {target.path}:{line}: {what}: {code}", flush=True)
+        print(f"{'KILLED' if dead else 'SURVIVED'} #{index} {target.path}:{line}: {what}: {code}", flush=True)
+    stale = sorted(str(p.relative_to(work)) for p in work.rglob("*.pyc"))
+    if stale:  # the no-bytecode guarantee the results rely on
+        print(f"BYTECODE-WRITTEN {stale[:5]}", flush=True)
+        return 1
     return 0
 
 
-def run_target(target: Target, work: Path, timeout: float, log) -> tuple[int, list[str]]:
-    """Run every mutant of ``target`` in one worker process; returns (killed, survivors)."""
+def run_target(target: Target, work: Path, timeout: float, log, stride: int | None = None,
+               ids: list[int] | None = None) -> tuple[int, list[str], int]:
+    """Run the mutants of ``target`` in one worker process; returns (killed, survivors, total).
+
+    ``ids`` (mutant indices as the report prints them, ``#n``) or else every ``stride``-th.
+    """
     # No bytecode: a mutant of the same length written within the same second as the file it
     # replaces would otherwise be run from the stale .pyc (the cache checks mtime and size).
-    env = dict(os.environ, PYTHONPATH=str(work / "src"), OMP_NUM_THREADS="2", PYTHONDONTWRITEBYTECODE="1")
+    env = dict(os.environ, PYTHONPATH=str(work / "src"), PYTHONDONTWRITEBYTECODE="1",
+               OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "2"))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", target.name, "--work", str(work)]
+    if stride:
+        cmd += ["--stride", str(stride)]
+    if ids:
+        cmd += ["--ids", *map(str, ids)]
     done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
     lines = done.stdout.splitlines()
-    if any(line.startswith("BASELINE-FAILS") for line in lines) or done.returncode != 0:
+    if any(line.startswith(("BASELINE-FAILS", "BYTECODE-WRITTEN")) for line in lines) or done.returncode != 0:
         raise SystemExit(f"{target.name}: worker failed:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
+    total = next(int(line.split()[1]) for line in lines if line.startswith("TOTAL "))
     killed = sum(line.startswith("KILLED ") for line in lines)
     survivors = [line.removeprefix("SURVIVED ") for line in lines if line.startswith("SURVIVED ")]
     for s in survivors:
         print(f"  SURVIVED {s}", file=log, flush=True)
-    print(f"{target.name}: {killed + len(survivors)} mutants, {killed} killed, {len(survivors)} survived",
-          file=log, flush=True)
-    return killed, survivors
+    print(f"{target.name}: {killed + len(survivors)} of {total} mutants, {killed} killed, "
+          f"{len(survivors)} survived", file=log, flush=True)
+    return killed, survivors, total
 
 
 def main() -> int:
@@ -219,12 +254,17 @@ def main() -> int:
     parser.add_argument("--only", nargs="*", default=None, help="target names to run")
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds per target")
     parser.add_argument("--out", default=None, help="also write the report here")
+    parser.add_argument("--stride", type=int, default=None, help="run every n-th mutant (default: the target's)")
+    parser.add_argument("--ids", type=int, nargs="*", default=None,
+                        help="run only these mutants (the #n of a report; needs one --only target)")
     parser.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--work", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        return _worker(args.worker, Path(args.work))
+        return _worker(args.worker, Path(args.work), args.stride, args.ids)
     targets = [t for t in TARGETS if args.only is None or t.name in args.only]
+    if args.ids and len(targets) != 1:
+        parser.error("--ids needs exactly one --only target")
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="deeppruner-mutation-") as tmp:
         work = Path(tmp)
@@ -233,9 +273,10 @@ def main() -> int:
         shutil.copy(ROOT / "pyproject.toml", work / "pyproject.toml")
         lines: list[str] = []
         for target in targets:
-            killed, survivors = run_target(target, work, args.timeout, sys.stdout)
-            lines.append(f"{target.name}: {killed + len(survivors)} mutants, {killed} killed, "
-                         f"{len(survivors)} survived")
+            began = time.perf_counter()
+            killed, survivors, total = run_target(target, work, args.timeout, sys.stdout, args.stride, args.ids)
+            lines.append(f"{target.name}: {killed + len(survivors)} of {total} mutants, {killed} killed, "
+                         f"{len(survivors)} survived ({time.perf_counter() - began:.0f} s)")
             lines += [f"  {s}" for s in survivors]
     lines.append(f"total {time.perf_counter() - start:.0f} s")
     report = "\n".join(lines) + "\n"
