@@ -298,3 +298,87 @@ def test_kitti_ground_truth_of_another_size_is_one_line(tmp_path, which):
     message = str(info.value)
     assert "\n" not in message
     assert message.startswith(f"{path}: ground truth is {W}x{H + 1} but its image 000000_10.png")
+
+
+class _Given(StereoDataset):
+    """One sample made of the arrays given (left == right unless ``right`` is passed)."""
+
+    def __init__(self, left, disparity, valid, right=None):
+        super().__init__()
+        self.items = [0]
+        self.arrays = (left, left.copy() if right is None else right, disparity, valid)
+
+    def load(self, index: int) -> StereoSample:
+        left, right, disp, valid = self.arrays
+        return StereoSample(left, right, disp, valid, "given")
+
+
+def test_torch_adapter_crop_reaches_every_offset_and_no_other():
+    """A 18x26 image cropped to 16x24 has 3 x 3 windows: all of them are drawn, none past the edge."""
+    torch.manual_seed(3)
+    source = _Tiny(18, 26)[0]
+    ds = StereoTorchDataset(_Tiny(18, 26), crop_size=(16, 24), augment=False)
+    seen = set()
+    for _ in range(80):
+        item = ds[0]
+        disp = item["disparity"].numpy()
+        assert disp.shape == (16, 24) and item["valid"].all()  # never a padded (short) window
+        where = [(y, x) for y in range(3) for x in range(3)
+                 if np.array_equal(source.disparity[y:y + 16, x:x + 24], disp)]
+        assert len(where) == 1
+        seen.add(where[0])
+    assert seen == {(y, x) for y in range(3) for x in range(3)}
+
+
+@pytest.mark.parametrize("size", [(10, 50), (40, 12)])
+def test_torch_adapter_pads_an_image_short_in_one_direction(size):
+    """Shorter than the crop in height only (or width only): cropped one way, padded the other."""
+    h, w = size
+    torch.manual_seed(0)
+    source = _Tiny(h, w)[0]
+    item = StereoTorchDataset(_Tiny(h, w), crop_size=(16, 24), augment=False)[0]
+    assert item["left"].shape == (3, 16, 24) and item["disparity"].shape == (16, 24)
+    assert item["valid"].shape == (16, 24) and item["noc"].shape == (16, 24)
+    kh, kw = min(h, 16), min(w, 24)  # the part of the window that holds data
+    assert item["valid"][:kh, :kw].all() and not item["valid"][kh:].any() and not item["valid"][:, kw:].any()
+    disp = item["disparity"].numpy()
+    where = [(y, x) for y in range(h - kh + 1) for x in range(w - kw + 1)
+             if np.array_equal(source.disparity[y:y + kh, x:x + kw], disp[:kh, :kw])]
+    assert len(where) == 1
+    assert not disp[kh:].any() and not disp[:, kw:].any()
+
+
+def test_torch_adapter_valid_excludes_zero_non_finite_and_max_disp():
+    """Ground truth 0, NaN, inf and >= max_disp is invalid (disparity 0) even where the reader says valid."""
+    disp = np.array([[0.0, 0.5, np.nan, np.inf], [3.0, 4.999, 5.0, 7.0]], np.float32)
+    left = np.zeros((2, 4, 3), np.uint8)
+    base = _Given(left, disp, np.ones((2, 4), bool))
+    item = StereoTorchDataset(base, crop_size=None, augment=False, max_disp=5.0)[0]
+    assert item["valid"].tolist() == [[False, True, False, False], [True, True, False, False]]
+    np.testing.assert_array_equal(item["disparity"].numpy(), np.array([[0, 0.5, 0, 0], [3.0, 4.999, 0, 0]], np.float32))
+    no_cap = StereoTorchDataset(base, crop_size=None, augment=False)[0]
+    assert no_cap["valid"].tolist() == [[False, True, False, False], [True, True, True, True]]
+
+
+def test_torch_adapter_occludes_about_half_of_the_right_views_with_a_mean_rectangle():
+    """occlusion_patch alone: about half the items get one rectangle of the right view set to its mean."""
+    torch.manual_seed(4)
+    rng = np.random.default_rng(7)
+    img = rng.integers(0, 256, (32, 48, 3), dtype=np.uint8)
+    base = _Given(img, np.ones((32, 48), np.float32), np.ones((32, 48), bool))
+    ds = StereoTorchDataset(base, crop_size=None, color_jitter=False, occlusion_patch=True)
+    mean = torch.from_numpy(img.reshape(-1, 3).mean(axis=0).astype(np.float32))
+    expected = (mean / 255.0 - torch.tensor([0.485, 0.456, 0.406])) / torch.tensor([0.229, 0.224, 0.225])
+    patched = 0
+    for _ in range(40):
+        item = ds[0]
+        changed = (item["left"] != item["right"]).any(dim=0)
+        if not changed.any():
+            continue
+        patched += 1
+        rows, cols = torch.nonzero(changed.any(dim=1)), torch.nonzero(changed.any(dim=0))
+        box = np.s_[:, int(rows.min()):int(rows.max()) + 1, int(cols.min()):int(cols.max()) + 1]
+        inside = item["right"][box]
+        # One rectangle of the mean colour (pixels already near the mean may not count as changed).
+        assert torch.allclose(inside, expected.view(3, 1, 1).expand_as(inside), atol=1e-5)
+    assert 10 <= patched <= 30, patched
