@@ -156,3 +156,92 @@ def test_error_map_colours_follow_the_bins():
     for x, k in enumerate(expected):
         np.testing.assert_array_equal(image[0, x], _ERROR_COLOURS[k])
     np.testing.assert_array_equal(image[0, 3], [0, 0, 0])
+
+
+def test_metric_names_bad3_and_default_threshold():
+    from deeppruner.evaluation.metrics import METRIC_NAMES
+
+    assert METRIC_NAMES == ("epe", "d1", "bad0.5", "bad1", "bad2", "bad3", "bad4")
+    m = compute_metrics(PRED, GT)  # errors 0.5, 4, 4, 0
+    assert sorted(k for k in m if k.endswith("_all") and not k.startswith("n_")) == \
+        sorted(f"{name}_all" for name in METRIC_NAMES)
+    assert m["bad3_all"] == 50.0 and m["bad4_all"] == 0.0  # 4 px is not > 4
+    assert bad_pixel(PRED, GT) == 50.0  # the default threshold is 3 px (4 px would give 0)
+
+
+def test_non_finite_prediction_is_exactly_a_1e6_error():
+    pred = PRED.copy()
+    pred[0, 0] = np.nan
+    exact = (1e6 + 4 + 4 + 0) / 4
+    assert epe(pred, GT) == pytest.approx(exact, rel=0, abs=1e-9)
+    assert compute_metrics(pred, GT)["epe_all"] == pytest.approx(exact, rel=0, abs=1e-9)
+    s = sparsification(pred, GT, uncertainty=np.zeros((1, 4)), fractions=[0.0])
+    assert s.curve[0] == pytest.approx(exact, rel=0, abs=1e-9)
+
+
+def test_max_disp_excludes_the_bound_itself():
+    m = compute_metrics(PRED, GT, max_disp=50.0)  # GT 10, 100, 20, 50: only 10 and 20 are < 50
+    assert m["n_all"] == 2 and m["epe_all"] == pytest.approx((0.5 + 4) / 2)
+
+
+@pytest.mark.parametrize("fractions", [[1.0], [0.0, 1.0], [-0.1, 0.5], [0.0, 2.5], []])
+def test_sparsification_fractions_outside_0_1_are_refused(fractions):
+    with pytest.raises(DeepPrunerInputError, match=r"fractions must lie in \[0, 1\)"):
+        sparsification(PRED, GT, PRED, fractions=fractions)
+
+
+def test_ause_of_one_and_of_two_fractions():
+    gt = np.zeros((1, 4), np.float32)
+    pred = np.array([[1.0, 2.0, 3.0, 4.0]], np.float32)  # errors 1, 2, 3, 4
+    one = sparsification(pred, gt, uncertainty=-pred, fractions=[0.5])
+    # curve keeps 4, 3 (mean 3.5), oracle keeps 1, 2 (mean 1.5): one point, AUSE = the gap
+    assert one.curve.tolist() == [3.5] and one.oracle.tolist() == [1.5] and one.ause == 2.0
+    two = sparsification(pred, gt, uncertainty=-pred, fractions=[0.0, 0.5])
+    # gaps 0 and 2: trapezoid 0.5, span 0.5 -> 1.0 (not the first gap, 0)
+    assert two.ause == pytest.approx(1.0)
+
+
+def test_error_map_bin_edges():
+    """Each documented edge starts the next colour; just below it is still the previous one."""
+    from deeppruner.evaluation.metrics import _ERROR_COLOURS
+
+    edges = [0.0, 0.25, 0.5, 1.0, 2.0, 3.0, 5.0, 8.0, 16.0, 32.0]
+    errors = [0.0] + [e for edge in edges[1:] for e in (edge - 0.01, edge)] + [1000.0, np.nan]
+    expected = [0] + [j for k in range(1, 10) for j in (k - 1, k)] + [9, 9]
+    gt = np.full((1, len(errors)), 10.0)
+    pred = gt + np.array([errors])
+    image = error_map_image(pred, gt)
+    assert len({tuple(c) for c in _ERROR_COLOURS}) == 10  # ten distinct colours
+    for x, k in enumerate(expected):
+        np.testing.assert_array_equal(image[0, x], _ERROR_COLOURS[k], err_msg=f"error {errors[x]}")
+
+
+def test_plot_sparsification_draws_percent_axes_and_follows_the_suffix(tmp_path, monkeypatch):
+    pytest.importorskip("matplotlib")
+    import matplotlib.pyplot as plt
+
+    from deeppruner.evaluation.metrics import plot_sparsification
+
+    made = []
+    real_subplots = plt.subplots
+
+    def recording_subplots(*args, **kwargs):
+        fig, ax = real_subplots(*args, **kwargs)
+        made.append(ax)
+        return fig, ax
+
+    monkeypatch.setattr(plt, "subplots", recording_subplots)
+    s = sparsification(PRED, GT, np.abs(PRED - GT), fractions=[0.0, 0.25, 0.5])
+    plot_sparsification(s, tmp_path / "sp.svg", labels=["ours"])
+    assert b"<svg" in (tmp_path / "sp.svg").read_bytes()[:500]  # the suffix picks the format
+    ax = made[-1]
+    curve, oracle = ax.get_lines()
+    np.testing.assert_allclose(curve.get_xdata(), [0.0, 25.0, 50.0])  # percent removed
+    np.testing.assert_allclose(curve.get_ydata(), s.curve)
+    np.testing.assert_allclose(oracle.get_xdata(), [0.0, 25.0, 50.0])
+    np.testing.assert_allclose(oracle.get_ydata(), s.oracle)
+    assert curve.get_label() == f"ours (AUSE {s.ause:.3g})" and oracle.get_label() == "ours oracle"
+    assert ax.get_ylabel() == "EPE (px)"
+    plot_sparsification(sparsification(PRED, GT, PRED, metric="d1"), tmp_path / "d1.png")
+    assert made[-1].get_ylabel() == "D1 (%)"
+    assert (tmp_path / "d1.png").read_bytes()[:4] == b"\x89PNG"

@@ -233,7 +233,12 @@ _ERROR_COLOURS = np.array([
 
 def error_map_image(pred: np.ndarray, gt: np.ndarray, valid: np.ndarray | None = None
                     ) -> np.ndarray:
-    """Colour-coded absolute error (HxWx3 uint8); pixels without ground truth are black."""
+    """Colour-coded absolute error (HxWx3 uint8); pixels without ground truth are black.
+
+    Ten colours, dark blue to dark red, for errors in [0, 0.25), [0.25, 0.5), [0.5, 1), [1, 2),
+    [2, 3), [3, 5), [5, 8), [8, 16), [16, 32) and >= 32 px (non-finite predictions: the last);
+    the warm half is the errors above KITTI's 3 px outlier threshold.
+    """
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
     mask = np.isfinite(gt) if valid is None else (np.asarray(valid, bool) & np.isfinite(gt))
