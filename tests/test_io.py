@@ -244,3 +244,165 @@ def test_output_checks_refuse_files_missing_and_unwritable_folders(tmp_path, mon
     with pytest.raises(DeepPrunerInputError, match="not writable"):
         check_output_file(tmp_path / "x.json")
     assert list(tmp_path.iterdir()) == [a_file]
+
+
+# --------------------------------------------------------------------------- found by mutation testing
+
+def test_pfm_default_is_little_endian_and_positive_scale_is_big_endian(tmp_path):
+    p = tmp_path / "d.pfm"
+    write_pfm(p, np.array([[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], np.float32))
+    assert p.read_bytes() == b"Pf\n3 2\n-1.0\n" + struct.pack("<6f", 4, 5, 6, 1, 2, 3)
+    # Any positive scale means big endian, not only 1.0.
+    p.write_bytes(_handmade_pfm(b"Pf", 3, 2, b"0.5", [1, 2, 3, 4, 5, 6], ">6f"))
+    np.testing.assert_array_equal(read_pfm(p), [[4, 5, 6], [1, 2, 3]])
+
+
+@pytest.mark.parametrize("scale", [b"0", b"0.0", b"inf", b"-inf", b"nan"])
+def test_pfm_zero_or_non_finite_scale_is_refused(tmp_path, scale):
+    p = tmp_path / "s.pfm"
+    p.write_bytes(_handmade_pfm(b"Pf", 3, 2, scale, [1, 2, 3, 4, 5, 6], "<6f"))
+    with pytest.raises(DeepPrunerInputError, match="s.pfm: PFM scale must be a non-zero number"):
+        read_pfm(p)
+
+
+def test_pfm_sizes_zero_refused_one_accepted_and_truncation_counted(tmp_path):
+    p = tmp_path / "z.pfm"
+    for w, h in ((0, 2), (3, 0)):
+        p.write_bytes(_handmade_pfm(b"Pf", w, h, b"-1.0", [], "<0f"))
+        with pytest.raises(DeepPrunerInputError, match=rf"z.pfm: PFM has zero size \({w}x{h}\)"):
+            read_pfm(p)
+    for w, h in ((1, 1), (1, 3), (3, 1)):
+        p.write_bytes(_handmade_pfm(b"Pf", w, h, b"-1.0", list(range(w * h)), f"<{w * h}f"))
+        expected = np.arange(w * h, dtype=np.float32).reshape(h, w)[::-1]
+        np.testing.assert_array_equal(read_pfm(p), expected)
+    p.write_bytes(_handmade_pfm(b"PF", 2, 2, b"-1.0", list(range(12)), "<12f")[:-5])
+    with pytest.raises(DeepPrunerInputError, match=r"z.pfm: PFM is truncated \(43 data bytes, expected 48\)"):
+        read_pfm(p)
+
+
+def test_write_pfm_squeezes_one_channel_refuses_empty_keeps_one_pixel(tmp_path):
+    p = tmp_path / "c.pfm"
+    one = np.arange(6, dtype=np.float32).reshape(2, 3, 1)
+    write_pfm(p, one)
+    assert p.read_bytes().startswith(b"Pf\n3 2\n")
+    np.testing.assert_array_equal(read_pfm(p), one[:, :, 0])
+    for empty in (np.zeros((0, 3), np.float32), np.zeros((2, 0, 3), np.float32)):
+        with pytest.raises(DeepPrunerInputError, match=r"cannot write PFM from an array of shape"):
+            write_pfm(p, empty)
+    write_pfm(p, np.array([[7.5]], np.float32))
+    assert read_pfm(p).tolist() == [[7.5]]
+
+
+def test_read_disparity_of_a_colour_pfm_is_its_first_channel_and_invalid_is_zero(tmp_path):
+    p = tmp_path / "c.pfm"
+    colour = np.stack([np.array([[1.0, np.inf], [np.nan, 4.0]], np.float32),
+                       np.full((2, 2), 20.0, np.float32), np.full((2, 2), 30.0, np.float32)], axis=2)
+    write_pfm(p, colour)
+    disp, valid = read_disparity(p)
+    assert disp.shape == (2, 2) and disp.dtype == np.float32
+    np.testing.assert_array_equal(valid, [[True, False], [False, True]])
+    np.testing.assert_array_equal(disp, np.array([[1.0, 0.0], [0.0, 4.0]], np.float32))
+
+
+def test_kitti_disparity_smallest_value_and_one_pixel(tmp_path):
+    p = tmp_path / "k.png"
+    Image.fromarray(np.array([[0, 1, 2]], np.uint16)).save(p)
+    disp, valid = read_kitti_disparity(p)
+    assert valid.tolist() == [[False, True, True]]  # 1/256 px is a disparity, 0 is none
+    np.testing.assert_array_equal(disp, np.array([[0.0, 1 / 256, 2 / 256]], np.float32))
+    write_kitti_disparity(p, np.array([[3.5]], np.float32))
+    disp, valid = read_kitti_disparity(p)
+    assert disp.tolist() == [[3.5]] and valid.tolist() == [[True]]
+
+
+@pytest.mark.parametrize("shape", [(2, 3, 3), (0, 4), (3,)])
+def test_16_bit_writers_refuse_what_is_not_hxw(tmp_path, shape):
+    with pytest.raises(DeepPrunerInputError, match=rf"disparity must be HxW, got shape \({shape[0]},"):
+        write_kitti_disparity(tmp_path / "k.png", np.ones(shape, np.float32))
+    with pytest.raises(DeepPrunerInputError, match=rf"depth must be HxW, got shape \({shape[0]},"):
+        write_depth_png(tmp_path / "d.png", np.ones(shape, np.float32))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_16_bit_writers_limits_and_warning_points_at_the_caller(tmp_path):
+    p = tmp_path / "k.png"
+    with pytest.warns(OutputRangeWarning, match="1 pixel") as record:
+        write_kitti_disparity(p, np.array([[255.99609375, 256.0]], np.float32))  # 65535 fits, 65536 not
+    assert record[0].filename == __file__
+    assert np.asarray(Image.open(p)).tolist() == [[65535, 65535]]
+    d = tmp_path / "d.png"
+    with pytest.warns(OutputRangeWarning, match="1 pixel") as record:
+        assert write_depth_png(d, np.array([[0.5, 65.535, 65.536]], np.float32)) == 1
+    assert record[0].filename == __file__
+    assert np.asarray(Image.open(d)).tolist() == [[500, 65535, 0]]  # 0.5 m is depth, 65.536 m is not
+    assert write_depth_png(d, np.array([[0.25]], np.float32)) == 0
+    assert np.asarray(Image.open(d)).tolist() == [[250]]
+
+
+def test_imagenet_statistics_are_the_published_ones():
+    from deeppruner.io import IMAGENET_MEAN, IMAGENET_STD, normalize_image
+
+    assert IMAGENET_MEAN == (0.485, 0.456, 0.406) and IMAGENET_STD == (0.229, 0.224, 0.225)
+    out = normalize_image(np.array([[[255, 0, 51]]], np.uint8)).flatten().tolist()
+    assert out == pytest.approx([(1 - 0.485) / 0.229, -0.456 / 0.224, (0.2 - 0.406) / 0.225], rel=1e-6)
+
+
+def test_sixteen_bit_grey_maps_every_value_to_the_nearest_8_bit(tmp_path):
+    values = np.arange(65536, dtype=np.uint16).reshape(256, 256)
+    Image.fromarray(values).save(tmp_path / "all.png")
+    grey = read_image(tmp_path / "all.png")[:, :, 0]
+    np.testing.assert_array_equal(grey, np.round(values / 257.0).astype(np.uint8))  # never a half
+
+
+def test_palette_with_per_entry_alpha_reads_without_a_warning(tmp_path):
+    import warnings
+
+    index = np.array([[0, 1, 2, 3]], np.uint8)
+    img = Image.fromarray(index, mode="P")
+    img.putpalette([10, 20, 30, 40, 50, 60, 70, 80, 90, 100, 110, 120] + [0] * 756)
+    img.save(tmp_path / "p.png", transparency=bytes([0, 128, 255, 255]))
+    assert Image.open(tmp_path / "p.png").info["transparency"] == bytes([0, 128, 255, 255])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # Pillow warns on a direct P -> RGB of such a palette
+        out = read_image(tmp_path / "p.png")
+    np.testing.assert_array_equal(out[0], [[10, 20, 30], [40, 50, 60], [70, 80, 90], [100, 110, 120]])
+
+
+def _png_header_only(width: int, height: int) -> bytes:
+    """A grey PNG whose IHDR declares width x height (CRCs right) and whose IDAT holds one row."""
+    import zlib
+
+    def chunk(kind: bytes, payload: bytes) -> bytes:
+        return struct.pack(">I", len(payload)) + kind + payload + struct.pack(">I", zlib.crc32(kind + payload))
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    idat = zlib.compress(bytes(1 + width), 9)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b"")
+
+
+def test_pixel_limit_is_pillows_and_holds_with_pillows_check_off(tmp_path, monkeypatch):
+    from PIL import Image as PILImage
+
+    from deeppruner.io import MAX_IMAGE_PIXELS, image_size
+
+    assert MAX_IMAGE_PIXELS == 1024 * 1024 * 1024 // 4 // 3 == 89_478_485  # Pillow's default
+    at, over, big = tmp_path / "at.png", tmp_path / "over.png", tmp_path / "big.png"
+    at.write_bytes(_png_header_only(17_895_697, 5))  # exactly the limit
+    over.write_bytes(_png_header_only(44_739_243, 2))  # one pixel more
+    big.write_bytes(_png_header_only(1_790_501, 100))  # 179.0501 Mpixel, above twice the limit
+    limit = "more than the 89.5 Mpixel limit; refused before decoding"
+    assert image_size(at) == (5, 17_895_697)
+    with pytest.raises(DeepPrunerInputError) as info:  # Pillow's refusal, reworded
+        image_size(big)
+    assert str(info.value) == f"{big}: image declares 179.1 Mpixel, {limit}"
+    with pytest.raises(DeepPrunerInputError, match="over.png: image declares"):
+        image_size(over)
+    # Another library may switch Pillow's check off: the package's own limit still holds.
+    monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", None)
+    assert image_size(at) == (5, 17_895_697)
+    with pytest.raises(DeepPrunerInputError) as info:
+        image_size(over)
+    assert str(info.value) == f"{over}: image is 44739243x2 (89.5 Mpixel), {limit}"
+    with pytest.raises(DeepPrunerInputError) as info:
+        image_size(big)
+    assert str(info.value) == f"{big}: image is 1790501x100 (179.1 Mpixel), {limit}"
