@@ -30,7 +30,9 @@ import ast
 import contextlib
 import copy
 import os
+import resource
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -55,6 +57,9 @@ class Target:
 _MODEL_TESTS = tuple(f"tests/network/test_model.py::{name}" for name in (
     # Fast ones first: with -x most mutants die in the first second.
     "test_padded_size_rounds_up_to_the_multiple_and_the_minimum",
+    "test_to_full_resolution_doubles_until_the_width_on_non_square_maps",
+    "test_predict_noise_comes_from_the_seed_unless_given",
+    "test_forward_and_prepare_refuse_what_is_not_rgb",
     "test_predict_pads_top_right_and_crops_bottom_left",
     "test_predict_rejects_mismatched_sizes",
     "test_bad_sizes_and_noise_rejected",
@@ -172,6 +177,10 @@ def mutants(source: str, functions: tuple[str, ...] | None) -> list[tuple[int, s
     return out
 
 
+class _Timeout(BaseException):
+    """A mutant's tests ran past the time allowed (five times the baseline, at least 60 s)."""
+
+
 def _worker(target_name: str, work: Path, stride: int | None, ids: list[int] | None) -> int:
     """Run every mutant of one target in this process (torch and pytest imported once).
 
@@ -197,22 +206,37 @@ def _worker(target_name: str, work: Path, stride: int | None, ids: list[int] | N
     for cache in work.rglob("__pycache__"):
         shutil.rmtree(cache)
     sys.path.insert(0, str(work / "src"))
+    # A mutant can turn a loop into an endless one (``while d.shape[-1] < w`` -> ``shape[1]``
+    # upsamples until memory runs out: the kernel's OOM killer then picks a process, maybe not
+    # this one).  Cap the address space so it is a MemoryError here, and time each run out.
+    cap = int(float(os.environ.get("MUTATION_MEM_GB", "6")) * 2**30)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+    began = time.perf_counter()
     if run_tests() != 0:
         print(f"BASELINE-FAILS {target.name}", flush=True)
         return 1
+    allowed = max(60, int(5 * (time.perf_counter() - began)))
+
+    def out_of_time(signum, frame):
+        raise _Timeout(f"over {allowed} s")
+
+    signal.signal(signal.SIGALRM, out_of_time)
     every = list(enumerate(mutants(original, target.functions)))
     chosen = [every[i] for i in ids] if ids else every[::stride or target.stride]
     print(f"TOTAL {len(every)}", flush=True)
     for index, (line, what, text) in chosen:
         path.write_text(text, encoding="utf-8")
+        how = ""
+        signal.alarm(allowed)
         try:
             dead = run_tests() != 0
-        except BaseException:  # noqa: BLE001 - a mutant that breaks the import kills itself
-            dead = True
+        except BaseException as exc:  # noqa: BLE001 - a mutant that breaks the import kills itself
+            dead, how = True, f" ({type(exc).__name__})"
         finally:
+            signal.alarm(0)
             path.write_text(original, encoding="utf-8")
         code = original.splitlines()[line - 1].strip()
-        print(f"{'KILLED' if dead else 'SURVIVED'} #{index} {target.path}:{line}: {what}: {code}", flush=True)
+        print(f"{'KILLED' if dead else 'SURVIVED'} #{index} {target.path}:{line}: {what}: {code}{how}", flush=True)
     stale = sorted(str(p.relative_to(work)) for p in work.rglob("*.pyc"))
     if stale:  # the no-bytecode guarantee the results rely on
         print(f"BYTECODE-WRITTEN {stale[:5]}", flush=True)
@@ -235,10 +259,23 @@ def run_target(target: Target, work: Path, timeout: float, log, stride: int | No
         cmd += ["--stride", str(stride)]
     if ids:
         cmd += ["--ids", *map(str, ids)]
-    done = subprocess.run(cmd, cwd=work, env=env, capture_output=True, text=True, timeout=timeout)
-    lines = done.stdout.splitlines()
-    if any(line.startswith(("BASELINE-FAILS", "BYTECODE-WRITTEN")) for line in lines) or done.returncode != 0:
-        raise SystemExit(f"{target.name}: worker failed:\n{done.stdout[-2000:]}\n{done.stderr[-2000:]}")
+    # Stream the worker's lines (progress on stderr) so a crash still leaves what it had done.
+    lines: list[str] = []
+    with tempfile.TemporaryFile("w+") as errors, \
+            subprocess.Popen(cmd, cwd=work, env=env, stdout=subprocess.PIPE, stderr=errors, text=True) as proc:
+        deadline = time.monotonic() + timeout
+        for line in proc.stdout:
+            lines.append(line.rstrip("\n"))
+            print(f"[{target.name}] {lines[-1]}", file=sys.stderr, flush=True)
+            if time.monotonic() > deadline:
+                proc.kill()
+                break
+        code = proc.wait()
+        errors.seek(0)
+        err = errors.read()
+    if any(line.startswith(("BASELINE-FAILS", "BYTECODE-WRITTEN")) for line in lines) or code != 0:
+        raise SystemExit(f"{target.name}: worker failed (exit {code}):\n" + "\n".join(lines[-20:])
+                         + f"\n{err[-2000:]}")
     total = next(int(line.split()[1]) for line in lines if line.startswith("TOTAL "))
     killed = sum(line.startswith("KILLED ") for line in lines)
     survivors = [line.removeprefix("SURVIVED ") for line in lines if line.startswith("SURVIVED ")]

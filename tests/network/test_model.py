@@ -380,3 +380,55 @@ def test_model_and_preset_options_must_agree():
         resolve_model("fast-kitti", "best-kitti")
     assert resolve_model(None, "best-kitti") == ("best-kitti", None)
     assert resolve_model("best-kitti", None, random_weights=True) == ("best-kitti", "random")
+
+
+def test_to_full_resolution_doubles_until_the_width_on_non_square_maps():
+    """Repeated x2 steps until the *width* is reached (a 1x4-aspect map, as the tests' 256x256 are square)."""
+    from deeppruner.network.refinement import upsample_disparity
+
+    coarse = torch.arange(32, dtype=torch.float32).view(1, 1, 4, 8)
+    full = DeepPruner._to_full_resolution(coarse, 32)
+    assert full.shape == (1, 1, 16, 32)
+    torch.testing.assert_close(full, upsample_disparity(upsample_disparity(coarse, 2), 2), rtol=0, atol=0)
+    assert DeepPruner._to_full_resolution(coarse, 8) is coarse  # already there: untouched
+
+
+def test_predict_noise_comes_from_the_seed_unless_given(monkeypatch):
+    """A stand-in forward records the PatchMatch noise predict() passes: seed 0 by default."""
+    from deeppruner.network.model import DeepPrunerOutput
+    from deeppruner.network.patchmatch import make_patch_match_noise
+
+    model = DeepPruner(DeepPrunerConfig.preset("fast-sceneflow"))
+    seen = []
+
+    def fake_forward(left_t, right_t, patch_match_noise=None, return_intermediates=False):
+        seen.append(patch_match_noise)
+        zero = torch.zeros_like(left_t[:, 0])
+        return DeepPrunerOutput(zero, zero, zero, zero, zero)
+
+    monkeypatch.setattr(model, "forward", fake_forward)
+    image = np.zeros((100, 130, 3), np.uint8)
+    model.predict(image, image)
+    model.predict(image, image, seed=3)
+    model.predict(image, image, seed=None)
+    given = [torch.rand(1, 12, 32, 32), torch.rand(1, 7, 32, 32)]
+    model.predict(image, image, patch_match_noise=given, seed=5)
+    for got, seed in zip(seen[:2], (0, 3)):
+        expected = make_patch_match_noise(model.config, 256, 256, seed)
+        assert len(got) == len(expected) == 2
+        for g, e in zip(got, expected):
+            assert torch.equal(g, e)
+    assert seen[2] is None  # seed=None: the network draws from torch's generator
+    assert seen[3] is given
+
+
+def test_forward_and_prepare_refuse_what_is_not_rgb():
+    model = DeepPruner(DeepPrunerConfig.preset("fast-kitti")).eval()
+    left = torch.zeros(1, 3, 256, 256)
+    for a, b in ((torch.zeros(1, 1, 256, 256),) * 2, (left[0], left[0]), (left, torch.zeros(1, 3, 256, 320))):
+        with pytest.raises(ValueError, match=r"left and right must both be \(B, 3, H, W\) of one shape"):
+            model(a, b)
+    for image in (np.zeros((8, 8, 3), np.float32), np.zeros((8, 8), np.uint8), np.zeros((8, 8, 4), np.uint8)):
+        with pytest.raises(ValueError, match="expected an HxWx3 uint8 RGB image"):
+            model.prepare(image)
+    assert model.prepare(np.zeros((8, 9, 3), np.uint8)).shape == (1, 3, 8, 9)
