@@ -70,6 +70,9 @@ TARGETS = (
     Target("model", "src/deeppruner/network/model.py",
            ("padded_size", "prepare", "predict", "_check_input", "uncertainty", "_to_full_resolution"),
            _MODEL_TESTS),
+    # Since the duplicate clean-up, the pad / crop / input checks shared by DeepPruner and PSMNet
+    # live here (PaddedPredictor); the model target keeps what stayed in model.py.
+    Target("prediction", "src/deeppruner/network/prediction.py", None, _MODEL_TESTS),
     Target("config", "src/deeppruner/network/config.py", ("padded_size", "size_multiple", "min_size", "scale"),
            ("tests/network/test_model.py", "-k", "padded")),
     Target("metrics", "src/deeppruner/evaluation/metrics.py", None, ("tests/evaluation/test_metrics.py",)),
