@@ -20,17 +20,20 @@ from deeppruner.inference.pairs import read_pair
 from deeppruner.inference.precision import apply_precision, cpu_has_native_bf16
 from deeppruner.inference.predictor import TorchPredictor
 
-# Measured 2026-12-15 on a Xeon with AMX, fast-kitti embedded weights:
-#   demo pair mean |bf16 - fp32| = 0.2298 px; 5 held-out synthetic pairs (256x512, seed 0,
-#   version 1): EPE fp32 12.3110 / bf16 12.3042 px (delta 0.0068), D1 fp32 69.886 / bf16
-#   69.868 % (delta 0.018 points).  best-kitti embedded weights (the default; the phase-3
-#   step-1350 file): demo pair 0.3289 px; same 5 pairs: EPE fp32 6.3893 / bf16 6.4281 px
-#   (delta 0.039), D1 fp32 40.994 / bf16 41.261 % (delta 0.27 points; the step-625 file gave
-#   0.019 px / 0.66 points): the Best model's integer samples sit closer to their rounding
-#   edges.  Bounds are about 1.5-3x the largest measured differences, per preset.
+# Measured 2026-12-15 on a Xeon with AMX (5 held-out synthetic pairs: 256x512, seed 0,
+# version 1).  Earlier fast-kitti file (600 steps from random): demo pair mean |bf16 - fp32|
+# 0.2298 px; EPE fp32 12.3110 / bf16 12.3042 px, D1 69.886 / 69.868 %.  fast-kitti file of
+# step 1200 (features from Best): stored float32, demo 0.2915 px, EPE 6.6538 / 6.6587 px, D1
+# 37.523 / 37.868 % (delta 0.34 points); as shipped (float16 storage) demo 0.2805 px, EPE
+# 6.6571 / 6.6472 px (delta 0.0099), D1 37.556 / 37.616 %.  best-kitti (the default): the
+# phase-3 step-1350 file gave demo 0.3289 px, EPE delta 0.039 px, D1 delta 0.27 points (the
+# step-625 file 0.019 px / 0.66 points); the phase-5 step-400 file demo 0.3011 px, EPE 5.2786 /
+# 5.2808 px, D1 34.872 / 34.723 %.  Trained models' integer samples sit closer to their
+# rounding edges than the first Fast file's did.  Bounds are about 1.5-3x the largest measured
+# differences, per preset.
 DEMO_MEAN_DIFF_BOUND_PX = 0.5
-EPE_DELTA_BOUND_PX = {"fast-kitti": 0.02, "best-kitti": 0.06}
-D1_DELTA_BOUND_POINTS = {"fast-kitti": 0.05, "best-kitti": 2.0}  # d1() is in percent
+EPE_DELTA_BOUND_PX = {"fast-kitti": 0.03, "best-kitti": 0.06}
+D1_DELTA_BOUND_POINTS = {"fast-kitti": 1.0, "best-kitti": 2.0}  # d1() is in percent
 
 NATIVE = cpu_has_native_bf16()
 
