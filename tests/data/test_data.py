@@ -230,6 +230,13 @@ class _Tiny(StereoDataset):
                             {"noc": np.ones((self.h, self.w), bool)})
 
 
+def _window_offsets(source: np.ndarray, window: np.ndarray) -> list[tuple[int, int]]:
+    """Every (y, x) at which ``window`` equals ``source[y:y + h, x:x + w]`` (h x w: its shape)."""
+    h, w = window.shape
+    return [(y, x) for y in range(source.shape[0] - h + 1) for x in range(source.shape[1] - w + 1)
+            if np.array_equal(source[y:y + h, x:x + w], window)]
+
+
 def test_torch_adapter_crop_normalise_and_pad():
     torch.manual_seed(0)
     source = _Tiny(40, 50)[0]
@@ -241,8 +248,7 @@ def test_torch_adapter_crop_normalise_and_pad():
         assert torch.equal(item["left"], item["right"])  # no augmentation: views identical
         # The crop is one window of the source, the same window for every array.
         disp = item["disparity"].numpy()
-        where = [(y, x) for y in range(40 - 16 + 1) for x in range(50 - 24 + 1)
-                 if np.array_equal(source.disparity[y:y + 16, x:x + 24], disp)]
+        where = _window_offsets(source.disparity, disp)
         assert len(where) == 1
         y, x = where[0]
         seen.add((y, x))
@@ -323,8 +329,7 @@ def test_torch_adapter_crop_reaches_every_offset_and_no_other():
         item = ds[0]
         disp = item["disparity"].numpy()
         assert disp.shape == (16, 24) and item["valid"].all()  # never a padded (short) window
-        where = [(y, x) for y in range(3) for x in range(3)
-                 if np.array_equal(source.disparity[y:y + 16, x:x + 24], disp)]
+        where = _window_offsets(source.disparity, disp)  # 3 x 3 candidate offsets
         assert len(where) == 1
         seen.add(where[0])
     assert seen == {(y, x) for y in range(3) for x in range(3)}
@@ -342,9 +347,7 @@ def test_torch_adapter_pads_an_image_short_in_one_direction(size):
     kh, kw = min(h, 16), min(w, 24)  # the part of the window that holds data
     assert item["valid"][:kh, :kw].all() and not item["valid"][kh:].any() and not item["valid"][:, kw:].any()
     disp = item["disparity"].numpy()
-    where = [(y, x) for y in range(h - kh + 1) for x in range(w - kw + 1)
-             if np.array_equal(source.disparity[y:y + kh, x:x + kw], disp[:kh, :kw])]
-    assert len(where) == 1
+    assert len(_window_offsets(source.disparity, disp[:kh, :kw])) == 1
     assert not disp[kh:].any() and not disp[:, kw:].any()
 
 
