@@ -166,25 +166,55 @@ def test_ddp_matches_one_process_with_the_same_global_batch(tmp_path: Path, refe
     assert result.returncode == 0, result.stderr[-3000:]
     ckpt = torch.load(tmp_path / "ddp" / CHECKPOINT_NAME, map_location="cpu", weights_only=True)
     assert (ckpt["step"], ckpt["world_size"]) == (STEPS, 2)
+    _assert_same_training(tmp_path / "ddp", ref_dir, config)
+
+
+def _assert_same_training(run: Path, ref_dir: Path, config: TrainConfig) -> None:
+    """``run`` trained the reference run's weights and losses, to float rounding."""
     torch.manual_seed(config.seed)  # the trainer's seeded initial weights
     start = {k: v.float() for k, v in DeepPruner(config.model_config()).state_dict().items() if v.is_floating_point()}
-    ddp, ref = _state(tmp_path / "ddp" / CHECKPOINT_NAME), _state(ref_dir / CHECKPOINT_NAME)
+    got, ref = _state(run / CHECKPOINT_NAME), _state(ref_dir / CHECKPOINT_NAME)
     # Gradients agree to float rounding (~1e-5 relative), but Adam divides each gradient by its
     # own magnitude, so weights whose gradient is ~0 take a rounding-decided step of ~lr either
     # way.  Hence: the total update must agree closely and almost every weight exactly.
-    gap = sum(float(((ddp[k] - ref[k]) ** 2).sum()) for k in ref) ** 0.5
+    gap = sum(float(((got[k] - ref[k]) ** 2).sum()) for k in ref) ** 0.5
     update = sum(float(((ref[k] - start[k]) ** 2).sum()) for k in ref) ** 0.5
     assert gap < 0.05 * update, (gap, update)
-    off = sum(int(((ddp[k] - ref[k]).abs() > 1e-4).sum()) for k in ref)
+    off = sum(int(((got[k] - ref[k]).abs() > 1e-4).sum()) for k in ref)
     assert off < 0.01 * sum(v.numel() for v in ref.values()), off
     # The ground truth really is partly invalid, differently per pair (what makes the
-    # per-rank weighting by valid pixels matter; equal counts would hide a wrong weighting).
+    # weighting of each part of the batch by its valid pixels matter; equal counts would hide
+    # a wrong weighting).
     valid = [float(s.valid.mean()) for s in open_dataset("synthetic", config.root)]
     assert len(set(valid)) == len(valid) and max(valid) < 0.95 and min(valid) < 0.3, valid
-    ddp_losses, ref_losses = _losses(tmp_path / "ddp"), _losses(ref_dir)
-    assert ddp_losses.keys() == ref_losses.keys() == set(range(1, STEPS + 1))
-    assert abs(ddp_losses[1] - ref_losses[1]) < 1e-5 * ref_losses[1]  # same weights, same batch
-    assert all(abs(ddp_losses[k] - ref_losses[k]) < 1e-3 * ref_losses[k] for k in ref_losses)
+    run_losses, ref_losses = _losses(run), _losses(ref_dir)
+    assert run_losses.keys() == ref_losses.keys() == set(range(1, STEPS + 1))
+    assert abs(run_losses[1] - ref_losses[1]) < 1e-5 * ref_losses[1]  # same weights, same batch
+    assert all(abs(run_losses[k] - ref_losses[k]) < 1e-3 * ref_losses[k] for k in ref_losses)
+
+
+def test_accumulated_batches_train_like_one_batch_of_their_size(tmp_path: Path, reference_run) -> None:
+    import shutil
+
+    ref_dir, ref_config = reference_run  # global batch 2 (2 x 1 process)
+    config = ref_config.replace(out=str(tmp_path / "acc"), batch_size=1, accumulate=2)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        assert train(config, progress=False)["steps"] == STEPS
+        ckpt = torch.load(tmp_path / "acc" / CHECKPOINT_NAME, map_location="cpu", weights_only=True)
+        ref = torch.load(ref_dir / CHECKPOINT_NAME, map_location="cpu", weights_only=True)
+        # Steps and the data position count whole global batches, as in the reference run.
+        assert [ckpt[k] for k in ("step", "epoch", "epoch_step")] == [ref[k] for k in ("step", "epoch", "epoch_step")]
+        _assert_same_training(tmp_path / "acc", ref_dir, config)
+        # The same global batch split another way resumes the reference run.
+        run = tmp_path / "resumed"
+        run.mkdir()
+        shutil.copy(ref_dir / CHECKPOINT_NAME, run / CHECKPOINT_NAME)
+        summary = train(config.replace(out=str(run), max_steps=STEPS + 1), resume=True, progress=False)
+        assert summary["steps"] == STEPS + 1
+    finally:
+        torch.set_num_threads(threads)
 
 
 def test_sigkill_then_resume_reproduces_the_uninterrupted_run(tmp_path: Path, reference_run) -> None:
@@ -288,7 +318,10 @@ def test_resume_with_another_global_batch_is_refused(tmp_path: Path, reference_r
     shutil.copy(ref_dir / CHECKPOINT_NAME, run / CHECKPOINT_NAME)
     config = ref_config.replace(out=str(run), batch_size=1, max_steps=STEPS + 1)
     with pytest.raises(DeepPrunerInputError, match=r"global batch of 2 \(2 x 1 process\(es\)\), this run has 1 "
-                                                   r"\(1 x 1\)"):
+                                                   r"\(1 x 1 process\(es\)\)"):
+        train(config, resume=True, progress=False)
+    config = ref_config.replace(out=str(run), batch_size=2, accumulate=2, max_steps=STEPS + 1)
+    with pytest.raises(DeepPrunerInputError, match=r"this run has 4 \(2 x 1 process\(es\) x 2 accumulated\)"):
         train(config, resume=True, progress=False)
     assert sorted(p.name for p in run.iterdir()) == [CHECKPOINT_NAME]  # nothing written
 
@@ -302,7 +335,7 @@ def test_a_batch_without_valid_pixels_still_gives_every_parameter_a_gradient(tmp
     trainer._set_train_mode()  # frozen batch norm (batch 1)
     batch = torch.utils.data.default_collate([trainer.train_set[(0, 0)]])
     batch["valid"] = torch.zeros_like(batch["valid"])
-    stats = trainer._train_step(batch)
+    stats = trainer._train_step([batch])
     assert stats["loss"] == 0.0
     missing = [n for n, p in trainer.model.named_parameters() if p.grad is None]
     assert not missing, missing[:5]

@@ -97,7 +97,7 @@ def test_frozen_features_do_not_move_and_keep_batch_norm_statistics(tmp_path: Pa
     trainer.log = None  # not needed for one step
     trainer._set_train_mode()
     batch = next(iter(trainer._loader()))
-    trainer._train_step(batch)
+    trainer._train_step([batch])
     after = trainer.model.state_dict()
     feature_keys = [k for k in after if k.startswith("feature_extraction.")]
     assert all(torch.equal(before[k], after[k]) for k in feature_keys)  # weights and running stats
@@ -113,7 +113,7 @@ def test_frozen_feature_batch_norm_keeps_statistics_but_trains_weights(tmp_path:
     trainer._build_model()
     before = {k: v.clone() for k, v in trainer.model.state_dict().items()}
     trainer._set_train_mode()
-    trainer._train_step(next(iter(trainer._loader())))
+    trainer._train_step([next(iter(trainer._loader()))])
     after = trainer.model.state_dict()
     stats = [k for k in after if k.startswith("feature_extraction.") and "running_" in k]
     weights = [k for k in after if k.startswith("feature_extraction.") and k.endswith(".weight")]

@@ -50,6 +50,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="epochs (default: 64 for the SceneFlow schedule, 1040 for KITTI)")
     p.add_argument("--batch-size", type=int, default=None, metavar="B",
                    help="pairs per process (default 16; fast-kitti: 64, the paper's)")
+    p.add_argument("--accumulate", type=int, default=None, metavar="N",
+                   help="sum the gradients of N batches into each optimiser step (a global batch N times "
+                        "larger at the memory of one; default 1)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     p.add_argument("--init", default=None, metavar="CHECKPOINT",
                    help="start from these weights (official or our checkpoint)")
@@ -110,6 +113,7 @@ def config_from_args(args: argparse.Namespace):
         "val_dataset": args.val_dataset, "val_root": args.val_root, "val_split": args.val_split,
         "val_limit": args.val_limit, "val_every": args.val_every, "out": args.out,
         "max_steps": args.max_steps, "epochs": args.epochs, "batch_size": args.batch_size,
+        "accumulate": args.accumulate,
         "init": args.init, "init_features": args.init_features, "lr": args.lr, "crop": tuple(args.crop) if args.crop else None,
         "loss": args.loss, "schedule": args.schedule, "checkpoint_every": args.checkpoint_every,
         "log_every": args.log_every, "num_workers": args.num_workers, "seed": args.seed,

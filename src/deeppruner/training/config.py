@@ -73,6 +73,11 @@ class TrainConfig:
     mode) and ``freeze_feature_bn`` only its batch-norm statistics, so pretrained statistics
     survive small batches.  ``bf16`` trains under bfloat16 autocast on the CPU (needs
     AVX512-BF16 or AMX); disparities, PatchMatch samples and the loss stay float32.
+
+    ``accumulate`` sums the gradients of that many consecutive batches of ``batch_size`` into
+    one optimiser step, weighted by their valid pixels, so the step equals one batch of
+    ``batch_size * accumulate`` pairs (training-mode batch norm still sees ``batch_size``).
+    Steps, epochs and the global batch count accumulated batches.
     """
 
     preset: str = "best-sceneflow"
@@ -90,6 +95,7 @@ class TrainConfig:
     epochs: int | None = None
     max_steps: int | None = None
     batch_size: int = 16
+    accumulate: int = 1
     lr: float | None = None
     betas: tuple[float, float] = (0.9, 0.999)
     crop: tuple[int, int] = (256, 512)
@@ -125,7 +131,7 @@ class TrainConfig:
             raise DeepPrunerInputError(f"unknown schedule {self.schedule!r}; choose one of {', '.join(SCHEDULES)}")
         if self.loss not in LOSSES:
             raise DeepPrunerInputError(f"unknown loss {self.loss!r}; choose one of {', '.join(LOSSES)}")
-        for name in ("batch_size", "checkpoint_every", "log_every"):
+        for name in ("batch_size", "accumulate", "checkpoint_every", "log_every"):
             if getattr(self, name) <= 0:
                 raise DeepPrunerInputError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("epochs", "max_steps"):

@@ -12,7 +12,7 @@ import sys
 import time
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -82,11 +82,11 @@ class Trainer:
                                       max_disp=cfg.max_disp)
         self.train_set = SeededItems(base, cfg.seed, self.model_config)
         self.sampler = EpochSampler(self.train_set, self.dist.world_size, self.dist.rank, cfg.seed)
-        self.steps_per_epoch = len(self.sampler.inner) // cfg.batch_size
+        self.steps_per_epoch = len(self.sampler.inner) // (cfg.batch_size * cfg.accumulate)
         if self.steps_per_epoch == 0:
             raise DeepPrunerInputError(
                 f"training set of {len(self.train_set)} pairs is smaller than one global batch "
-                f"({cfg.batch_size} x {self.dist.world_size} processes)")
+                f"({self._batch_text(cfg.batch_size, self.dist.world_size, cfg.accumulate)})")
         if self._val_data is not None:
             self.val_set = self._val_data
         elif cfg.val_dataset is not None:
@@ -127,6 +127,11 @@ class Trainer:
             raise DeepPrunerInputError("bf16 training: this CPU has no bfloat16 support (needs AVX512-BF16 or AMX)")
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp)
 
+    @staticmethod
+    def _batch_text(batch_size: int, world_size: int, accumulate: int) -> str:
+        text = f"{batch_size} x {world_size} process(es)"
+        return text + (f" x {accumulate} accumulated" if accumulate > 1 else "")
+
     def checkpoint_path(self) -> Path:
         """Where the resumable checkpoint lives (``<out>/last.pt``)."""
         return self.out / CHECKPOINT_NAME
@@ -145,15 +150,17 @@ class Trainer:
             raise DeepPrunerInputError(f"{path}: checkpoint was trained with a different network configuration")
         # The data position is counted in global batches: with another global batch size the
         # resumed run would continue at another sample (and see other batches).
+        cfg = self.config
         saved_world = int(data.get("world_size", 1))
-        saved_global = int(saved.batch_size) * saved_world
-        global_batch = self.config.batch_size * self.dist.world_size
+        saved_global = int(saved.batch_size) * saved_world * saved.accumulate
+        global_batch = cfg.batch_size * self.dist.world_size * cfg.accumulate
         if saved_global != global_batch:
             raise DeepPrunerInputError(
                 f"{path}: checkpoint was written with a global batch of {saved_global} "
-                f"({saved.batch_size} x {saved_world} process(es)), this run has {global_batch} "
-                f"({self.config.batch_size} x {self.dist.world_size}); resume with a --batch-size that "
-                "keeps the global batch (batch size x processes) the same")
+                f"({self._batch_text(saved.batch_size, saved_world, saved.accumulate)}), this run has "
+                f"{global_batch} ({self._batch_text(cfg.batch_size, self.dist.world_size, cfg.accumulate)}); "
+                "resume with a --batch-size / --accumulate that keeps the global batch "
+                "(batch size x processes x accumulated batches) the same")
         self.model.load_state_dict(data["state_dict"])
         self.optimizer.load_state_dict(data["optimizer"])
         self.scheduler.load_state_dict(data["scheduler"])
@@ -189,7 +196,7 @@ class Trainer:
 
     def _loader(self) -> torch.utils.data.DataLoader:
         cfg = self.config
-        self.sampler.set_epoch(self.epoch, self.epoch_step * cfg.batch_size)
+        self.sampler.set_epoch(self.epoch, self.epoch_step * cfg.batch_size * cfg.accumulate)
         return torch.utils.data.DataLoader(
             self.train_set, batch_size=cfg.batch_size, sampler=self.sampler, drop_last=True,
             num_workers=cfg.num_workers, pin_memory=self.dist.device.type == "cuda",
@@ -197,47 +204,61 @@ class Trainer:
             generator=torch.Generator().manual_seed(cfg.seed + self.epoch),
             persistent_workers=False)
 
-    def _train_step(self, batch: Mapping[str, Any]) -> dict[str, float]:
+    def _train_step(self, batches: Sequence[Mapping[str, Any]]) -> dict[str, float]:
+        """One optimiser step over ``batches`` (``accumulate`` of them); returns the loss terms.
+
+        Each batch's loss is a mean over its valid pixels; weighting it by its share of the
+        valid pixels of all batches on all processes makes the summed gradient that of one
+        batch holding them all (DDP then divides by the world size, which the weight undoes).
+        """
         cfg, d = self.config, self.dist
         dev = d.device
-        left = batch["left"].to(dev, non_blocking=True)
-        right = batch["right"].to(dev, non_blocking=True)
-        target = batch["disparity"].to(dev, non_blocking=True)
-        valid = batch["valid"].to(dev, non_blocking=True)
-        noise = [n.to(dev, non_blocking=True) for n in batch["noise"]]
-        target = torch.where(valid, target, torch.zeros_like(target))
-        n_local = ((target > 0) & (target < cfg.max_disp)).sum().to(torch.float64)
-        n_global = all_reduce_sum(n_local.clone(), d)
+        moved = []
+        for batch in batches:
+            target = batch["disparity"].to(dev, non_blocking=True)
+            valid = batch["valid"].to(dev, non_blocking=True)
+            moved.append({"left": batch["left"].to(dev, non_blocking=True),
+                          "right": batch["right"].to(dev, non_blocking=True),
+                          "noise": [n.to(dev, non_blocking=True) for n in batch["noise"]],
+                          "target": torch.where(valid, target, torch.zeros_like(target))})
+        n_local = [float(((m["target"] > 0) & (m["target"] < cfg.max_disp)).sum()) for m in moved]
+        n_global = float(all_reduce_sum(torch.tensor(sum(n_local), dtype=torch.float64), d))
         if self.use_amp:
             autocast: Any = torch.autocast("cuda", dtype=torch.float16)
         elif cfg.bf16:
             autocast = torch.autocast("cpu", dtype=torch.bfloat16)
         else:
             autocast = nullcontext()
-        with autocast:
-            out = self.ddp(left, right, patch_match_noise=noise)
-        if float(n_local) > 0:
-            with torch.autocast(dev.type, enabled=False):
-                total, terms = compute_loss(cfg.loss, out, target.float(), cfg.max_disp)
-            # Share of this process in the global batch's valid pixels; DDP divides by world size.
-            weight = float(n_local) * d.world_size / max(float(n_global), 1.0)
-        else:
-            # Graph-connected zero: every parameter still gets a (zero) gradient.
-            total = zero_loss(out)
-            terms = {}
-            weight = 0.0
-        loss = total * weight
-        names = sorted(terms)
-        stats = torch.tensor([float(total.detach()) * weight / d.world_size]
-                             + [float(terms[k].detach()) * weight / d.world_size for k in names],
-                             dtype=torch.float64)
-        stats = all_reduce_sum(stats, d)
-        if not bool(torch.isfinite(stats).all()):
-            raise TrainingDiverged(
-                f"loss is {float(stats[0])} at step {self.step + 1} (epoch {self.epoch}); stopped. "
-                f"The last good checkpoint is kept: {self.checkpoint_path()}")
         self.optimizer.zero_grad(set_to_none=True)
-        self.scaler.scale(loss).backward()
+        sums: dict[str, float] = {}
+        for i, m in enumerate(moved):
+            # DDP reduces gradients once, after the last accumulated batch.
+            sync = self.ddp.no_sync() if d.enabled and i < len(moved) - 1 else nullcontext()
+            with sync:
+                with autocast:
+                    out = self.ddp(m["left"], m["right"], patch_match_noise=m["noise"])
+                if n_local[i] > 0:
+                    with torch.autocast(dev.type, enabled=False):
+                        total, terms = compute_loss(cfg.loss, out, m["target"].float(), cfg.max_disp)
+                    weight = n_local[i] * d.world_size / max(n_global, 1.0)
+                else:
+                    # Graph-connected zero: every parameter still gets a (zero) gradient.
+                    total, terms, weight = zero_loss(out), {}, 0.0
+                names = sorted(terms)
+                part = torch.tensor([float(total.detach()) * weight / d.world_size]
+                                    + [float(terms[k].detach()) * weight / d.world_size for k in names],
+                                    dtype=torch.float64)
+                part = all_reduce_sum(part, d)
+                # Checked on the reduced values, before backward: every process stops together
+                # and no non-finite value reaches a gradient.
+                if not bool(torch.isfinite(part).all()):
+                    self.optimizer.zero_grad(set_to_none=True)
+                    raise TrainingDiverged(
+                        f"loss is {float(part[0])} at step {self.step + 1} (epoch {self.epoch}); stopped. "
+                        f"The last good checkpoint is kept: {self.checkpoint_path()}")
+                for key, value in zip(["loss", *names], part.tolist()):
+                    sums[key] = sums.get(key, 0.0) + value
+                self.scaler.scale(total * weight).backward()
         # Without AMP nothing else stops a non-finite gradient from poisoning the weights (the
         # GradScaler skips such steps by itself).  DDP has already averaged the gradients, so
         # every process reaches the same verdict.
@@ -249,9 +270,7 @@ class Trainer:
                 f"The last good checkpoint is kept: {self.checkpoint_path()}")
         self.scaler.step(self.optimizer)
         self.scaler.update()
-        result = {"loss": float(stats[0])}
-        result.update({k: float(v) for k, v in zip(names, stats[1:])})
-        return result
+        return sums
 
     # ----------------------------------------------------------------- validation
     @torch.no_grad()
@@ -320,20 +339,26 @@ class Trainer:
         total = self.total_steps()
         self._say(f"training DeepPruner-{self.model_config.variant} ({cfg.preset}) on {len(self.train_set)} pairs: "
                   f"{self.steps_per_epoch} steps/epoch, {total} steps, global batch "
-                  f"{cfg.batch_size * d.world_size} on {d.world_size} process(es), device {d.device}, "
+                  f"{cfg.batch_size * d.world_size * cfg.accumulate} "
+                  f"({self._batch_text(cfg.batch_size, d.world_size, cfg.accumulate)}), device {d.device}, "
                   f"amp {'on' if self.use_amp else 'off'}")
         bar = None
         if self.progress and d.is_main:
             from tqdm import tqdm
             bar = tqdm(total=total, initial=self.step, unit="step", dynamic_ncols=True, file=self.stream)
-        pairs = cfg.batch_size * d.world_size
+        pairs = cfg.batch_size * d.world_size * cfg.accumulate
         last_saved = self.step
         try:
             while self.step < total:
                 self._set_train_mode()
                 tick = time.perf_counter()
+                pending: list[Mapping[str, Any]] = []
                 for batch in self._loader():
-                    stats = self._train_step(batch)
+                    pending.append(batch)
+                    if len(pending) < cfg.accumulate:
+                        continue
+                    stats = self._train_step(pending)
+                    pending = []
                     self.step += 1
                     self.epoch_step += 1
                     now = time.perf_counter()
