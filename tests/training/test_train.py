@@ -334,9 +334,12 @@ def test_a_batch_without_valid_pixels_still_gives_every_parameter_a_gradient(tmp
     trainer._build_model()
     trainer._set_train_mode()  # frozen batch norm (batch 1)
     batch = torch.utils.data.default_collate([trainer.train_set[(0, 0)]])
+    named = trainer._train_step([batch])
     batch["valid"] = torch.zeros_like(batch["valid"])
     stats = trainer._train_step([batch])
     assert stats["loss"] == 0.0
+    # The same statistics as a batch with ground truth: DDP processes reduce one length.
+    assert sorted(stats) == sorted(named) and len(named) > 1 and not any(stats.values()), stats
     missing = [n for n, p in trainer.model.named_parameters() if p.grad is None]
     assert not missing, missing[:5]
 

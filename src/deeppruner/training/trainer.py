@@ -242,8 +242,13 @@ class Trainer:
                         total, terms = compute_loss(cfg.loss, out, m["target"].float(), cfg.max_disp)
                     weight = n_local[i] * d.world_size / max(n_global, 1.0)
                 else:
-                    # Graph-connected zero: every parameter still gets a (zero) gradient.
-                    total, terms, weight = zero_loss(out), {}, 0.0
+                    # Graph-connected zero: every parameter still gets a (zero) gradient.  The
+                    # terms are named all the same (as zeros), so that every process reduces
+                    # statistics of one length.
+                    total, weight = zero_loss(out), 0.0
+                    with torch.no_grad(), torch.autocast(dev.type, enabled=False):
+                        _, named = compute_loss(cfg.loss, out, torch.ones_like(m["target"]), cfg.max_disp)
+                    terms = {k: torch.zeros(()) for k in named}
                 names = sorted(terms)
                 part = torch.tensor([float(total.detach()) * weight / d.world_size]
                                     + [float(terms[k].detach()) * weight / d.world_size for k in names],
