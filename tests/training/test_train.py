@@ -193,11 +193,11 @@ def _assert_same_training(run: Path, ref_dir: Path, config: TrainConfig) -> None
     assert all(abs(run_losses[k] - ref_losses[k]) < 1e-3 * ref_losses[k] for k in ref_losses)
 
 
-def test_accumulated_batches_train_like_one_batch_of_their_size(tmp_path: Path, reference_run) -> None:
+def test_accumulated_batches_train_like_one_batch_of_their_size_and_snapshots_are_kept(tmp_path: Path, reference_run) -> None:
     import shutil
 
     ref_dir, ref_config = reference_run  # global batch 2 (2 x 1 process)
-    config = ref_config.replace(out=str(tmp_path / "acc"), batch_size=1, accumulate=2)
+    config = ref_config.replace(out=str(tmp_path / "acc"), batch_size=1, accumulate=2, snapshot_every=1)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -207,6 +207,13 @@ def test_accumulated_batches_train_like_one_batch_of_their_size(tmp_path: Path, 
         # Steps and the data position count whole global batches, as in the reference run.
         assert [ckpt[k] for k in ("step", "epoch", "epoch_step")] == [ref[k] for k in ("step", "epoch", "epoch_step")]
         _assert_same_training(tmp_path / "acc", ref_dir, config)
+        # --snapshot-every 1 kept each step's weights; the last is the checkpoint's.
+        snaps = sorted(p.name for p in (tmp_path / "acc" / "snapshots").iterdir())
+        assert snaps == [f"step_{i}.pt" for i in range(1, STEPS + 1)], snaps
+        assert _max_diff(_state(tmp_path / "acc" / "snapshots" / f"step_{STEPS}.pt"),
+                         _state(tmp_path / "acc" / CHECKPOINT_NAME)) == 0.0
+        assert _max_diff(_state(tmp_path / "acc" / "snapshots" / "step_1.pt"),
+                         _state(tmp_path / "acc" / CHECKPOINT_NAME)) > 0.0
         # The same global batch split another way resumes the reference run.
         run = tmp_path / "resumed"
         run.mkdir()

@@ -19,7 +19,7 @@ from typing import Sequence
 from ..errors import DeepPrunerInputError
 
 COMMAND_MODULES: tuple[str, ...] = (
-    "demo", "predict", "evaluate", "train", "export", "benchmark", "patchmatch", "serve",
+    "demo", "predict", "evaluate", "train", "average", "export", "benchmark", "patchmatch", "serve",
 )
 
 

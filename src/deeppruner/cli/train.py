@@ -72,6 +72,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="learning-rate schedule (default: kitti for *-kitti presets, else sceneflow)")
     p.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
                    help="write OUT/last.pt every N steps (default 500)")
+    p.add_argument("--snapshot-every", type=int, default=None, metavar="N",
+                   help="keep the weights of every N steps as OUT/snapshots/step_N.pt (for deeppruner average)")
     p.add_argument("--log-every", type=int, default=None, metavar="N", help="log every N steps (default 10)")
     p.add_argument("--num-workers", type=int, default=None, metavar="N", help="DataLoader workers (default 4)")
     p.add_argument("--seed", type=int, default=None, help="seed of data order, crops and noise (default 1)")
@@ -116,7 +118,7 @@ def config_from_args(args: argparse.Namespace):
         "accumulate": args.accumulate,
         "init": args.init, "init_features": args.init_features, "lr": args.lr, "crop": tuple(args.crop) if args.crop else None,
         "loss": args.loss, "schedule": args.schedule, "checkpoint_every": args.checkpoint_every,
-        "log_every": args.log_every, "num_workers": args.num_workers, "seed": args.seed,
+        "snapshot_every": args.snapshot_every, "log_every": args.log_every, "num_workers": args.num_workers, "seed": args.seed,
         "synthetic_count": args.synthetic_count,
         "synthetic_size": tuple(args.synthetic_size) if args.synthetic_size else None,
         "synthetic_seed": args.synthetic_seed, "synthetic_version": args.synthetic_version,

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import pickle
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import torch
 
@@ -173,6 +173,27 @@ def save_weights(model: torch.nn.Module, path: str | os.PathLike[str], half: boo
     payload = {"format": FORMAT_NAME, "version": FORMAT_VERSION,
                "config": model.config.to_dict(), "state_dict": state, "meta": dict(meta or {})}
     atomic_torch_save(payload, path)
+
+
+def average_weights(paths: Sequence[str | os.PathLike[str]]) -> dict[str, torch.Tensor]:
+    """The element-wise mean of several checkpoints' weights (snapshots of one run).
+
+    Averaging the snapshots of a noisy stretch of training (small batches, a constant rate)
+    lands nearer the middle of the valley than any one of them.  Floating tensors are averaged
+    in float64 and returned as float32; integer ones (batch-norm counters) come from the last
+    file.  Every file must hold the same keys and shapes as the first; otherwise a one-line
+    :class:`DeepPrunerInputError` names the file.
+    """
+    if len(paths) < 2:
+        raise DeepPrunerInputError(f"averaging needs at least two checkpoint files, got {len(paths)}")
+    first = extract_state_dict(read_checkpoint(paths[0]), paths[0])
+    sums = {k: v.double() if v.is_floating_point() else v for k, v in first.items()}
+    for path in paths[1:]:
+        state = extract_state_dict(read_checkpoint(path), path)
+        check_state_fits(state, first, path, f"the weights of {paths[0]}")
+        for k, v in state.items():
+            sums[k] = sums[k] + v.double() if v.is_floating_point() else v
+    return {k: (v / len(paths)).float() if v.is_floating_point() else v for k, v in sums.items()}
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> None:

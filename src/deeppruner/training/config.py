@@ -78,6 +78,9 @@ class TrainConfig:
     one optimiser step, weighted by their valid pixels, so the step equals one batch of
     ``batch_size * accumulate`` pairs (training-mode batch norm still sees ``batch_size``).
     Steps, epochs and the global batch count accumulated batches.
+
+    ``snapshot_every`` (0: never) keeps the weights of every that many steps as
+    ``<out>/snapshots/step_<N>.pt``, for choosing or averaging (``deeppruner average``).
     """
 
     preset: str = "best-sceneflow"
@@ -109,6 +112,7 @@ class TrainConfig:
     sync_bn: bool = False
     amp: bool = True
     checkpoint_every: int = 500
+    snapshot_every: int = 0
     log_every: int = 10
     num_workers: int = 4
     seed: int = 1
@@ -140,6 +144,8 @@ class TrainConfig:
                 raise DeepPrunerInputError(f"{name} must be positive, got {value}")
         if self.lr is not None and not self.lr > 0:
             raise DeepPrunerInputError(f"lr must be positive, got {self.lr}")
+        if self.snapshot_every < 0:
+            raise DeepPrunerInputError(f"snapshot_every must be >= 0, got {self.snapshot_every}")
         if self.num_workers < 0:
             raise DeepPrunerInputError(f"num_workers must be >= 0, got {self.num_workers}")
         if len(self.crop) != 2 or min(self.crop) <= 0:

@@ -132,6 +132,10 @@ class Trainer:
         text = f"{batch_size} x {world_size} process(es)"
         return text + (f" x {accumulate} accumulated" if accumulate > 1 else "")
 
+    def snapshot_path(self, step: int) -> Path:
+        """Where the weights of ``step`` are kept under ``snapshot_every``."""
+        return self.out / "snapshots" / f"step_{step}.pt"
+
     def checkpoint_path(self) -> Path:
         """Where the resumable checkpoint lives (``<out>/last.pt``)."""
         return self.out / CHECKPOINT_NAME
@@ -387,6 +391,8 @@ class Trainer:
                     if self.step % cfg.checkpoint_every == 0 or self.step == total:
                         self.save_checkpoint()
                         last_saved = self.step
+                    if cfg.snapshot_every and self.step % cfg.snapshot_every == 0 and d.is_main:
+                        save_weights(self.model, self.snapshot_path(self.step), meta={"steps": self.step})
                     if self.step >= total or epoch_done:
                         break
             if not cfg.val_every or self.step % cfg.val_every:
