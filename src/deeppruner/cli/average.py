@@ -30,20 +30,19 @@ def run(args: argparse.Namespace) -> int:
     from ..io import check_output_file
     from ..network.config import DeepPrunerConfig
     from ..network.model import DeepPruner
-    from ..network.weights import average_weights, check_state_fits, checkpoint_config, read_checkpoint, save_weights
+    from ..network.weights import average_weights, checkpoint_config, load_weights, read_checkpoint, save_weights
 
     check_output_file(args.output, "-o/--output")
     first = args.checkpoints[0]
-    config = checkpoint_config(read_checkpoint(first), first)
     if args.preset is not None:
         config = DeepPrunerConfig.preset(args.preset)
+    else:
+        config = checkpoint_config(read_checkpoint(first), first)
     if config is None:
         raise DeepPrunerInputError(f"{first}: the checkpoint stores no network configuration; pass --preset")
-    state = average_weights(args.checkpoints)
     model = DeepPruner(config)
-    own = model.state_dict()
-    check_state_fits(state, own, first, f"DeepPruner-{config.variant}")
-    model.load_state_dict(state, strict=True)
+    # The same strict checks (variant, keys, shapes) as loading any one of the files.
+    load_weights(model, first, data={"state_dict": average_weights(args.checkpoints)})
     save_weights(model, args.output, half=args.half,
                  meta={"averaged": [str(p) for p in args.checkpoints]})
     print(f"wrote {args.output} (mean of {len(args.checkpoints)} checkpoints, DeepPruner-{config.variant})")
