@@ -352,3 +352,27 @@ def test_version2_photometric_differs_between_views():
     ratio_r = lit.right.astype(np.float32).mean() / base.right.astype(np.float32).mean()
     assert abs(ratio_l - ratio_r) > 1e-3  # different exposure per view
     assert not np.array_equal(lit.left, base.left)
+
+
+def test_generator_options_are_typed_and_checked():
+    from deeppruner.data.synthetic import check_options, parse_options
+
+    opts = parse_options(["thin_structures=false", "blur_sigma=0", "max_objects= 5", "max_disp=none",
+                          "photometric=ON"])
+    assert opts == {"thin_structures": False, "blur_sigma": 0.0, "max_objects": 5, "max_disp": None,
+                    "photometric": True}
+    assert type(opts["blur_sigma"]) is float and type(opts["max_objects"]) is int
+    assert check_options({"thin_structures": "off", "noise_std": 1}) == {"thin_structures": False, "noise_std": 1.0}
+    # The dict applies to the generator as it is (no second conversion).
+    assert SyntheticStereo(1, (64, 128), **opts).config.thin_structures is False
+    for bad, message in [(["thin_structures=maybe"], "thin_structures: expected true or false"),
+                         (["max_objects=2.5"], "max_objects: expected an integer"),
+                         (["blur_sigma=nan"], "blur_sigma: expected a finite number"),
+                         (["blur_sigma=-1"], "blur_sigma: must be >= 0"),
+                         (["blur=1"], "unknown synthetic option 'blur'"),
+                         (["version=1"], "version: set by its own option"),
+                         (["thin_structures"], "expected KEY=VALUE")]:
+        with pytest.raises(DeepPrunerInputError, match=message):
+            parse_options(bad)
+    with pytest.raises(DeepPrunerInputError, match="expected true or false"):
+        check_options({"low_texture_planes": 1})

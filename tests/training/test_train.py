@@ -391,3 +391,32 @@ def test_synthetic_root_errors_say_what_the_option_means(tmp_path: Path, capsys)
         assert "write_sceneflow_layout" in err and f"without {option} pairs are generated on the fly" in err, err
         assert "sceneflow dataset root" not in err
         assert not (out / CHECKPOINT_NAME).exists()
+
+
+def test_synthetic_options_reach_the_generator_and_the_checkpoint_config(tmp_path: Path) -> None:
+    """--synthetic-option switches a part of the generator off for an ablation run."""
+    import json
+
+    from deeppruner.cli.train import config_from_args
+    from deeppruner.errors import DeepPrunerInputError
+    from deeppruner.training.feeding import open_reader
+
+    args = build_parser().parse_args(
+        ["train", "--config", "fast-kitti", "--dataset", "synthetic", "--synthetic-option", "thin_structures=false",
+         "--synthetic-option", "blur_sigma=0"])
+    config = config_from_args(args)
+    assert config.synthetic_options == {"thin_structures": False, "blur_sigma": 0.0}
+    reader = open_reader("synthetic", None, None, config)
+    assert (reader.config.thin_structures, reader.config.blur_sigma) == (False, 0.0)
+    assert open_reader("synthetic", None, None, TrainConfig()).config.thin_structures is True
+    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    # A config file's options are kept unless the command line sets the same field.
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"preset": "fast-kitti", "synthetic_options": {"photometric": False, "blur_sigma": 0.5}}))
+    merged = load_train_config(str(path), synthetic_options={"blur_sigma": 0.0})
+    assert merged.synthetic_options == {"photometric": False, "blur_sigma": 0.0}
+    with pytest.raises(DeepPrunerInputError, match="unknown synthetic option 'thin'"):
+        TrainConfig(synthetic_options={"thin": False})
+    assert main(["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(tmp_path / "r"),
+                 "--synthetic-option", "noise_std=loud"]) == 2
+    assert not (tmp_path / "r").exists()

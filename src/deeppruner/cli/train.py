@@ -90,6 +90,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--synthetic-texture-dir", action="append", default=None, metavar="DIR",
                    help="synthetic without --root (version 2): a folder of photographs to use as textures "
                         "(repeatable)")
+    p.add_argument("--synthetic-option", action="append", default=None, metavar="KEY=VALUE",
+                   help="synthetic without --root: set a generator field, e.g. thin_structures=false or "
+                        "blur_sigma=0 (repeatable; for ablations)")
     p.add_argument("--color-jitter", action="store_true",
                    help="asymmetric colour jitter (not in the paper's recipe; off by default)")
     p.add_argument("--occlusion-patch", action="store_true",
@@ -108,6 +111,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def config_from_args(args: argparse.Namespace):
     """The :class:`~deeppruner.training.config.TrainConfig` that the parsed arguments describe."""
+    from ..data.synthetic import parse_options
     from ..training.config import load_train_config
 
     overrides: dict[str, Any] = {
@@ -124,6 +128,7 @@ def config_from_args(args: argparse.Namespace):
         "synthetic_seed": args.synthetic_seed, "synthetic_version": args.synthetic_version,
         "synthetic_textures": tuple(args.synthetic_textures) if args.synthetic_textures else None,
         "synthetic_texture_dirs": tuple(args.synthetic_texture_dir) if args.synthetic_texture_dir else None,
+        "synthetic_options": parse_options(args.synthetic_option) if args.synthetic_option else None,
     }
     if args.no_augment:
         overrides["augment"] = False

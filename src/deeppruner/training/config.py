@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from ..data.synthetic.config import str_tuple
+from ..data.synthetic.config import check_options, str_tuple
 from ..errors import DeepPrunerInputError
 from ..network.config import PRESETS, DeepPrunerConfig
 from ..network.losses import LOSSES
@@ -65,7 +65,10 @@ class TrainConfig:
     ``model`` overrides fields of the ``preset``'s :class:`DeepPrunerConfig` (a plain dict, as
     in a JSON config file).  ``lr``, ``epochs`` and ``freeze_bn_after`` of ``None`` take the
     ``schedule``'s values.  ``max_steps`` stops earlier than ``epochs``.  ``synthetic_*`` only
-    apply to ``dataset="synthetic"`` without a ``root`` (pairs generated on the fly).
+    apply to ``dataset="synthetic"`` without a ``root`` (pairs generated on the fly);
+    ``synthetic_options`` overrides other :class:`~deeppruner.data.synthetic.SyntheticConfig`
+    fields (e.g. ``{"thin_structures": False}``, checked by
+    :func:`~deeppruner.data.synthetic.check_options`), for ablations of the generator's parts.
 
     ``init_features`` copies a PSMNet checkpoint's feature extractor in
     (:func:`deeppruner.network.weights.load_psmnet_features`, after ``init``);
@@ -127,6 +130,7 @@ class TrainConfig:
     synthetic_version: int | None = None
     synthetic_textures: tuple[str, ...] = ()
     synthetic_texture_dirs: tuple[str, ...] = ()
+    synthetic_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -158,6 +162,9 @@ class TrainConfig:
         object.__setattr__(self, "synthetic_textures", str_tuple(self.synthetic_textures))
         object.__setattr__(self, "synthetic_texture_dirs", str_tuple(self.synthetic_texture_dirs))
         object.__setattr__(self, "model", dict(self.model))
+        if not isinstance(self.synthetic_options, Mapping):
+            raise DeepPrunerInputError(f"synthetic_options must be an object of generator fields, got {self.synthetic_options!r}")
+        object.__setattr__(self, "synthetic_options", check_options(self.synthetic_options))
         model_config = self.model_config()
         m, lo = model_config.size_multiple, model_config.min_size
         h, w = self.crop
@@ -204,6 +211,7 @@ class TrainConfig:
         for key in ("crop", "synthetic_size", "betas", "synthetic_textures", "synthetic_texture_dirs"):
             d[key] = list(d[key])
         d["model"] = json.loads(json.dumps(dict(self.model)))
+        d["synthetic_options"] = dict(self.synthetic_options)
         return d
 
     @classmethod
@@ -248,6 +256,9 @@ def load_train_config(spec: str, **overrides: Any) -> TrainConfig:
             raise DeepPrunerInputError(f"{path}: not a readable JSON config ({exc})") from None
         if not isinstance(data, dict):
             raise DeepPrunerInputError(f"{path}: a JSON config must be an object of fields")
+    if isinstance(data.get("synthetic_options"), Mapping) and "synthetic_options" in overrides:
+        # Command-line generator options add to (and win over) the file's, field by field.
+        overrides["synthetic_options"] = {**data["synthetic_options"], **overrides["synthetic_options"]}
     try:
         return TrainConfig.from_dict({**data, **overrides})
     except TypeError as exc:

@@ -102,6 +102,7 @@ def open_reader(name: str, root: str | None, split: str | None, config: TrainCon
             kwargs["texture_sources"] = tuple(config.synthetic_textures)
         if config.synthetic_texture_dirs:
             kwargs["texture_dirs"] = tuple(config.synthetic_texture_dirs)
+        kwargs.update(config.synthetic_options)
     reader = open_dataset(name, root, split, root_option=root_option, **kwargs)
     if len(reader) == 0:
         raise DeepPrunerInputError(f"{root or name}: no {name} pairs found" + (f" in split {split!r}" if split else ""))

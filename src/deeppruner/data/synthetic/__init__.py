@@ -66,9 +66,9 @@ sub-pixel vertical misalignment; ``extra["vertical_shift"]`` is ``dy``), both be
 exposure changes.  ``SyntheticConfig().clean()`` switches all of them off.
 """
 
-from .config import LATEST_VERSION, SyntheticConfig
+from .config import LATEST_VERSION, SyntheticConfig, check_options, parse_options
 from .generate import SyntheticStereo, generate_pair, write_sceneflow_layout
 from .v1 import texture_photos
 
-__all__ = ["LATEST_VERSION", "SyntheticConfig", "generate_pair", "SyntheticStereo",
+__all__ = ["LATEST_VERSION", "SyntheticConfig", "check_options", "parse_options", "generate_pair", "SyntheticStereo",
            "write_sceneflow_layout", "texture_photos"]

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from dataclasses import replace
 import os
-from typing import Iterable
+from typing import Any, Iterable, Mapping
 
-
-
+from ...errors import DeepPrunerInputError
 
 LATEST_VERSION = 2
 
@@ -84,3 +83,82 @@ class SyntheticConfig:
     def clean(self) -> "SyntheticConfig":
         """This configuration with every appearance change off (photometric, blur, shift)."""
         return replace(self, photometric=False, blur_sigma=0.0, vertical_shift=0.0)
+
+
+#: Fields that :func:`check_options` refuses: the image size, the version and the texture lists
+#: have their own training options (``--synthetic-size``, ``--synthetic-version``, ...).
+OWN_OPTION_FIELDS: tuple[str, ...] = ("height", "width", "version", "texture_sources", "texture_dirs")
+
+_TRUE = ("1", "true", "yes", "on")
+_FALSE = ("0", "false", "no", "off")
+
+
+def _coerce(name: str, default: object, value: object) -> object:
+    """``value`` as the type of field ``name`` (whose default is ``default``), or an input error."""
+    def bad(kind: str) -> DeepPrunerInputError:
+        return DeepPrunerInputError(f"synthetic option {name}: expected {kind}, got {value!r}")
+
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.strip().lower() in _TRUE + _FALSE:
+            return value.strip().lower() in _TRUE
+        raise bad("true or false")
+    if isinstance(default, int):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, str):
+            try:
+                return int(value)
+            except ValueError:
+                pass
+        raise bad("an integer")
+    # float fields, and max_disp (default None: a float or none)
+    if default is None and (value is None or (isinstance(value, str) and value.strip().lower() == "none")):
+        return None
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        out = float(value)
+    elif isinstance(value, str):
+        try:
+            out = float(value)
+        except ValueError:
+            raise bad("a number" + (" or none" if default is None else "")) from None
+    else:
+        raise bad("a number" + (" or none" if default is None else ""))
+    if out != out or out in (float("inf"), float("-inf")):
+        raise bad("a finite number")
+    return out
+
+
+def check_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """Validated :class:`SyntheticConfig` overrides, each value converted to its field's type.
+
+    Strings are accepted for every field (as from a command line: ``"false"``, ``"0.5"``,
+    ``"none"`` for ``max_disp``), so ``{"thin_structures": "off"}`` and ``{"thin_structures":
+    False}`` give the same result.  Unknown fields, the fields in :data:`OWN_OPTION_FIELDS` and
+    values of the wrong type or negative numbers raise :class:`DeepPrunerInputError`.
+    """
+    defaults = {f.name: f.default for f in fields(SyntheticConfig)}
+    out: dict[str, Any] = {}
+    for name, value in options.items():
+        if name in OWN_OPTION_FIELDS:
+            raise DeepPrunerInputError(f"synthetic option {name}: set by its own option, not as an override")
+        if name not in defaults:
+            choices = ", ".join(k for k in defaults if k not in OWN_OPTION_FIELDS)
+            raise DeepPrunerInputError(f"unknown synthetic option {name!r}; choose from {choices}")
+        typed = _coerce(name, defaults[name], value)
+        if isinstance(typed, (int, float)) and not isinstance(typed, bool) and typed < 0:
+            raise DeepPrunerInputError(f"synthetic option {name}: must be >= 0, got {value!r}")
+        out[name] = typed
+    return out
+
+
+def parse_options(items: Iterable[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings (e.g. ``thin_structures=false``) as validated overrides (see :func:`check_options`)."""
+    raw: dict[str, str] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise DeepPrunerInputError(f"synthetic option {item!r}: expected KEY=VALUE")
+        raw[key.strip()] = value.strip()
+    return check_options(raw)
