@@ -16,6 +16,23 @@ threads=${THREADS:-1}
 mkdir -p "$run"
 textures=(--synthetic-textures matplotlib skimage)
 [ -d /usr/share/backgrounds ] && textures+=(--synthetic-texture-dir /usr/share/backgrounds)
+# More photographs for one arm: the 24 photos (not renders) of two Debian wallpaper packages,
+# unpacked without installing them (apt-get download + dpkg -x; their licences allow this use).
+extra="$run/extra_photos"
+if [ ! -d "$extra" ] && command -v apt-get >/dev/null; then
+  tmp=$(mktemp -d)
+  (cd "$tmp" && apt-get download -qq mate-backgrounds plasma-workspace-wallpapers)
+  for deb in "$tmp"/*.deb; do dpkg -x "$deb" "$tmp/x"; done
+  mkdir -p "$extra.part"
+  cp "$tmp"/x/usr/share/backgrounds/mate/nature/*.jpg "$extra.part/"
+  for n in BytheWater ColdRipple ColorfulCups DarkestHour EveningGlow FallenLeaf Grey Kite OneStandsOut Path Volna summer_1am; do
+    img="$tmp/x/usr/share/wallpapers/$n/contents/images"
+    f="$img/1920x1080.jpg"; [ -f "$f" ] || f=$(ls -S "$img"/*.jpg | tail -1)   # else the smallest size
+    cp "$f" "$extra.part/plasma_$n.jpg"
+  done
+  mv "$extra.part" "$extra"
+  rm -rf "$tmp"
+fi
 common=(--config fast-kitti --dataset synthetic --max-steps "$steps" --batch-size 2 --schedule kitti --lr 3e-4
         --init-features "$psm" --freeze-feature-bn --bf16 --threads "$threads" --num-workers 1
         --synthetic-count 4000 "${textures[@]}" --checkpoint-every 40 --log-every 5 --quiet
@@ -47,6 +64,7 @@ arm v2_nostructures --synthetic-version 2 --synthetic-seed 11 --synthetic-option
                     --synthetic-option repeated_patterns=false
 arm v2_nophotos     --synthetic-version 2 --synthetic-seed 11 --synthetic-option photo_textures=false
 arm v2full_seed12   --synthetic-version 2 --synthetic-seed 12   # a replicate: the noise between runs
+[ -d "$extra" ] && arm v2_morephotos --synthetic-version 2 --synthetic-seed 11 --synthetic-texture-dir "$extra"
 
 python - "$run" <<'PY'
 import json, sys
