@@ -24,7 +24,7 @@ if [ ! -d "$extra" ] && command -v apt-get >/dev/null; then
   (cd "$tmp" && apt-get download -qq mate-backgrounds plasma-workspace-wallpapers)
   for deb in "$tmp"/*.deb; do dpkg -x "$deb" "$tmp/x"; done
   mkdir -p "$extra.part"
-  cp "$tmp"/x/usr/share/backgrounds/mate/nature/*.jpg "$extra.part/"
+  for f in "$tmp"/x/usr/share/backgrounds/mate/nature/*.jpg; do cp "$f" "$extra.part/mate_$(basename "$f")"; done
   for n in BytheWater ColdRipple ColorfulCups DarkestHour EveningGlow FallenLeaf Grey Kite OneStandsOut Path Volna summer_1am; do
     img="$tmp/x/usr/share/wallpapers/$n/contents/images"
     f="$img/1920x1080.jpg"; [ -f "$f" ] || f=$(ls -S "$img"/*.jpg | tail -1)   # else the smallest size
