@@ -420,3 +420,30 @@ def test_synthetic_options_reach_the_generator_and_the_checkpoint_config(tmp_pat
     assert main(["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(tmp_path / "r"),
                  "--synthetic-option", "noise_std=loud"]) == 2
     assert not (tmp_path / "r").exists()
+
+
+def test_several_synthetic_versions_train_on_an_equal_mix() -> None:
+    import json
+
+    from deeppruner.cli.train import config_from_args
+    from deeppruner.errors import DeepPrunerInputError
+    from deeppruner.training.feeding import open_reader
+
+    args = build_parser().parse_args(["train", "--config", "fast-kitti", "--dataset", "synthetic",
+                                      "--synthetic-version", "1", "2", "--synthetic-count", "5"])
+    config = config_from_args(args)
+    assert config.synthetic_version == (1, 2)
+    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    reader = open_reader("synthetic", None, None, config)
+    assert [len(p) for p in reader.parts] == [3, 2] and len(reader) == 5
+    assert [p.config.version for p in reader.parts] == [1, 2]
+    one = open_reader("synthetic", None, None, config.replace(synthetic_version=1))
+    assert np.array_equal(reader[0].left, one[0].left)  # the v1 part is the v1-only data
+    assert reader[0].name.startswith("v1/") and reader[4].name.startswith("v2/")
+    assert config_from_args(build_parser().parse_args(
+        ["train", "--config", "fast-kitti", "--synthetic-version", "2"])).synthetic_version == 2
+    assert TrainConfig(synthetic_version=[2]).synthetic_version == 2
+    for bad, message in [((1, 1), "lists a version twice"), ((1, 3), "version 3 does not exist"),
+                         ("2", "a version number or a list")]:
+        with pytest.raises(DeepPrunerInputError, match=message):
+            TrainConfig(synthetic_version=bad)

@@ -83,8 +83,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="synthetic without --root: generated image size (default 256 512)")
     p.add_argument("--synthetic-seed", type=int, default=None,
                    help="synthetic without --root: generator seed (default 1)")
-    p.add_argument("--synthetic-version", type=int, default=None, metavar="V",
-                   help="synthetic without --root: generator version (default: the latest)")
+    p.add_argument("--synthetic-version", type=int, nargs="+", default=None, metavar="V",
+                   help="synthetic without --root: generator version (default: the latest); several, "
+                        "e.g. 1 2: an equal mix of them")
     p.add_argument("--synthetic-textures", nargs="+", default=None, metavar="SOURCE",
                    help="synthetic without --root (version 2): photo sources, e.g. matplotlib skimage")
     p.add_argument("--synthetic-texture-dir", action="append", default=None, metavar="DIR",
@@ -109,6 +110,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+def _one_or_all(values: list[int] | None) -> int | tuple[int, ...] | None:
+    """A repeatable option's values: None, the single value, or all of them."""
+    if values is None:
+        return None
+    return values[0] if len(values) == 1 else tuple(values)
+
+
 def config_from_args(args: argparse.Namespace):
     """The :class:`~deeppruner.training.config.TrainConfig` that the parsed arguments describe."""
     from ..data.synthetic import parse_options
@@ -125,7 +133,7 @@ def config_from_args(args: argparse.Namespace):
         "snapshot_every": args.snapshot_every, "log_every": args.log_every, "num_workers": args.num_workers, "seed": args.seed,
         "synthetic_count": args.synthetic_count,
         "synthetic_size": tuple(args.synthetic_size) if args.synthetic_size else None,
-        "synthetic_seed": args.synthetic_seed, "synthetic_version": args.synthetic_version,
+        "synthetic_seed": args.synthetic_seed, "synthetic_version": _one_or_all(args.synthetic_version),
         "synthetic_textures": tuple(args.synthetic_textures) if args.synthetic_textures else None,
         "synthetic_texture_dirs": tuple(args.synthetic_texture_dir) if args.synthetic_texture_dir else None,
         "synthetic_options": parse_options(args.synthetic_option) if args.synthetic_option else None,

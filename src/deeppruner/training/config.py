@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from ..data.synthetic.config import check_options, str_tuple
+from ..data.synthetic.config import LATEST_VERSION, check_options, str_tuple
 from ..errors import DeepPrunerInputError
 from ..network.config import PRESETS, DeepPrunerConfig
 from ..network.losses import LOSSES
@@ -69,6 +69,7 @@ class TrainConfig:
     ``synthetic_options`` overrides other :class:`~deeppruner.data.synthetic.SyntheticConfig`
     fields (e.g. ``{"thin_structures": False}``, checked by
     :func:`~deeppruner.data.synthetic.check_options`), for ablations of the generator's parts.
+    Several ``synthetic_version`` values train on an equal mix of those generator versions.
 
     ``init_features`` copies a PSMNet checkpoint's feature extractor in
     (:func:`deeppruner.network.weights.load_psmnet_features`, after ``init``);
@@ -127,7 +128,7 @@ class TrainConfig:
     synthetic_count: int = 2000
     synthetic_size: tuple[int, int] = (256, 512)
     synthetic_seed: int = 1
-    synthetic_version: int | None = None
+    synthetic_version: int | tuple[int, ...] | None = None
     synthetic_textures: tuple[str, ...] = ()
     synthetic_texture_dirs: tuple[str, ...] = ()
     synthetic_options: Mapping[str, Any] = field(default_factory=dict)
@@ -161,6 +162,7 @@ class TrainConfig:
         # The synthetic generator's texture fields, normalised as SyntheticConfig does.
         object.__setattr__(self, "synthetic_textures", str_tuple(self.synthetic_textures))
         object.__setattr__(self, "synthetic_texture_dirs", str_tuple(self.synthetic_texture_dirs))
+        object.__setattr__(self, "synthetic_version", _versions(self.synthetic_version))
         object.__setattr__(self, "model", dict(self.model))
         if not isinstance(self.synthetic_options, Mapping):
             raise DeepPrunerInputError(f"synthetic_options must be an object of generator fields, got {self.synthetic_options!r}")
@@ -210,6 +212,8 @@ class TrainConfig:
         d = dataclasses.asdict(self)
         for key in ("crop", "synthetic_size", "betas", "synthetic_textures", "synthetic_texture_dirs"):
             d[key] = list(d[key])
+        if isinstance(self.synthetic_version, tuple):
+            d["synthetic_version"] = list(self.synthetic_version)
         d["model"] = json.loads(json.dumps(dict(self.model)))
         d["synthetic_options"] = dict(self.synthetic_options)
         return d
@@ -232,6 +236,22 @@ class TrainConfig:
                 raise DeepPrunerInputError(f"unknown training/model configuration field {key!r}")
         kwargs["model"] = model
         return cls(**kwargs)
+
+
+def _versions(value: Any) -> int | tuple[int, ...] | None:
+    """``synthetic_version`` normalised: None, one version, or a tuple of two or more distinct ones."""
+    if value is None:
+        return None
+    many = isinstance(value, (list, tuple))
+    values = list(value) if many else [value]
+    if not values or any(isinstance(v, bool) or not isinstance(v, int) for v in values):
+        raise DeepPrunerInputError(f"synthetic_version must be a version number or a list of them, got {value!r}")
+    bad = [v for v in values if not 1 <= v <= LATEST_VERSION]
+    if bad:
+        raise DeepPrunerInputError(f"synthetic_version {bad[0]} does not exist (1..{LATEST_VERSION})")
+    if len(set(values)) != len(values):
+        raise DeepPrunerInputError(f"synthetic_version lists a version twice: {value!r}")
+    return tuple(values) if len(values) > 1 else values[0]
 
 
 def load_train_config(spec: str, **overrides: Any) -> TrainConfig:

@@ -87,6 +87,25 @@ class EpochSampler(torch.utils.data.Sampler):
         return iter([(self.epoch, int(i)) for i in order])
 
 
+def _mixed_synthetic(versions: tuple[int, ...], split: str | None, kwargs: dict[str, Any]):
+    """``kwargs["count"]`` generated pairs shared equally by ``versions`` (the first ones take the remainder).
+
+    Each part is named by its version (``v1/synthetic-1-000000``), and the parts share the seed:
+    the versions' generators draw unrelated scenes from the same seed.
+    """
+    from ..data import open_dataset
+    from ..data.base import ConcatDataset
+
+    count, n = int(kwargs["count"]), len(versions)
+    parts = []
+    for k, version in enumerate(versions):
+        part = open_dataset("synthetic", None, split, **{**kwargs, "count": count // n + (k < count % n),
+                                                         "version": version})
+        part.name = f"v{version}"
+        parts.append(part)
+    return ConcatDataset(parts, name="synthetic")
+
+
 def open_reader(name: str, root: str | None, split: str | None, config: TrainConfig, seed_offset: int = 0,
                 root_option: str = "--root"):
     """The training (or validation) reader; ``root_option`` names the option of ``root`` in errors."""
@@ -96,14 +115,17 @@ def open_reader(name: str, root: str | None, split: str | None, config: TrainCon
     if name == "synthetic" and root is None:
         kwargs = {"count": config.synthetic_count, "size": tuple(config.synthetic_size),
                   "seed": config.synthetic_seed + seed_offset}
-        if config.synthetic_version is not None:
+        if isinstance(config.synthetic_version, int):
             kwargs["version"] = config.synthetic_version
         if config.synthetic_textures:
             kwargs["texture_sources"] = tuple(config.synthetic_textures)
         if config.synthetic_texture_dirs:
             kwargs["texture_dirs"] = tuple(config.synthetic_texture_dirs)
         kwargs.update(config.synthetic_options)
-    reader = open_dataset(name, root, split, root_option=root_option, **kwargs)
+    if isinstance(config.synthetic_version, tuple) and kwargs:
+        reader = _mixed_synthetic(config.synthetic_version, split, kwargs)
+    else:
+        reader = open_dataset(name, root, split, root_option=root_option, **kwargs)
     if len(reader) == 0:
         raise DeepPrunerInputError(f"{root or name}: no {name} pairs found" + (f" in split {split!r}" if split else ""))
     return reader
