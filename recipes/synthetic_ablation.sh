@@ -64,6 +64,7 @@ arm v2_nostructures --synthetic-version 2 --synthetic-seed 11 --synthetic-option
                     --synthetic-option repeated_patterns=false
 arm v2_nophotos     --synthetic-version 2 --synthetic-seed 11 --synthetic-option photo_textures=false
 arm v2full_seed12   --synthetic-version 2 --synthetic-seed 12   # a replicate: the noise between runs
+arm v12mix          --synthetic-version 1 2 --synthetic-seed 11   # half the pairs from each world
 [ -d "$extra" ] && arm v2_morephotos --synthetic-version 2 --synthetic-seed 11 --synthetic-texture-dir "$extra"
 
 python - "$run" <<'PY'
