@@ -8,7 +8,7 @@
 # PyPI for the PSMNet weights.  Every phase resumes: re-run the script after an interruption and
 # it continues where its checkpoint stopped.  Environment knobs: THREADS (default 1: on two
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
-# P5_STEPS, P6_STEPS, FAST_STEPS, F3_STEPS.
+# P5_STEPS, P6_STEPS, P7_STEPS, FAST_STEPS, F3_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -17,7 +17,8 @@ p2=${P2_STEPS:-625}    # phase 2 got worse after ~650 steps at lr 4e-4 (benchmar
 p3=${P3_STEPS:-1500}
 p4=${P4_STEPS:-800}
 p5=${P5_STEPS:-400}
-p6=${P6_STEPS:-300}   # the shipped Best model: see benchmarks/NOTES_train.md for the steps chosen
+p6=${P6_STEPS:-300}
+p7=${P7_STEPS:-175}   # the shipped Best model: see benchmarks/NOTES_train.md for the steps chosen
 pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # the shipped Fast model is the mean of F3's weights at steps 2300-2800
 mkdir -p "$run"
@@ -78,10 +79,14 @@ deeppruner train "${late[@]}" --out "$run/phase5" --max-steps "$p5" --lr 1e-5 \
 # 6b. Phase 6: 4 batches of 2 accumulated into each step (8 pairs), lr 5e-5, 8000 fresh pairs.
 deeppruner train "${late[@]}" --out "$run/phase6" --max-steps "$p6" --lr 5e-5 --accumulate 4 \
   --init "$run/phase5/model.pt" --synthetic-count 8000 --synthetic-seed 8 --checkpoint-every 25
+# 6c. Phase 7m: the same, on an equal mix of generator versions 1 and 2 (8000 fresh pairs).
+deeppruner train "${late[@]}" --out "$run/phase7m" --max-steps "$p7" --lr 5e-5 --accumulate 4 \
+  --init "$run/phase6/model.pt" --synthetic-count 8000 --synthetic-seed 10 --checkpoint-every 25 \
+  --synthetic-version 1 2
 
 # 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's).
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
-  --model "$run/phase6/model.pt" --preset best-kitti --precision exact --json "$run/heldout.json"
+  --model "$run/phase7m/model.pt" --preset best-kitti --precision exact --json "$run/heldout.json"
 
 # 8. The Fast default (preset fast-kitti): its feature extractor starts from the Best model's
 #    (phase 3, step 1350; 290 of Fast's 296 feature tensors fit by position: Fast lacks one SPP
@@ -104,5 +109,5 @@ deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --json "$run/heldout_fast.json"
 
 # 9. The embedded files are the models' model.pt (our format, float32; Best about 30 MB):
-echo "cp $run/phase6/model.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"
+echo "cp $run/phase7m/model.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"
 echo "python -c \"from deeppruner.network.model import DeepPruner; from deeppruner.network.config import DeepPrunerConfig; from deeppruner.network.weights import load_weights, save_weights; m = DeepPruner(DeepPrunerConfig.preset('fast-kitti')); load_weights(m, '$run/fast_mean.pt'); save_weights(m, 'src/deeppruner/assets/fast_kitti_synthetic.pt', half=True)\"   # Fast: float16 storage (15 MB; held-out EPE moved 0.001 px)"
