@@ -110,13 +110,6 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _one_or_all(values: list[int] | None) -> int | tuple[int, ...] | None:
-    """A repeatable option's values: None, the single value, or all of them."""
-    if values is None:
-        return None
-    return values[0] if len(values) == 1 else tuple(values)
-
-
 def config_from_args(args: argparse.Namespace):
     """The :class:`~deeppruner.training.config.TrainConfig` that the parsed arguments describe."""
     from ..data.synthetic import parse_options
@@ -133,7 +126,7 @@ def config_from_args(args: argparse.Namespace):
         "snapshot_every": args.snapshot_every, "log_every": args.log_every, "num_workers": args.num_workers, "seed": args.seed,
         "synthetic_count": args.synthetic_count,
         "synthetic_size": tuple(args.synthetic_size) if args.synthetic_size else None,
-        "synthetic_seed": args.synthetic_seed, "synthetic_version": _one_or_all(args.synthetic_version),
+        "synthetic_seed": args.synthetic_seed, "synthetic_version": args.synthetic_version,
         "synthetic_textures": tuple(args.synthetic_textures) if args.synthetic_textures else None,
         "synthetic_texture_dirs": tuple(args.synthetic_texture_dir) if args.synthetic_texture_dir else None,
         "synthetic_options": parse_options(args.synthetic_option) if args.synthetic_option else None,

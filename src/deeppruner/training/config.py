@@ -215,7 +215,6 @@ class TrainConfig:
         if isinstance(self.synthetic_version, tuple):
             d["synthetic_version"] = list(self.synthetic_version)
         d["model"] = json.loads(json.dumps(dict(self.model)))
-        d["synthetic_options"] = dict(self.synthetic_options)
         return d
 
     @classmethod

@@ -112,7 +112,8 @@ def open_reader(name: str, root: str | None, split: str | None, config: TrainCon
     from ..data import open_dataset
 
     kwargs: dict[str, Any] = {}
-    if name == "synthetic" and root is None:
+    generated = name == "synthetic" and root is None
+    if generated:
         kwargs = {"count": config.synthetic_count, "size": tuple(config.synthetic_size),
                   "seed": config.synthetic_seed + seed_offset}
         if isinstance(config.synthetic_version, int):
@@ -122,7 +123,7 @@ def open_reader(name: str, root: str | None, split: str | None, config: TrainCon
         if config.synthetic_texture_dirs:
             kwargs["texture_dirs"] = tuple(config.synthetic_texture_dirs)
         kwargs.update(config.synthetic_options)
-    if isinstance(config.synthetic_version, tuple) and kwargs:
+    if generated and isinstance(config.synthetic_version, tuple):
         reader = _mixed_synthetic(config.synthetic_version, split, kwargs)
     else:
         reader = open_dataset(name, root, split, root_option=root_option, **kwargs)
