@@ -1,0 +1,132 @@
+"""OpenCV's semi-global matching (SGBM) next to our models on the same held-out synthetic pairs.
+
+Users compare us with SGBM first, and the held-out real pairs (kept outside the project) put
+SGBM well ahead of the embedded default (issue 12).  This script measures the same comparison
+where ground truth is ours: the README's held-out synthetic set (version 1, 20 pairs at
+256x512) and a version-2 set, with SGBM set up as the issue describes it (128 disparities,
+holes filled).  If our model beats SGBM here by far more than it loses to it on real pairs,
+the gap is one of worlds (synthetic vs real), not of capacity.  Usage::
+
+    pip install opencv-python-headless
+    python benchmarks/sgbm_baseline.py [--count 20] [--versions 1 2] [--models best-kitti fast-kitti]
+        [--num-disp 128 192] [--json OUT.json]
+
+Accuracy only: the script prints no timings (runs on a busy machine must not be quoted).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any, Callable
+
+import numpy as np
+
+
+def fill_holes(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:
+    """Fill ``invalid`` pixels row by row with the smaller of the nearest valid disparities.
+
+    The smaller neighbour is the background one: holes in a matcher's output are mostly
+    occlusions, which belong to the farther surface.  Rows without a valid pixel become 0.
+    """
+    out = disparity.astype(np.float32).copy()
+    height, width = out.shape
+    cols = np.arange(width)
+    for y in range(height):
+        ok = ~invalid[y]
+        if not ok.any():
+            out[y] = 0.0
+            continue
+        # Index of the nearest valid pixel at or left of / right of each column.
+        left_idx = np.maximum.accumulate(np.where(ok, cols, -1))
+        right_idx = np.minimum.accumulate(np.where(ok, cols, width)[::-1])[::-1]
+        row = out[y]
+        left_val = np.where(left_idx >= 0, row[np.clip(left_idx, 0, width - 1)], np.inf)
+        right_val = np.where(right_idx < width, row[np.clip(right_idx, 0, width - 1)], np.inf)
+        out[y] = np.where(ok, row, np.minimum(left_val, right_val))
+    return out
+
+
+def sgbm_predictor(num_disp: int, block: int = 5) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """``predict_fn(left, right)`` for :func:`deeppruner.evaluation.evaluate.evaluate` using SGBM.
+
+    Settings follow OpenCV's stereo_match sample for colour images (P1/P2 scaled by the block
+    area, uniqueness 10, speckle filtering, 3-way mode); pixels SGBM leaves invalid (its
+    negative codes, the left border it cannot match) are filled by :func:`fill_holes`.
+    """
+    import cv2
+
+    matcher = cv2.StereoSGBM_create(
+        minDisparity=0, numDisparities=num_disp, blockSize=block,
+        P1=8 * 3 * block * block, P2=32 * 3 * block * block, disp12MaxDiff=1,
+        uniquenessRatio=10, speckleWindowSize=100, speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+
+    def predict(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        # OpenCV wants BGR; the order of channels barely matters to SGBM, but keep it right.
+        raw = matcher.compute(left[..., ::-1].copy(), right[..., ::-1].copy())
+        disparity = raw.astype(np.float32) / 16.0  # fixed point, 4 fractional bits
+        return fill_holes(disparity, raw < 0)
+
+    return predict
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print (and optionally write) EPE / D1 / bad-2 of SGBM and of our models per synthetic set."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--count", type=int, default=20, help="pairs per set (default 20, the README's)")
+    parser.add_argument("--versions", type=int, nargs="+", default=[1, 2], help="generator versions (default 1 2)")
+    parser.add_argument("--models", nargs="*", default=["best-kitti", "fast-kitti"],
+                        help="our presets or weight files (default: the two embedded defaults)")
+    parser.add_argument("--num-disp", type=int, nargs="+", default=[128, 192],
+                        help="SGBM disparity ranges, multiples of 16 (default 128 192)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--json", default=None, help="also write the table as JSON here")
+    args = parser.parse_args(argv)
+    try:
+        import cv2  # noqa: F401
+    except ImportError:
+        print("sgbm_baseline.py: needs OpenCV (pip install opencv-python-headless)", file=sys.stderr)
+        return 2
+    if any(n <= 0 or n % 16 for n in args.num_disp):
+        print(f"sgbm_baseline.py: --num-disp must be positive multiples of 16, got {args.num_disp}",
+              file=sys.stderr)
+        return 2
+
+    import torch
+
+    from deeppruner.data import open_dataset
+    from deeppruner.errors import DeepPrunerInputError
+    from deeppruner.evaluation.evaluate import evaluate
+    from deeppruner.inference.loading import load_predictor
+
+    torch.set_num_threads(args.threads)
+    methods: dict[str, Callable[[np.ndarray, np.ndarray], Any]] = {
+        f"SGBM {n} (holes filled)": sgbm_predictor(n) for n in args.num_disp}
+    try:
+        for spec in args.models:
+            predictor = load_predictor(spec, precision="exact")
+            methods[f"deeppruner {spec}"] = (lambda p: (lambda left, right: p.predict(left, right, seed=0)))(predictor)
+    except DeepPrunerInputError as exc:
+        print(f"sgbm_baseline.py: {exc}", file=sys.stderr)
+        return 2
+    rows: list[dict[str, Any]] = []
+    print(f"{'set':<16} {'method':<34} {'EPE px':>8} {'D1 %':>7} {'bad-2 %':>8}")
+    for version in args.versions:
+        dataset = open_dataset("synthetic", None, None, count=args.count, size=(256, 512), version=version)
+        for name, fn in methods.items():
+            report = evaluate(fn, dataset, progress=False, dataset_name=f"synthetic v{version}")
+            mean = report["mean"]
+            row = {"set": f"synthetic v{version} x{args.count}", "method": name, "epe": mean["epe_all"],
+                   "d1": mean["d1_all"], "bad2": mean["bad2_all"]}
+            rows.append(row)
+            print(f"{row['set']:<16} {name:<34} {row['epe']:8.3f} {row['d1']:7.2f} {row['bad2']:8.2f}",
+                  flush=True)
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump({"command": sys.argv, "rows": rows}, fh, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,29 @@
+"""The hole filling of ``benchmarks/sgbm_baseline.py`` (the SGBM comparison; OpenCV not needed here)."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+
+_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "sgbm_baseline.py"
+_spec = importlib.util.spec_from_file_location("sgbm_baseline", _PATH)
+sgbm_baseline = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(sgbm_baseline)
+
+
+def test_holes_take_the_smaller_nearest_valid_neighbour():
+    disp = np.array([[-1.0, 5.0, -1.0, -1.0, 9.0, -1.0]], np.float32)
+    out = sgbm_baseline.fill_holes(disp, disp < 0)
+    # left border: only a right neighbour; inside: the background (smaller) side; right border: left one
+    np.testing.assert_array_equal(out, [[5.0, 5.0, 5.0, 5.0, 9.0, 9.0]])
+
+
+def test_valid_pixels_are_kept_and_empty_rows_become_zero():
+    rng = np.random.default_rng(0)
+    disp = rng.uniform(1, 50, (3, 40)).astype(np.float32)
+    invalid = rng.random((3, 40)) < 0.3
+    invalid[1] = True
+    out = sgbm_baseline.fill_holes(disp, invalid)
+    np.testing.assert_array_equal(out[~invalid], disp[~invalid])
+    np.testing.assert_array_equal(out[1], 0.0)
+    assert np.isfinite(out).all()
