@@ -4,8 +4,9 @@ Users compare us with SGBM first, and the held-out real pairs (kept outside the 
 SGBM well ahead of the embedded default (issue 12).  This script measures the same comparison
 where ground truth is ours: the README's held-out synthetic set (version 1, 20 pairs at
 256x512) and a version-2 set, with SGBM set up as the issue describes it (128 disparities,
-holes filled).  If our model beats SGBM here by far more than it loses to it on real pairs,
-the gap is one of worlds (synthetic vs real), not of capacity.  Usage::
+holes filled).  Besides all valid pixels it scores the *interior* (valid pixels more than 4 px
+from a ground-truth disparity edge) and the *edges* apart, so sub-pixel precision on smooth
+surfaces and behaviour at discontinuities can be told apart.  Usage::
 
     pip install opencv-python-headless
     python benchmarks/sgbm_baseline.py [--count 20] [--versions 1 2] [--models best-kitti fast-kitti]
@@ -48,8 +49,17 @@ def fill_holes(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:
     return out
 
 
+def edge_band(disparity: np.ndarray, step: float = 2.0, width: int = 4) -> np.ndarray:
+    """Pixels within ``width`` px of a jump in the true ``disparity`` (Sobel magnitude > ``step``)."""
+    from scipy import ndimage
+
+    d = np.nan_to_num(disparity.astype(np.float64))
+    jump = (np.abs(ndimage.sobel(d, axis=1)) + np.abs(ndimage.sobel(d, axis=0))) > step
+    return ndimage.binary_dilation(jump, iterations=width)
+
+
 def sgbm_predictor(num_disp: int, block: int = 5) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """``predict_fn(left, right)`` for :func:`deeppruner.evaluation.evaluate.evaluate` using SGBM.
+    """A ``predict_fn(left, right) -> disparity`` (uint8 HxWx3 in, float32 HxW out) using SGBM.
 
     Settings follow OpenCV's stereo_match sample for colour images (P1/P2 scaled by the block
     area, uniqueness 10, speckle filtering, 3-way mode); pixels SGBM leaves invalid (its
@@ -97,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from deeppruner.data import open_dataset
     from deeppruner.errors import DeepPrunerInputError
-    from deeppruner.evaluation.evaluate import evaluate
+    from deeppruner.evaluation.metrics import aggregate, compute_metrics
     from deeppruner.inference.loading import load_predictor
 
     torch.set_num_threads(args.threads)
@@ -111,17 +121,29 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sgbm_baseline.py: {exc}", file=sys.stderr)
         return 2
     rows: list[dict[str, Any]] = []
-    print(f"{'set':<16} {'method':<34} {'EPE px':>8} {'D1 %':>7} {'bad-2 %':>8}")
+    print(f"{'set':<16} {'method':<34} {'EPE px':>8} {'D1 %':>7} {'bad-2 %':>8} "
+          f"{'int. bad-2':>10} {'edge bad-2':>10}")
     for version in args.versions:
         dataset = open_dataset("synthetic", None, None, count=args.count, size=(256, 512), version=version)
+        samples = [dataset[i] for i in range(len(dataset))]
+        bands = [edge_band(s.disparity) for s in samples]
         for name, fn in methods.items():
-            report = evaluate(fn, dataset, progress=False, dataset_name=f"synthetic v{version}")
-            mean = report["mean"]
-            row = {"set": f"synthetic v{version} x{args.count}", "method": name, "epe": mean["epe_all"],
-                   "d1": mean["d1_all"], "bad2": mean["bad2_all"]}
+            per: dict[str, list[dict[str, float]]] = {"all": [], "interior": [], "edge": []}
+            for sample, band in zip(samples, bands):
+                result = fn(sample.left, sample.right)
+                disp = np.asarray(result[0] if isinstance(result, tuple) else result, np.float32)
+                valid = sample.valid & np.isfinite(sample.disparity)
+                for region, mask in (("all", valid), ("interior", valid & ~band), ("edge", valid & band)):
+                    if mask.any():
+                        per[region].append(compute_metrics(disp, sample.disparity, mask))
+            mean = {region: aggregate(m)["mean"] for region, m in per.items() if m}
+            row = {"set": f"synthetic v{version} x{args.count}", "method": name,
+                   "epe": mean["all"]["epe_all"], "d1": mean["all"]["d1_all"], "bad2": mean["all"]["bad2_all"],
+                   "interior_bad2": mean["interior"]["bad2_all"], "interior_epe": mean["interior"]["epe_all"],
+                   "edge_bad2": mean["edge"]["bad2_all"], "edge_epe": mean["edge"]["epe_all"]}
             rows.append(row)
-            print(f"{row['set']:<16} {name:<34} {row['epe']:8.3f} {row['d1']:7.2f} {row['bad2']:8.2f}",
-                  flush=True)
+            print(f"{row['set']:<16} {name:<34} {row['epe']:8.3f} {row['d1']:7.2f} {row['bad2']:8.2f} "
+                  f"{row['interior_bad2']:10.2f} {row['edge_bad2']:10.2f}", flush=True)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"command": sys.argv, "rows": rows}, fh, indent=1)

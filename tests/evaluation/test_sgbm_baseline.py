@@ -27,3 +27,13 @@ def test_valid_pixels_are_kept_and_empty_rows_become_zero():
     np.testing.assert_array_equal(out[~invalid], disp[~invalid])
     np.testing.assert_array_equal(out[1], 0.0)
     assert np.isfinite(out).all()
+
+
+def test_edge_band_covers_a_few_pixels_each_side_of_a_disparity_jump():
+    disp = np.full((20, 40), 10.0, np.float32)
+    disp[:, 20:] = 30.0
+    disp[0, 0] = np.nan  # invalid ground truth must not raise
+    band = sgbm_baseline.edge_band(disp, width=4)
+    cols = np.flatnonzero(band[10])
+    assert cols.min() >= 14 and cols.max() <= 25 and {19, 20}.issubset(cols)
+    assert not band[10, :10].any() and not band[10, 30:].any()
