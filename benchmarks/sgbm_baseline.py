@@ -18,7 +18,6 @@ Accuracy only: the script prints no timings (runs on a busy machine must not be 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from typing import Any, Callable
 
@@ -107,16 +106,18 @@ def main(argv: list[str] | None = None) -> int:
 
     from deeppruner.data import open_dataset
     from deeppruner.errors import DeepPrunerInputError
+    from deeppruner.evaluation.evaluate import write_report
     from deeppruner.evaluation.metrics import aggregate, compute_metrics
     from deeppruner.inference.loading import load_predictor
 
     torch.set_num_threads(args.threads)
-    methods: dict[str, Callable[[np.ndarray, np.ndarray], Any]] = {
+    # Every method maps (left, right) to a disparity map alone.
+    methods: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
         f"SGBM {n} (holes filled)": sgbm_predictor(n) for n in args.num_disp}
     try:
         for spec in args.models:
             predictor = load_predictor(spec, precision="exact")
-            methods[f"deeppruner {spec}"] = (lambda p: (lambda left, right: p.predict(left, right, seed=0)))(predictor)
+            methods[f"deeppruner {spec}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)[0]
     except DeepPrunerInputError as exc:
         print(f"sgbm_baseline.py: {exc}", file=sys.stderr)
         return 2
@@ -130,8 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, fn in methods.items():
             per: dict[str, list[dict[str, float]]] = {"all": [], "interior": [], "edge": []}
             for sample, band in zip(samples, bands):
-                result = fn(sample.left, sample.right)
-                disp = np.asarray(result[0] if isinstance(result, tuple) else result, np.float32)
+                disp = np.asarray(fn(sample.left, sample.right), np.float32)
                 valid = sample.valid & np.isfinite(sample.disparity)
                 for region, mask in (("all", valid), ("interior", valid & ~band), ("edge", valid & band)):
                     if mask.any():
@@ -145,8 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{row['set']:<16} {name:<34} {row['epe']:8.3f} {row['d1']:7.2f} {row['bad2']:8.2f} "
                   f"{row['interior_bad2']:10.2f} {row['edge_bad2']:10.2f}", flush=True)
     if args.json:
-        with open(args.json, "w") as fh:
-            json.dump({"command": sys.argv, "rows": rows}, fh, indent=1)
+        write_report(args.json, {"command": sys.argv, "rows": rows})
     return 0
 
 
