@@ -122,6 +122,6 @@ deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshot
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --json "$run/heldout_fast.json"
 
-# 9. The embedded files are the models' model.pt (our format, float32; Best about 30 MB):
+# 9. The embedded files are the two snapshot means (our format; Best float32, about 30 MB):
 echo "cp $run/best_mean.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"
 echo "python -c \"from deeppruner.network.model import DeepPruner; from deeppruner.network.config import DeepPrunerConfig; from deeppruner.network.weights import load_weights, save_weights; m = DeepPruner(DeepPrunerConfig.preset('fast-kitti')); load_weights(m, '$run/fast_mean.pt'); save_weights(m, 'src/deeppruner/assets/fast_kitti_synthetic.pt', half=True)\"   # Fast: float16 storage (15 MB; held-out EPE moved 0.001 px)"
