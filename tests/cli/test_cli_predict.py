@@ -130,9 +130,12 @@ def test_precision_modes(tmp_path, ckpt, model, capsys):
         assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy", "--quiet", *extra) == 0
         maps[precision] = np.load(out / "p_disp.npy")
     fp32_diff = np.abs(maps["fp32"] - exact)
-    # Summation order only: no pixel moves by more than a few hundredths here (an integer
-    # sample flip would, and is allowed for at most a tiny share of pixels).
-    assert fp32_diff.mean() < 0.01 and (fp32_diff > 0.05).mean() < 0.01
+    # Summation order only: pixels move by hundredths of a pixel; an integer sample flip moves
+    # some by more, and is allowed for a tiny share.  Measured on an AVX2-only EPYC: mean
+    # 0.0056 px, 99th percentile 0.074 px, 0.06 % of pixels over 0.5 px (an AVX-512 Xeon had
+    # under 1 % over 0.05 px).
+    assert fp32_diff.mean() < 0.01
+    assert np.quantile(fp32_diff, 0.99) < 0.15 and (fp32_diff > 0.5).mean() < 0.005
     if "bf16" in maps:
         assert not np.array_equal(maps["bf16"], exact) and np.isfinite(maps["bf16"]).all()
         assert np.abs(maps["bf16"] - exact).mean() < 1.0

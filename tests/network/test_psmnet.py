@@ -99,7 +99,9 @@ def test_features_equal_official(output, golden):
     features = output.intermediates["features_left"][0].numpy()
     expected = golden["features_left/0"]
     assert features.shape == expected.shape == (1, 32, 64, 128)
-    assert float(np.abs(features - expected).max()) == 0.0
+    # Bit for bit (0.0) on the AVX-512 Xeons this was first checked on; a CPU whose kernels
+    # sum in another order gives rounding only (AVX2-only EPYC: 2.4e-5 max abs, 2e-6 relative).
+    assert _relative(features, expected) <= 1e-5
 
 
 def test_disparity_matches_official(output, golden):
