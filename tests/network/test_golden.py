@@ -143,11 +143,6 @@ def test_final_outputs(run):
         assert out.disparity is out.refined_disparity
 
 
-def _flip_share(ours: torch.Tensor, recorded: torch.Tensor) -> float:
-    """Share of particles whose whole-pixel truncation differs from the recording's."""
-    return (ours.long() != recorded.long()).float().mean().item()
-
-
 def test_end_to_end(run):
     """The whole forward pass from the images: 1e-4 everywhere unless a particle truncates the
     other way (see the module docstring); then the flips must be rare and rounding-sized."""
@@ -157,11 +152,11 @@ def test_end_to_end(run):
         assert rel_err(inter[key][0], data[key][0]) < TOL, key
     first, recorded = inter["patch_match_outputs"][0], data["patch_match_outputs"][0]
     assert rel_err(first, recorded) < TOL
-    flips = _flip_share(first, recorded)
-    assert flips <= MAX_FLIP_SHARE
-    if flips > 0:
+    # Particles whose whole-pixel truncation differs from the recording's.
+    flipped = first.long() != recorded.long()
+    assert flipped.float().mean().item() <= MAX_FLIP_SHARE
+    if flipped.any():
         # A flipped particle lies within rounding of an integer on one side or the other.
-        flipped = first.long() != recorded.long()
         assert (first[flipped] - first[flipped].round()).abs().max() < 1e-3
         return
     for key in INTERMEDIATE_KEYS[2:]:
