@@ -6,7 +6,7 @@ import argparse
 from typing import Any
 
 from ..network.config import DEFAULT_PRESET
-from .options import add_precision_option
+from .options import add_filter_option, add_precision_option
 
 DEFAULT_OUT_DIR = "deeppruner-demo"
 
@@ -21,6 +21,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     add_precision_option(p)
+    add_filter_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -34,10 +35,11 @@ def run(args: argparse.Namespace) -> int:
 
     check_device(args.device)
     check_output_dir(args.output_dir, "-o/--output-dir")
-    report = run_demo(args.output_dir, device=args.device, precision=args.precision)
+    report = run_demo(args.output_dir, device=args.device, precision=args.precision, filter=args.filter)
     h, w = report.size
     if report.trained:
-        print(f"model: {DEFAULT_PRESET}, weights {report.weights_source}, precision {report.precision}")
+        print(f"model: {DEFAULT_PRESET}, weights {report.weights_source}, precision {report.precision}, "
+              f"filter {args.filter}")
     else:
         print(f"model: {DEFAULT_PRESET} with UNTRAINED (randomly initialised) weights - no trained default "
               "ships with this installation, so the disparity below is meaningless; pass trained "

@@ -8,7 +8,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_PRESET
-from .options import add_precision_option, add_random_weights_option
+from .options import add_filter_option, add_precision_option, add_random_weights_option
 
 from ..data import DATASETS
 
@@ -51,6 +51,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default 0)")
     add_precision_option(p)
+    add_filter_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -85,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
             f"{args.root}: no {args.dataset} pairs found"
             + (f" in split {args.split!r}" if args.split else ""))
     predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision,
-                               random_weights=args.random_weights)
+                               random_weights=args.random_weights, filter=args.filter)
     seed = args.seed
 
     def predict_fn(left, right):
@@ -97,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
     report["model"] = {"spec": args.model or DEFAULT_PRESET, "preset": args.preset,
                        "weights_source": getattr(predictor, "weights_source", "unknown"),
                        "random_weights": args.random_weights,
-                       "precision": getattr(predictor, "precision", args.precision)}
+                       "precision": getattr(predictor, "precision", args.precision),
+                       "filter": args.filter}
     report["split"] = args.split
     if not args.quiet:
         print("\n".join(summary_lines(report)))

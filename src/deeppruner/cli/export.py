@@ -38,7 +38,8 @@ def run(args: argparse.Namespace) -> int:
 
     check_output_file(args.output, "-o/--output")
     # Export traces the model with the reference float operations.
-    predictor = load_predictor(args.model, args.preset, precision="exact", random_weights=args.random_weights)
+    predictor = load_predictor(args.model, args.preset, precision="exact", random_weights=args.random_weights,
+                               filter="none")
     assert isinstance(predictor, TorchPredictor)
     height, width = predictor.config.padded_size(args.height, args.width)
     path = export_model(predictor.model, args.output, args.format, args.height, args.width)

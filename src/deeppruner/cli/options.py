@@ -25,3 +25,12 @@ def add_precision_option(parser: Any, default: str | None = "auto") -> None:
                              "rounding (about 1.7-2x faster on a CPU); bf16: bfloat16 convolutions, "
                              "about 3x faster again on CPUs with AMX / AVX512-BF16, slightly "
                              "different outputs")
+
+
+def add_filter_option(parser: Any) -> None:
+    """The ``--filter`` option shared by predict, evaluate, demo and serve."""
+    parser.add_argument("--filter", default="median", choices=("median", "none"),
+                        help="median (default): edge-aware weighted median of the disparity, guided "
+                             "by the left image and the uncertainty (deeppruner.filtering; sharper "
+                             "depth edges, fewer outliers, about 1.2 s at 384x1248 on 2 CPU cores); "
+                             "none: the network's own map (as the official code gives it)")

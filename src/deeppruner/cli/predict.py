@@ -15,7 +15,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_PRESET
-from .options import add_precision_option, add_random_weights_option
+from .options import add_filter_option, add_precision_option, add_random_weights_option
 
 DEFAULT_OUT_DIR = "deeppruner-output"
 
@@ -63,6 +63,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="ONNX file for --backend onnxruntime (same as --model FILE.onnx)")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default: 0)")
     add_precision_option(p, default=None)
+    add_filter_option(p)
     p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
                    help="LEFT.mp4 RIGHT.mp4, or one SBS.mp4 with --side-by-side; writes <stem>_disp.mp4")
     p.add_argument("--side-by-side", action="store_true", help="--video is one side-by-side video")
@@ -159,10 +160,11 @@ def run(args: argparse.Namespace) -> int:
         # The driver needs only the config (pair checks, colour scale): the plain model on the CPU;
         # the Ray actors load the real one.
         predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact",
-                                   random_weights=args.random_weights)
+                                   random_weights=args.random_weights, filter="none")
     else:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
-                                   args.precision or "auto", random_weights=args.random_weights)
+                                   args.precision or "auto", random_weights=args.random_weights,
+                                   filter=args.filter)
     max_disp = float(args.max_disp or predictor.config.max_disp)
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
@@ -202,7 +204,7 @@ def run(args: argparse.Namespace) -> int:
                                     device=args.device, backend=args.backend, onnx=args.onnx,
                                     precision=args.precision or "auto", seed=args.seed, workers=args.ray_workers,
                                     address=args.ray, progress=progress,
-                                    random_weights=args.random_weights)
+                                    random_weights=args.random_weights, filter=args.filter)
         else:
             written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
                                 progress=progress)

@@ -8,7 +8,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_PRESET
-from .options import add_precision_option
+from .options import add_filter_option, add_precision_option
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -25,6 +25,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     add_precision_option(p)
+    add_filter_option(p)
     p.add_argument("--max-queue", type=int, default=4, metavar="N",
                    help="requests that may wait behind the running one; more get 503 (default: 4)")
     p.add_argument("--max-pixels", type=int, default=2_000_000, metavar="N",
@@ -56,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
             "pip install 'deeppruner[serve]'") from None
     from ..inference.loading import load_predictor, resolve_model
 
-    predictor = load_predictor(args.model, args.preset, args.device, "torch", None, args.precision)
+    predictor = load_predictor(args.model, args.preset, args.device, "torch", None, args.precision,
+                               filter=args.filter)
     name, weights = resolve_model(args.model, args.preset)
     precision = getattr(predictor, "precision", args.precision)  # auto resolved: bf16 or fp32
     settings = ServeSettings(model_name=str(weights or name), precision=precision, device=args.device,

@@ -2,7 +2,8 @@
 
 Used by ``deeppruner benchmark --accuracy N``: pairs ``0..N-1`` of
 ``SyntheticStereo(N, (256, 512), seed=0, version=1)`` (the held-out world: training data
-uses other seeds), EPE and D1 over valid pixels, averaged per pair.  Networks without trained
+uses other seeds), EPE and D1 over valid pixels, averaged per pair, of the networks' own maps (``--filter none``:
+the benchmark is about the networks).  Networks without trained
 weights (a preset that ships none, PSMNet without ``--psmnet-weights``) are left out, not
 scored with random weights.
 """
@@ -30,9 +31,10 @@ def held_out_accuracy(names: Sequence[str], count: int, precision: str, device: 
         if name == "psmnet":
             if psmnet_weights is None:
                 continue
-            predictor = load_predictor(psmnet_weights, "psmnet", device=device, precision=precision)
+            predictor = load_predictor(psmnet_weights, "psmnet", device=device, precision=precision,
+                                       filter="none")
         else:
-            predictor = load_predictor(name, device=device, precision=precision)
+            predictor = load_predictor(name, device=device, precision=precision, filter="none")
         if predictor.weights_source == "random initialisation":
             continue
         scores = []

@@ -73,11 +73,13 @@ class DemoReport:
 
 
 def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu",
-             precision: str = "auto") -> DemoReport:
+             precision: str = "auto", filter: str = "median") -> DemoReport:  # noqa: A002
     """Run ``load_model(preset)`` on the shipped pair and write disparity, colour and uncertainty.
 
     ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS` (``auto``:
     :func:`~deeppruner.inference.precision.resolve_precision`; the report says which ran).
+    ``filter`` is ``"median"`` (:class:`~deeppruner.inference.predictor.FilteredPredictor`,
+    as ``predict`` does by default) or ``"none"``.
 
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
@@ -85,7 +87,7 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     from ..network.model import RANDOM_WEIGHTS, default_weights_path, load_model
     from .pairs import read_pair
     from .precision import apply_precision
-    from .predictor import TorchPredictor
+    from .predictor import FilteredPredictor, Predictor, TorchPredictor, check_filter
     from .running import PairResult, SaveOptions, save_prediction
 
     assets = demo_asset_paths()
@@ -93,7 +95,10 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     start = time.perf_counter()
     # Without shipped weights the demo still runs, and says so loudly (DemoReport.trained).
     weights = None if default_weights_path(preset) is not None else RANDOM_WEIGHTS
-    predictor = TorchPredictor(apply_precision(load_model(preset, weights, device=device), precision))
+    check_filter(filter)
+    predictor: Predictor = TorchPredictor(apply_precision(load_model(preset, weights, device=device), precision))
+    if filter == "median":
+        predictor = FilteredPredictor(predictor, device=device)
     timings["load"] = time.perf_counter() - start
     left, right = read_pair(assets["left"], assets["right"])
     start = time.perf_counter()

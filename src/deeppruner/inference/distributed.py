@@ -30,6 +30,7 @@ import numpy as np
 
 from ..errors import DeepPrunerInputError
 from .loading import load_predictor
+from .predictor import DEFAULT_FILTER
 from .pairs import read_pair
 from .predictor import Predictor
 from .running import PairResult, SaveOptions, check_run, output_stem, write_result
@@ -75,9 +76,10 @@ class _PredictActor:
     """A Ray Data actor holding one model; predicts one pair per call."""
 
     def __init__(self, model: str | None, preset: str | None, device: str, backend: str,
-                 onnx: str | None, precision: str, seed: int, random_weights: bool = False) -> None:
+                 onnx: str | None, precision: str, seed: int, random_weights: bool = False,
+                 filter: str = DEFAULT_FILTER) -> None:  # noqa: A002 - the --filter option
         self.predictor = load_predictor(model, preset, device, backend, onnx, precision,
-                                        random_weights=random_weights)
+                                        random_weights=random_weights, filter=filter)
         self.seed = seed
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -119,12 +121,12 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                   device: str = "cpu", backend: str = "torch", onnx: str | None = None,
                   precision: str = "fp32", seed: int = 0, workers: int = 1,
                   address: str | None = LOCAL, progress: bool = True,
-                  random_weights: bool = False) -> list[Path]:
+                  random_weights: bool = False, filter: str = DEFAULT_FILTER) -> list[Path]:  # noqa: A002
     """Predict and save ``pairs`` on Ray; returns the written paths (like ``run_pairs``).
 
     ``checker`` is a predictor used on the driver only to validate the pairs (its config);
     the actors load their own from ``model``/``preset``/``device``/``backend``/``onnx``/
-    ``precision``.  ``address`` of :data:`LOCAL` (or None) starts a local cluster of 2 CPUs;
+    ``precision``/``filter``.  ``address`` of :data:`LOCAL` (or None) starts a local cluster of 2 CPUs;
     anything else (``auto``, ``ray://head:10001``, ``head:6379``) joins that cluster.
     """
     if workers < 1:
@@ -166,7 +168,8 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                             fn_constructor_kwargs=dict(model=model, preset=preset, device=device,
                                                        backend=backend, onnx=onnx,
                                                        precision=precision, seed=seed,
-                                                       random_weights=random_weights))
+                                                       random_weights=random_weights,
+                                                       filter=filter))
         ds = ds.map(_Writer(out_dir, options))
         written: list[Path] = []
         rows = ds.iter_rows()

@@ -7,7 +7,7 @@ from pathlib import Path
 from ..errors import DeepPrunerInputError
 from ..io import PathLike
 from .precision import apply_precision, check_precision
-from .predictor import Predictor, TorchPredictor
+from .predictor import DEFAULT_FILTER, FilteredPredictor, Predictor, TorchPredictor, check_filter
 
 def resolve_model(spec: str | None, preset: str | None = None,
                   random_weights: bool = False) -> tuple[str | None, Path | str | None]:
@@ -79,15 +79,26 @@ def resolve_backend(model: str | None, backend: str | None,
 
 def load_predictor(model: str | None = None, preset: str | None = None, device: str = "cpu",
                    backend: str | None = None, onnx_path: PathLike | None = None,
-                   precision: str = "auto", random_weights: bool = False) -> Predictor:
-    """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights``.
+                   precision: str = "auto", random_weights: bool = False,
+                   filter: str = DEFAULT_FILTER) -> Predictor:  # noqa: A002 - the --filter option
+    """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights/--filter``.
 
     ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`).
     ``precision`` (torch backend only) is one of :data:`PRECISIONS`; see :func:`apply_precision`.
+    ``filter`` is one of :data:`~deeppruner.inference.predictor.FILTERS`: ``"median"`` (the
+    default) wraps the predictor in :class:`FilteredPredictor`; ``"none"`` gives the network's
+    own map.
     """
     from ..network.devices import check_device
 
     check_device(device)
+    check_filter(filter)
+    predictor = _load_unfiltered(model, preset, device, backend, onnx_path, precision, random_weights)
+    return FilteredPredictor(predictor, device=device) if filter == "median" else predictor
+
+
+def _load_unfiltered(model: str | None, preset: str | None, device: str, backend: str | None,
+                     onnx_path: PathLike | None, precision: str, random_weights: bool) -> Predictor:
     backend, onnx_path = resolve_backend(model, backend, onnx_path)
     if backend == "onnxruntime":
         if onnx_path is None:

@@ -51,3 +51,67 @@ class TorchPredictor(Predictor):
         # torch.from_numpy warns on read-only arrays (Pillow gives those); copying is cheap.
         left_rgb, right_rgb = (np.array(a, copy=not a.flags.writeable) for a in (left_rgb, right_rgb))
         return self.model.predict(left_rgb, right_rgb, seed=seed)
+
+
+FILTERS = ("median", "none")
+"""``--filter`` choices: ``median`` (:func:`deeppruner.filtering.weighted_median_filter`) or ``none``."""
+
+DEFAULT_FILTER = "median"
+"""What ``predict``, ``evaluate``, ``demo`` and ``serve`` apply by default (and :func:`load_predictor`)."""
+
+
+def check_filter(name: str) -> None:
+    """Refuse an unknown ``--filter`` with a one-line :class:`~deeppruner.DeepPrunerInputError`."""
+    from ..errors import DeepPrunerInputError
+
+    if name not in FILTERS:
+        raise DeepPrunerInputError(f"--filter: unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
+
+
+class FilteredPredictor(Predictor):
+    """Any predictor followed by the left-image-guided weighted median filter on its disparity.
+
+    The uncertainty is the network's, unfiltered.  The filter runs on ``device`` (the model's).  Everything else (``config``, ``precision``,
+    ``weights_source``, size limits, the wrapped ``model``) is the wrapped predictor's.
+    """
+
+    def __init__(self, base: Predictor, config: Any = None, device: str = "cpu") -> None:
+        from ..filtering import MedianFilterConfig
+
+        self.base = base
+        self.device = device
+        self.filter_config = config if config is not None else MedianFilterConfig()
+        self.config = base.config
+        self.weights_source = base.weights_source
+        self.name = base.name
+
+    def __getattr__(self, item: str) -> Any:
+        # Only reached for attributes not set here: the wrapped predictor's (model, precision, ...).
+        if item == "base":
+            raise AttributeError(item)
+        return getattr(self.base, item)
+
+    def max_image_size(self) -> tuple[int, int] | None:
+        """The wrapped predictor's limit."""
+        return self.base.max_image_size()
+
+    def check_image_size(self, name: Any, height: int, width: int) -> None:
+        """The wrapped predictor's check."""
+        self.base.check_image_size(name, height, width)
+
+    def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The wrapped prediction with its disparity median-filtered, guided by ``left_rgb``."""
+        import torch
+
+        from ..filtering import weighted_median_filter
+
+        disparity, uncertainty = self.base.predict(left_rgb, right_rgb, seed=seed)
+        def tensor(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.array(a, dtype=np.float32)).to(self.device)
+
+        with torch.inference_mode():
+            filtered = weighted_median_filter(tensor(disparity)[None, None],
+                                              tensor(left_rgb).permute(2, 0, 1)[None],
+                                              tensor(uncertainty)[None, None], self.filter_config)
+        return filtered[0, 0].cpu().numpy(), uncertainty

@@ -1,0 +1,123 @@
+"""Edge-aware weighted median filtering of a disparity map, guided by the left image.
+
+A stereo network's map is blurred across depth edges (bilinear upsampling from 1/4 or 1/8
+resolution mixes foreground and background) and noisy in flat regions.  A weighted median
+over a window, with each neighbour weighted by its colour similarity to the centre pixel and by
+its confidence, snaps an edge pixel to the side whose colour it shares and replaces outliers by
+a value the neighbourhood agrees on; unlike a weighted mean it never invents a disparity in
+between two surfaces.  This is the classical post-process of local stereo matchers (Ma et al.,
+"Constant time weighted median filtering for stereo matching", ICCV 2013, among others).
+
+Layout: ``disparity`` and ``uncertainty`` are (B, 1, H, W) in input pixels; ``image`` is
+(B, 3, H, W) with 8-bit values (0-255), so ``sigma_color`` is in grey levels.
+
+The median is found without sorting (a sort of K candidates per pixel costs several times
+more on a CPU): a bisection on the disparity value, ``iterations`` halvings of each pixel's
+candidate range, ending on the smallest candidate above the lower bound, so the output is
+always one of the window's own disparities.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["MedianFilterConfig", "weighted_median_filter"]
+
+
+@dataclass(frozen=True)
+class MedianFilterConfig:
+    """Settings of :func:`weighted_median_filter` (defaults chosen on synthetic validation sets).
+
+    * ``radius``, ``step``: the window is every ``step``-th pixel within ``radius`` px in x and y
+      (12 and 3: 9 x 9 = 81 neighbours over a 25 x 25 px area).
+    * ``sigma_color``: Gaussian width of the colour weight (sum of squared RGB differences).
+    * ``sigma_uncertainty``: a neighbour's weight is multiplied by exp(-uncertainty / this), so
+      pixels with a narrow confidence range count more; ``None`` ignores the uncertainty.
+    * ``iterations``: bisection steps (the output is exact once an interval holds one candidate).
+    * ``tile_rows``: rows processed at once (bounds memory at K x tile_rows x W floats).
+    """
+
+    radius: int = 12
+    step: int = 3
+    sigma_color: float = 25.0
+    sigma_uncertainty: float | None = 10.0
+    iterations: int = 10
+    tile_rows: int = 32
+
+    def __post_init__(self) -> None:
+        if self.radius < 0 or self.step < 1 or self.iterations < 1 or self.tile_rows < 1:
+            raise ValueError(f"MedianFilterConfig: radius >= 0, step, iterations and tile_rows >= 1 "
+                             f"needed, got {self}")
+        if self.sigma_color <= 0 or (self.sigma_uncertainty is not None and self.sigma_uncertainty <= 0):
+            raise ValueError(f"MedianFilterConfig: sigmas must be > 0, got {self}")
+
+    @property
+    def offsets(self) -> list[tuple[int, int]]:
+        """(dy, dx) of the window's neighbours, the centre included."""
+        r, s = self.radius, self.step
+        return [(dy, dx) for dy in range(-r, r + 1, s) for dx in range(-r, r + 1, s)]
+
+
+def _shifted(padded: torch.Tensor, offsets: list[tuple[int, int]], r: int, h: int, w: int) -> torch.Tensor:
+    """(K, C, h, w) views of a (C, h + 2r, w + 2r) tensor at each offset, stacked."""
+    return torch.stack([padded[:, r + dy:r + dy + h, r + dx:r + dx + w] for dy, dx in offsets])
+
+
+def _median_tile(cands: torch.Tensor, weights: torch.Tensor, iterations: int) -> torch.Tensor:
+    """Weighted (lower) median over dim 0 of (K, h, w) candidates: bisection on the value."""
+    half = weights.sum(0) * 0.5
+    # lo stays below the median (weight at or below lo < half), hi at or above it.
+    lo = cands.amin(0) - 1e-3
+    hi = cands.amax(0)
+    zero = weights.new_zeros(())
+    for _ in range(iterations):
+        mid = (lo + hi) * 0.5
+        above = torch.where(cands <= mid, weights, zero).sum(0) >= half
+        hi = torch.where(above, mid, hi)
+        lo = torch.where(above, lo, mid)
+    return torch.where(cands > lo, cands, torch.inf).amin(0)
+
+
+def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
+                           uncertainty: torch.Tensor | None = None,
+                           config: MedianFilterConfig = MedianFilterConfig()) -> torch.Tensor:
+    """Colour- and confidence-weighted median of ``disparity`` (B, 1, H, W) over a window.
+
+    ``image`` (B, 3, H, W, values 0-255) guides the weights; ``uncertainty`` (B, 1, H, W, px),
+    when given and ``config.sigma_uncertainty`` is set, down-weights unsure neighbours.  Borders
+    replicate the edge pixels.  Returns a (B, 1, H, W) float32 map whose every value is a
+    disparity of the input window (never an average), on the input's device.
+    """
+    if disparity.dim() != 4 or disparity.shape[1] != 1:
+        raise ValueError(f"disparity must be (B, 1, H, W), got {tuple(disparity.shape)}")
+    b, _, h, w = disparity.shape
+    if image.shape != (b, 3, h, w):
+        raise ValueError(f"image must be (B, 3, H, W) = {(b, 3, h, w)}, got {tuple(image.shape)}")
+    use_unc = uncertainty is not None and config.sigma_uncertainty is not None
+    if use_unc and uncertainty.shape != disparity.shape:  # type: ignore[union-attr]
+        raise ValueError(f"uncertainty must have the disparity's shape {tuple(disparity.shape)}, "
+                         f"got {tuple(uncertainty.shape)}")  # type: ignore[union-attr]
+    r, offsets = config.radius, config.offsets
+    pad = (r, r, r, r)
+    disp_p = F.pad(disparity.float(), pad, mode="replicate")
+    img_p = F.pad(image.float(), pad, mode="replicate")
+    unc_p = F.pad(uncertainty.float(), pad, mode="replicate") if use_unc else None  # type: ignore[union-attr]
+    colour_scale = -1.0 / (2.0 * config.sigma_color ** 2)
+    out = torch.empty_like(disparity, dtype=torch.float32)
+    for i in range(b):
+        for y0 in range(0, h, config.tile_rows):
+            th = min(h, y0 + config.tile_rows) - y0
+            rows = slice(y0, y0 + th + 2 * r)
+            cands = _shifted(disp_p[i, :, rows], offsets, r, th, w)[:, 0]
+            colours = _shifted(img_p[i, :, rows], offsets, r, th, w)
+            centre = img_p[i, :, y0 + r:y0 + r + th, r:r + w]
+            logw = (colours - centre).square_().sum(1).mul_(colour_scale)
+            if unc_p is not None:
+                logw.sub_(_shifted(unc_p[i, :, rows], offsets, r, th, w)[:, 0] / config.sigma_uncertainty)
+            # Relative weights only matter: scaled so the largest is 1, none underflows to all-zero.
+            logw.sub_(logw.amax(0, keepdim=True))
+            out[i, 0, y0:y0 + th] = _median_tile(cands, logw.exp_(), config.iterations)
+    return out
