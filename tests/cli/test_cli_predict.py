@@ -15,6 +15,7 @@ import torch
 from PIL import Image
 
 from deeppruner import cli
+from deeppruner.inference.filtering import weighted_median_filter
 from deeppruner.network.model import load_model
 from deeppruner.network.patchmatch import make_patch_match_noise
 from deeppruner.io import read_image, read_kitti_disparity, read_pfm
@@ -51,11 +52,17 @@ def model(ckpt: Path):
     return load_model("fast-kitti", ckpt)
 
 
-def _reference(model, left_path: Path, right_path: Path, seed: int = 0):
+def _reference(model, left_path: Path, right_path: Path, seed: int = 0, filtered: bool = True):
+    """What predict writes: the network's map, then (the default ``--filter median``) the filter."""
     left, right = read_image(left_path), read_image(right_path)
     ph, pw = model.padded_size(*left.shape[:2])
     noise = make_patch_match_noise(model.config, ph, pw, seed)
-    return model.predict(left.copy(), right.copy(), patch_match_noise=noise)
+    disp, unc = model.predict(left.copy(), right.copy(), patch_match_noise=noise)
+    if filtered:
+        as_tensor = lambda a: torch.from_numpy(np.array(a, dtype=np.float32))  # noqa: E731
+        disp = weighted_median_filter(as_tensor(disp)[None, None], as_tensor(left).permute(2, 0, 1)[None],
+                                      as_tensor(unc)[None, None])[0, 0].numpy()
+    return disp, unc
 
 
 def _main(*argv: str) -> int:
@@ -117,7 +124,7 @@ def test_precision_modes(tmp_path, ckpt, model, capsys):
     from deeppruner.inference import DEFAULT_PRECISION
 
     lp, rp = _save_pair(tmp_path, "p.png", 256, 320)
-    exact, _ = _reference(model, lp, rp)
+    exact, _ = _reference(model, lp, rp, filtered=False)
     maps = {}
     has_bf16 = torch.ops.mkldnn._is_mkldnn_bf16_supported()
     if not has_bf16:
@@ -127,7 +134,8 @@ def test_precision_modes(tmp_path, ckpt, model, capsys):
     for precision in ("fp32", "bf16", "default") if has_bf16 else ("fp32", "default"):
         extra = () if precision == "default" else ("--precision", precision)
         out = tmp_path / precision
-        assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy", "--quiet", *extra) == 0
+        assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy", "--quiet",
+                     "--filter", "none", *extra) == 0
         maps[precision] = np.load(out / "p_disp.npy")
     fp32_diff = np.abs(maps["fp32"] - exact)
     # Summation order only: pixels move by hundredths of a pixel; an integer sample flip moves

@@ -31,6 +31,6 @@ def add_filter_option(parser: Any) -> None:
     """The ``--filter`` option shared by predict, evaluate, demo and serve."""
     parser.add_argument("--filter", default="median", choices=("median", "none"),
                         help="median (default): edge-aware weighted median of the disparity, guided "
-                             "by the left image and the uncertainty (deeppruner.filtering; sharper "
+                             "by the left image and the uncertainty (deeppruner.inference.filtering; sharper "
                              "depth edges, fewer outliers, about 1.2 s at 384x1248 on 2 CPU cores); "
                              "none: the network's own map (as the official code gives it)")

@@ -54,7 +54,7 @@ class TorchPredictor(Predictor):
 
 
 FILTERS = ("median", "none")
-"""``--filter`` choices: ``median`` (:func:`deeppruner.filtering.weighted_median_filter`) or ``none``."""
+"""``--filter`` choices: ``median`` (:func:`deeppruner.inference.filtering.weighted_median_filter`) or ``none``."""
 
 DEFAULT_FILTER = "median"
 """What ``predict``, ``evaluate``, ``demo`` and ``serve`` apply by default (and :func:`load_predictor`)."""
@@ -76,7 +76,7 @@ class FilteredPredictor(Predictor):
     """
 
     def __init__(self, base: Predictor, config: Any = None, device: str = "cpu") -> None:
-        from ..filtering import MedianFilterConfig
+        from .filtering import MedianFilterConfig
 
         self.base = base
         self.device = device
@@ -104,7 +104,7 @@ class FilteredPredictor(Predictor):
         """The wrapped prediction with its disparity median-filtered, guided by ``left_rgb``."""
         import torch
 
-        from ..filtering import weighted_median_filter
+        from .filtering import weighted_median_filter
 
         disparity, uncertainty = self.base.predict(left_rgb, right_rgb, seed=seed)
         def tensor(a: np.ndarray) -> torch.Tensor:

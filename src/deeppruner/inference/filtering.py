@@ -13,8 +13,9 @@ Layout: ``disparity`` and ``uncertainty`` are (B, 1, H, W) in input pixels; ``im
 
 The median is found without sorting (a sort of K candidates per pixel costs several times
 more on a CPU): a bisection on the disparity value, ``iterations`` halvings of each pixel's
-candidate range, ending on the smallest candidate above the lower bound, so the output is
-always one of the window's own disparities.
+candidate range, ending on the smallest candidate of positive weight above the lower bound, so
+the output is always one of the window's own disparities and within the last interval's width
+of the exact weighted median.
 """
 
 from __future__ import annotations
@@ -78,7 +79,9 @@ def _median_tile(cands: torch.Tensor, weights: torch.Tensor, iterations: int) ->
         above = torch.where(cands <= mid, weights, zero).sum(0) >= half
         hi = torch.where(above, mid, hi)
         lo = torch.where(above, lo, mid)
-    return torch.where(cands > lo, cands, torch.inf).amin(0)
+    # Weight moved from below lo to at or above half within (lo, hi], so a candidate of positive
+    # weight lies there; a weightless one (an underflowed exp) must never be picked.
+    return torch.where((cands > lo) & (weights > 0), cands, torch.inf).amin(0)
 
 
 def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
