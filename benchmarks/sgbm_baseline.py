@@ -10,7 +10,11 @@ surfaces and behaviour at discontinuities can be told apart.  Usage::
 
     pip install opencv-python-headless
     python benchmarks/sgbm_baseline.py [--count 20] [--versions 1 2] [--models best-kitti fast-kitti]
-        [--num-disp 128 192] [--json OUT.json]
+        [--num-disp 128 192] [--filters none median] [--json OUT.json]
+
+``--filters`` runs every method as it comes (``none``) and followed by the product's weighted
+median (``median``, :func:`deeppruner.inference.filtering.weighted_median_filter`; for SGBM,
+which has no uncertainty, colour weights only), so the filter's gain is seen on SGBM too.
 
 Accuracy only: the script prints no timings (runs on a busy machine must not be quoted).
 """
@@ -89,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="our presets or weight files (default: the two embedded defaults)")
     parser.add_argument("--num-disp", type=int, nargs="+", default=[128, 192],
                         help="SGBM disparity ranges, multiples of 16 (default 128 192)")
+    parser.add_argument("--filters", nargs="+", default=["none", "median"], choices=["none", "median"],
+                        help="each method without and/or with the weighted median (default both)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--json", default=None, help="also write the table as JSON here")
     args = parser.parse_args(argv)
@@ -108,21 +114,42 @@ def main(argv: list[str] | None = None) -> int:
     from deeppruner.errors import DeepPrunerInputError
     from deeppruner.evaluation.evaluate import write_report
     from deeppruner.evaluation.metrics import aggregate, compute_metrics
+    from deeppruner.inference.filtering import weighted_median_filter
     from deeppruner.inference.loading import load_predictor
 
     torch.set_num_threads(args.threads)
-    # Every method maps (left, right) to a disparity map alone.
-    methods: dict[str, Callable[[np.ndarray, np.ndarray], np.ndarray]] = {
-        f"SGBM {n} (holes filled)": sgbm_predictor(n) for n in args.num_disp}
+    def tensor(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.array(a, dtype=np.float32))
+
+    def median(fn: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None]]
+               ) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None]]:
+        def run(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+            disp, unc = fn(left, right)
+            with torch.inference_mode():
+                out = weighted_median_filter(tensor(disp)[None, None], tensor(left).permute(2, 0, 1)[None],
+                                             None if unc is None else tensor(unc)[None, None])
+            return out[0, 0].numpy(), unc
+        return run
+
+    # Every method maps (left, right) to (disparity, uncertainty or None).
+    base: dict[str, Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None]]] = {
+        f"SGBM {n} (holes filled)": (lambda left, right, f=sgbm_predictor(n): (f(left, right), None))
+        for n in args.num_disp}
     try:
         for spec in args.models:
-            predictor = load_predictor(spec, precision="exact")
-            methods[f"deeppruner {spec}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)[0]
+            predictor = load_predictor(spec, precision="exact", filter="none")
+            base[f"deeppruner {spec}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)
     except DeepPrunerInputError as exc:
         print(f"sgbm_baseline.py: {exc}", file=sys.stderr)
         return 2
+    methods = {}
+    for name, fn in base.items():
+        if "none" in args.filters:
+            methods[name] = fn
+        if "median" in args.filters:
+            methods[f"{name} + median"] = median(fn)
     rows: list[dict[str, Any]] = []
-    print(f"{'set':<16} {'method':<34} {'EPE px':>8} {'D1 %':>7} {'bad-2 %':>8} "
+    print(f"{'set':<16} {'method':<43} {'EPE px':>8} {'D1 %':>7} {'bad-2 %':>8} "
           f"{'int. bad-2':>10} {'edge bad-2':>10}")
     for version in args.versions:
         dataset = open_dataset("synthetic", None, None, count=args.count, size=(256, 512), version=version)
@@ -131,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         for name, fn in methods.items():
             per: dict[str, list[dict[str, float]]] = {"all": [], "interior": [], "edge": []}
             for sample, band in zip(samples, bands):
-                disp = np.asarray(fn(sample.left, sample.right), np.float32)
+                disp = np.asarray(fn(sample.left, sample.right)[0], np.float32)
                 valid = sample.valid & np.isfinite(sample.disparity)
                 for region, mask in (("all", valid), ("interior", valid & ~band), ("edge", valid & band)):
                     if mask.any():
@@ -142,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                    "interior_bad2": mean["interior"]["bad2_all"], "interior_epe": mean["interior"]["epe_all"],
                    "edge_bad2": mean["edge"]["bad2_all"], "edge_epe": mean["edge"]["epe_all"]}
             rows.append(row)
-            print(f"{row['set']:<16} {name:<34} {row['epe']:8.3f} {row['d1']:7.2f} {row['bad2']:8.2f} "
+            print(f"{row['set']:<16} {name:<43} {row['epe']:8.3f} {row['d1']:7.2f} {row['bad2']:8.2f} "
                   f"{row['interior_bad2']:10.2f} {row['edge_bad2']:10.2f}", flush=True)
     if args.json:
         write_report(args.json, {"command": sys.argv, "rows": rows})

@@ -10,6 +10,7 @@ from PIL import Image
 from deeppruner import cli
 from deeppruner.network.model import load_model
 from deeppruner.inference.export import ExportWrapper, example_inputs, export_torchscript
+from deeppruner.inference.filtering import weighted_median_filter
 from deeppruner.network.weights import save_weights
 
 try:
@@ -69,14 +70,23 @@ def test_predict_with_onnxruntime_backend_matches_torch(tmp_path, ckpt, onnx_fil
     Image.fromarray(img[:, 4:]).save(tmp_path / "l.png")
     Image.fromarray(img[:, :-4]).save(tmp_path / "r.png")
     common = [str(tmp_path / "l.png"), str(tmp_path / "r.png"), "--format", "npy", "--quiet"]
+    # The networks are compared without the median filter, whose discrete choice turns a 1e-6
+    # difference into a neighbour's value now and then.
     assert cli.main(["predict", *common, "-o", str(tmp_path / "ort"), "--backend", "onnxruntime",
-                     "--onnx", str(onnx_file)]) == 0
+                     "--onnx", str(onnx_file), "--filter", "none", "--uncertainty"]) == 0
     # The ONNX graph is traced from the exact kernels, so the PyTorch side runs them too.
     assert cli.main(["predict", *common, "-o", str(tmp_path / "pt"), "--model", str(ckpt),
-                     "--precision", "exact"]) == 0
+                     "--precision", "exact", "--filter", "none"]) == 0
     a, b = np.load(tmp_path / "ort" / "l_disp.npy"), np.load(tmp_path / "pt" / "l_disp.npy")
     assert a.shape == (100, 126)
     assert _rel(a, b) < 1e-4
+    # By default the ONNX backend's map is median-filtered like the PyTorch one.
+    assert cli.main(["predict", *common, "-o", str(tmp_path / "ortf"), "--backend", "onnxruntime",
+                     "--onnx", str(onnx_file)]) == 0
+    unc = np.load(tmp_path / "ort" / "l_unc.npy")
+    t = lambda x: torch.from_numpy(np.array(x, dtype=np.float32))  # noqa: E731
+    want = weighted_median_filter(t(a)[None, None], t(img[:, 4:]).permute(2, 0, 1)[None], t(unc)[None, None])
+    np.testing.assert_array_equal(np.load(tmp_path / "ortf" / "l_disp.npy"), want[0, 0].numpy())
 
     big = rng.integers(0, 256, (300, 20, 3), dtype=np.uint8)
     Image.fromarray(big).save(tmp_path / "big.png")

@@ -1,0 +1,92 @@
+"""Time the weighted median filter against the network it follows, in one run.
+
+Prints, for one image size: the network's ``predict`` (the default model, ``--precision``),
+the filter (:func:`deeppruner.inference.filtering.weighted_median_filter`, bisection) and a
+sort-based weighted median of the same window (the obvious implementation, as the baseline the
+bisection replaced), each the median of ``--repeats`` runs, with ratios.  Usage::
+
+    python benchmarks/filter_bench.py [--size 384 1248] [--threads 2] [--repeats 3]
+        [--preset best-kitti] [--precision fp32]
+
+Timings are only meaningful on an otherwise idle machine (stop any training run first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+import torch
+
+
+def sorted_weighted_median(disparity: torch.Tensor, image: torch.Tensor, uncertainty: torch.Tensor,
+                           config) -> torch.Tensor:
+    """Reference: the same weights as the filter, the median found by sorting all K candidates."""
+    import torch.nn.functional as F
+
+    r, offsets = config.radius, config.offsets
+    h, w = disparity.shape[-2:]
+    dp = F.pad(disparity, (r,) * 4, mode="replicate")[0]
+    ip = F.pad(image, (r,) * 4, mode="replicate")[0]
+    up = F.pad(uncertainty, (r,) * 4, mode="replicate")[0]
+    def shifted(t: torch.Tensor) -> torch.Tensor:
+        return torch.stack([t[:, r + dy:r + dy + h, r + dx:r + dx + w] for dy, dx in offsets])
+    cands = shifted(dp)[:, 0]
+    logw = (shifted(ip) - ip[:, r:r + h, r:r + w]).square().sum(1) / (-2 * config.sigma_color ** 2)
+    logw = logw - shifted(up)[:, 0] / config.sigma_uncertainty
+    weights = (logw - logw.amax(0)).exp()
+    values, order = cands.sort(0)
+    cum = weights.gather(0, order).cumsum(0)
+    k = (cum < cum[-1:] * 0.5).sum(0, keepdim=True).clamp(max=len(offsets) - 1)
+    return values.gather(0, k)[None]
+
+
+def _time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def main() -> None:
+    """Print the timings and ratios."""
+    from deeppruner.data import SyntheticStereo
+    from deeppruner.inference.filtering import MedianFilterConfig, weighted_median_filter
+    from deeppruner.inference.loading import load_predictor
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, nargs=2, default=[384, 1248], metavar=("H", "W"))
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--preset", default="best-kitti")
+    parser.add_argument("--precision", default="fp32")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
+    predictor = load_predictor(args.preset, precision=args.precision, filter="none")
+    disp, unc = predictor.predict(sample.left, sample.right)
+    d = torch.from_numpy(disp)[None, None]
+    u = torch.from_numpy(unc)[None, None]
+    img = torch.from_numpy(sample.left.astype(np.float32)).permute(2, 0, 1)[None]
+    cfg = MedianFilterConfig()
+    with torch.inference_mode():
+        t_net = _time(lambda: predictor.predict(sample.left, sample.right), args.repeats)
+        t_filter = _time(lambda: weighted_median_filter(d, img, u, cfg), args.repeats)
+        t_sort = _time(lambda: sorted_weighted_median(d, img, u, cfg), args.repeats)
+        diff = (weighted_median_filter(d, img, u, cfg) - sorted_weighted_median(d, img, u, cfg)).abs()
+    h, w = args.size
+    print(f"{h}x{w}, {args.threads} threads, {args.preset} {args.precision}, median of {args.repeats}")
+    print(f"network predict      {t_net:7.3f} s")
+    print(f"filter (bisection)   {t_filter:7.3f} s   {t_filter / t_net:.2f}x the network")
+    print(f"filter (sort, ref.)  {t_sort:7.3f} s   {t_sort / t_net:.2f}x the network; "
+          f"bisection is {t_sort / t_filter:.2f}x faster")
+    print(f"bisection vs sort: max |diff| {diff.max():.4f} px, mean {diff.mean():.5f} px")
+
+
+if __name__ == "__main__":
+    main()
