@@ -61,8 +61,8 @@ def run(args: argparse.Namespace) -> int:
                                filter=args.filter)
     name, weights = resolve_model(args.model, args.preset)
     precision = getattr(predictor, "precision", args.precision)  # auto resolved: bf16 or fp32
-    settings = ServeSettings(model_name=str(weights or name), precision=precision, device=args.device,
-                             max_queue=args.max_queue, max_pixels=args.max_pixels,
+    settings = ServeSettings(model_name=str(weights or name), precision=precision, filter=args.filter,
+                             device=args.device, max_queue=args.max_queue, max_pixels=args.max_pixels,
                              max_body_bytes=int(args.max_body_mb * 2 ** 20), seed=args.seed)
     app = create_app(predictor, settings)
     print(f"deeppruner serve: {settings.model_name} ({settings.precision}) on http://{args.host}:{args.port}/",

@@ -86,6 +86,7 @@ class ServeSettings:
 
     model_name: str = DEFAULT_PRESET
     precision: str = DEFAULT_PRECISION  # what --precision auto means on this CPU
+    filter: str = "median"  # --filter: what the predictor applies after the network
     device: str = "cpu"
     max_queue: int = 4
     max_pixels: int = 2_000_000
@@ -150,8 +151,8 @@ class Service:
     def health(self) -> dict[str, Any]:
         """What ``GET /healthz`` answers."""
         s = self.settings
-        return {"status": "ok", "model": s.model_name, "precision": s.precision, "device": s.device,
-                "queue_length": self.queue.waiting, "busy": self.queue.running,
+        return {"status": "ok", "model": s.model_name, "precision": s.precision, "filter": s.filter,
+                "device": s.device, "queue_length": self.queue.waiting, "busy": self.queue.running,
                 "max_queue": s.max_queue, "max_pixels": s.max_pixels,
                 "max_body_bytes": s.max_body_bytes, "served": self.served}
 
