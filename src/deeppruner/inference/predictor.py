@@ -5,6 +5,10 @@ through :meth:`deeppruner.DeepPruner.predict`'s ``seed`` (0 by default), i.e.
 :func:`deeppruner.network.patchmatch.make_patch_match_noise`, so the same pair always gives
 the same disparity, the library equals the command line, and the PyTorch and ONNX backends
 (:class:`deeppruner.inference.export.OnnxPredictor`) see identical noise.
+
+**Filtering**: :class:`FilteredPredictor` wraps either backend with the weighted median of
+:mod:`deeppruner.inference.filtering` (deterministic too), which the command line applies by
+default (``--filter median``).
 """
 
 from __future__ import annotations
@@ -71,8 +75,9 @@ def check_filter(name: str) -> None:
 class FilteredPredictor(Predictor):
     """Any predictor followed by the left-image-guided weighted median filter on its disparity.
 
-    The uncertainty is the network's, unfiltered.  The filter runs on ``device`` (the model's).  Everything else (``config``, ``precision``,
-    ``weights_source``, size limits, the wrapped ``model``) is the wrapped predictor's.
+    The uncertainty is the network's, unfiltered.  The filter runs on ``device`` (the model's).
+    ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
+    wrapped predictor's.
     """
 
     def __init__(self, base: Predictor, config: Any = None, device: str = "cpu") -> None:
@@ -85,11 +90,15 @@ class FilteredPredictor(Predictor):
         self.weights_source = base.weights_source
         self.name = base.name
 
-    def __getattr__(self, item: str) -> Any:
-        # Only reached for attributes not set here: the wrapped predictor's (model, precision, ...).
-        if item == "base":
-            raise AttributeError(item)
-        return getattr(self.base, item)
+    @property
+    def precision(self) -> str:
+        """The wrapped predictor's precision (``exact`` where it has none, e.g. ONNX)."""
+        return str(getattr(self.base, "precision", "exact"))
+
+    @property
+    def model(self) -> Any:
+        """The wrapped predictor's network (a :class:`TorchPredictor`'s ``model``)."""
+        return getattr(self.base, "model")
 
     def max_image_size(self) -> tuple[int, int] | None:
         """The wrapped predictor's limit."""
