@@ -122,6 +122,14 @@ def test_batches_are_filtered_independently():
         torch.testing.assert_close(both[i:i + 1], weighted_median_filter(disp[i:i + 1], img[i:i + 1]))
 
 
+def test_the_window_is_symmetric_and_holds_the_centre():
+    for radius, step in ((12, 3), (4, 3), (5, 2), (0, 1)):
+        offsets = MedianFilterConfig(radius=radius, step=step).offsets
+        assert (0, 0) in offsets and len(offsets) == len(set(offsets)) == (2 * (radius // step) + 1) ** 2
+        assert set(offsets) == {(-dy, -dx) for dy, dx in offsets}
+        assert all(abs(dy) <= radius and abs(dx) <= radius and dy % step == 0 for dy, dx in offsets)
+
+
 def test_bad_shapes_and_settings_are_refused():
     disp, img = torch.zeros(1, 1, 8, 8), torch.zeros(1, 3, 8, 8)
     with pytest.raises(ValueError, match="disparity must be"):

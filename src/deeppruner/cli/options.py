@@ -32,5 +32,5 @@ def add_filter_option(parser: Any) -> None:
     parser.add_argument("--filter", default="median", choices=("median", "none"),
                         help="median (default): edge-aware weighted median of the disparity, guided "
                              "by the left image and the uncertainty (deeppruner.inference.filtering; sharper "
-                             "depth edges, fewer outliers, about 1.2 s at 384x1248 on 2 CPU cores); "
+                             "depth edges, fewer outliers; 1.2-1.7 s at 384x1248 on 2 CPU cores); "
                              "none: the network's own map (as the official code gives it)")

@@ -30,9 +30,8 @@ import numpy as np
 
 from ..errors import DeepPrunerInputError
 from .loading import load_predictor
-from .predictor import DEFAULT_FILTER
 from .pairs import read_pair
-from .predictor import Predictor
+from .predictor import DEFAULT_FILTER, Predictor
 from .running import PairResult, SaveOptions, check_run, output_stem, write_result
 
 __all__ = ["expected_outputs", "pending_pairs", "run_pairs_ray", "LOCAL"]

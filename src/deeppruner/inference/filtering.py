@@ -32,8 +32,8 @@ __all__ = ["MedianFilterConfig", "weighted_median_filter"]
 class MedianFilterConfig:
     """Settings of :func:`weighted_median_filter` (defaults chosen on synthetic validation sets).
 
-    * ``radius``, ``step``: the window is every ``step``-th pixel within ``radius`` px in x and y
-      (12 and 3: 9 x 9 = 81 neighbours over a 25 x 25 px area).
+    * ``radius``, ``step``: the window is every ``step``-th pixel from the centre out to
+      ``radius`` px in x and y (12 and 3: 9 x 9 = 81 neighbours over a 25 x 25 px area).
     * ``sigma_color``: Gaussian width of the colour weight (sum of squared RGB differences).
     * ``sigma_uncertainty``: a neighbour's weight is multiplied by exp(-uncertainty / this), so
       pixels with a narrow confidence range count more; ``None`` ignores the uncertainty.
@@ -57,9 +57,9 @@ class MedianFilterConfig:
 
     @property
     def offsets(self) -> list[tuple[int, int]]:
-        """(dy, dx) of the window's neighbours, the centre included."""
-        r, s = self.radius, self.step
-        return [(dy, dx) for dy in range(-r, r + 1, s) for dx in range(-r, r + 1, s)]
+        """(dy, dx) of the window's neighbours: multiples of ``step``, the centre included."""
+        n, s = self.radius // self.step, self.step
+        return [(i * s, j * s) for i in range(-n, n + 1) for j in range(-n, n + 1)]
 
 
 def _shifted(padded: torch.Tensor, offsets: list[tuple[int, int]], r: int, h: int, w: int) -> torch.Tensor:
