@@ -96,6 +96,27 @@ def test_evaluate_cli_end_to_end(tmp_path, capsys):
     assert 1.0 < report["mean"]["epe_all"] < 30.0
 
 
+def test_evaluate_synthetic_seed_and_filter_options(tmp_path):
+    """``--synthetic-seed`` picks the generated set (validation sets are not the held-out one);
+    ``--filter`` reaches the predictor and the report."""
+    from deeppruner.data import SyntheticStereo
+    from deeppruner.evaluation.metrics import epe
+    from deeppruner.inference.loading import load_predictor
+
+    out = tmp_path / "r.json"
+    assert main(["evaluate", "--dataset", "synthetic", "--count", "1", "--size", "256", "256",
+                 "--synthetic-seed", "5", "--filter", "none", "--json", str(out), "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    assert report["model"]["filter"] == "none"
+    predictor = load_predictor(None, filter="none")
+    scores = {}
+    for seed in (0, 5):
+        sample = SyntheticStereo(1, (256, 256), seed=seed, version=1)[0]
+        scores[seed] = epe(predictor.predict(sample.left, sample.right, seed=0)[0], sample.disparity, sample.valid)
+    assert report["mean"]["epe_all"] == pytest.approx(scores[5], rel=1e-5)
+    assert abs(scores[5] - scores[0]) > 1e-3  # another set indeed
+
+
 def test_evaluate_cli_bad_input(tmp_path, capsys):
     rc = main(["evaluate", "--dataset", "kitti2015", "--root", str(tmp_path / "missing")])
     assert rc == 2

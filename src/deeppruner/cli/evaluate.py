@@ -48,6 +48,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--synthetic-version", type=int, default=1, metavar="V",
                    help="synthetic without --root: generator version (default 1, the fixed held-out set "
                         "of the README; 2 is the richer world the default model trains on)")
+    p.add_argument("--synthetic-seed", type=int, default=0, metavar="S",
+                   help="synthetic without --root: seed of the generated set (default 0, the held-out "
+                        "set; training uses other seeds, and benchmarks/NOTES_train.md names the "
+                        "validation seeds used to choose settings: 1001 for v1, 2001 for v2)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default 0)")
     add_precision_option(p)
@@ -79,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
         check_output_dir(args.error_maps, "--error-maps")
     kwargs: dict[str, Any] = {}
     if args.dataset == "synthetic" and args.root is None:
-        kwargs = {"count": args.count, "size": tuple(args.size), "version": args.synthetic_version}
+        kwargs = {"count": args.count, "size": tuple(args.size), "version": args.synthetic_version,
+                  "seed": args.synthetic_seed}
     dataset = open_dataset(args.dataset, args.root, args.split, **kwargs)
     if len(dataset) == 0:
         raise DeepPrunerInputError(
