@@ -97,9 +97,11 @@ deeppruner train "${late[@]}" --out "$run/phase7m" --max-steps "$p7" --lr 5e-5 -
 deeppruner average $(for s in $(seq 275 25 "$p7"); do echo "$run/phase7m/snapshots/step_$s.pt"; done) \
   -o "$run/best_mean.pt"
 
-# 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's).
+# 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's), the
+#    network alone (--filter none), as benchmarks/NOTES_train.md compares trained files; drop it
+#    for what `deeppruner predict` gives with its default weighted median.
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
-  --model "$run/best_mean.pt" --preset best-kitti --precision exact --json "$run/heldout.json"
+  --model "$run/best_mean.pt" --preset best-kitti --precision exact --filter none --json "$run/heldout.json"
 
 # 8. The Fast default (preset fast-kitti): its feature extractor starts from the Best model's
 #    (phase 3, step 1350; 290 of Fast's 296 feature tensors fit by position: Fast lacks one SPP
@@ -129,7 +131,7 @@ deeppruner train --config fast-kitti --dataset synthetic --batch-size 2 --accumu
 deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshots/step_$s.pt"; done) \
   -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
-  --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --json "$run/heldout_fast.json"
+  --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 
 # 9. The embedded files are the two snapshot means (our format; Best float32, about 30 MB):
 echo "cp $run/best_mean.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"

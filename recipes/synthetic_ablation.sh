@@ -50,7 +50,7 @@ arm() {  # NAME ARGS...: train (resumable), then score the last weights and the 
   for w in model mean; do
     for v in 1 2; do
       [ -f "$dir/${w}_v$v.json" ] || deeppruner evaluate --dataset synthetic --count 20 --size 256 512 \
-        --synthetic-version "$v" --model "$dir/$w.pt" --precision exact --quiet --json "$dir/${w}_v$v.json"
+        --synthetic-version "$v" --model "$dir/$w.pt" --precision exact --filter none --quiet --json "$dir/${w}_v$v.json"
     done
   done
 }
