@@ -161,8 +161,8 @@ def test_load_predictor_filters_by_default_and_not_when_asked():
 
 
 def test_the_filter_improves_the_default_model_on_the_demo_pair():
-    # Measured on the AVX2 EPYC (exact precision, best-kitti shipped weights): EPE 6.55 -> 5.34
-    # px, bad-2 from the table in benchmarks/NOTES_train.md; a filter that stops helping fails.
+    # Measured on the AVX2 EPYC (exact precision, best-kitti shipped weights): EPE 6.553 -> 5.341
+    # px, bad-2 47.94 -> 41.06 %; a filter that stops helping (or stops being applied) fails.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])
