@@ -21,26 +21,15 @@ import numpy as np
 import torch
 
 
-def sorted_weighted_median(disparity: torch.Tensor, image: torch.Tensor, uncertainty: torch.Tensor,
-                           config) -> torch.Tensor:
-    """Reference: the same weights as the filter, the median found by sorting all K candidates."""
-    import torch.nn.functional as F
+def sorted_median(cands: torch.Tensor, weights: torch.Tensor, iterations: int) -> torch.Tensor:
+    """Baseline median of a tile: sort the K candidates, take the lower weighted median.
 
-    r, offsets = config.radius, config.offsets
-    h, w = disparity.shape[-2:]
-    dp = F.pad(disparity, (r,) * 4, mode="replicate")[0]
-    ip = F.pad(image, (r,) * 4, mode="replicate")[0]
-    up = F.pad(uncertainty, (r,) * 4, mode="replicate")[0]
-    def shifted(t: torch.Tensor) -> torch.Tensor:
-        return torch.stack([t[:, r + dy:r + dy + h, r + dx:r + dx + w] for dy, dx in offsets])
-    cands = shifted(dp)[:, 0]
-    logw = (shifted(ip) - ip[:, r:r + h, r:r + w]).square().sum(1) / (-2 * config.sigma_color ** 2)
-    logw = logw - shifted(up)[:, 0] / config.sigma_uncertainty
-    weights = (logw - logw.amax(0)).exp()
+    Passed to the filter as ``median_of``, so windows, weights and tiling are the filter's own
+    and only the way the median is found differs."""
     values, order = cands.sort(0)
     cum = weights.gather(0, order).cumsum(0)
-    k = (cum < cum[-1:] * 0.5).sum(0, keepdim=True).clamp(max=len(offsets) - 1)
-    return values.gather(0, k)[None]
+    k = (cum < cum[-1:] * 0.5).sum(0, keepdim=True).clamp(max=len(cands) - 1)
+    return values.gather(0, k)[0]
 
 
 def _time(fn, repeats: int) -> float:
@@ -77,8 +66,9 @@ def main() -> None:
     with torch.inference_mode():
         t_net = _time(lambda: predictor.predict(sample.left, sample.right), args.repeats)
         t_filter = _time(lambda: weighted_median_filter(d, img, u, cfg), args.repeats)
-        t_sort = _time(lambda: sorted_weighted_median(d, img, u, cfg), args.repeats)
-        diff = (weighted_median_filter(d, img, u, cfg) - sorted_weighted_median(d, img, u, cfg)).abs()
+        t_sort = _time(lambda: weighted_median_filter(d, img, u, cfg, median_of=sorted_median), args.repeats)
+        diff = (weighted_median_filter(d, img, u, cfg)
+                - weighted_median_filter(d, img, u, cfg, median_of=sorted_median)).abs()
     h, w = args.size
     print(f"{h}x{w}, {args.threads} threads, {args.preset} {args.precision}, median of {args.repeats}")
     print(f"network predict      {t_net:7.3f} s")

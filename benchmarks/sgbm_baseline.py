@@ -114,21 +114,15 @@ def main(argv: list[str] | None = None) -> int:
     from deeppruner.errors import DeepPrunerInputError
     from deeppruner.evaluation.evaluate import write_report
     from deeppruner.evaluation.metrics import aggregate, compute_metrics
-    from deeppruner.inference.filtering import weighted_median_filter
+    from deeppruner.inference.filtering import filter_disparity
     from deeppruner.inference.loading import load_predictor
 
     torch.set_num_threads(args.threads)
-    def tensor(a: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.array(a, dtype=np.float32))
-
     def median(fn: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None]]
                ) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None]]:
         def run(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
             disp, unc = fn(left, right)
-            with torch.inference_mode():
-                out = weighted_median_filter(tensor(disp)[None, None], tensor(left).permute(2, 0, 1)[None],
-                                             None if unc is None else tensor(unc)[None, None])
-            return out[0, 0].numpy(), unc
+            return filter_disparity(disp, left, unc), unc
         return run
 
     # Every method maps (left, right) to (disparity, uncertainty or None).

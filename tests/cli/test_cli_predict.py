@@ -15,7 +15,7 @@ import torch
 from PIL import Image
 
 from deeppruner import cli
-from deeppruner.inference.filtering import weighted_median_filter
+from deeppruner.inference.filtering import filter_disparity
 from deeppruner.network.model import load_model
 from deeppruner.network.patchmatch import make_patch_match_noise
 from deeppruner.io import read_image, read_kitti_disparity, read_pfm
@@ -59,9 +59,7 @@ def _reference(model, left_path: Path, right_path: Path, seed: int = 0, filtered
     noise = make_patch_match_noise(model.config, ph, pw, seed)
     disp, unc = model.predict(left.copy(), right.copy(), patch_match_noise=noise)
     if filtered:
-        as_tensor = lambda a: torch.from_numpy(np.array(a, dtype=np.float32))  # noqa: E731
-        disp = weighted_median_filter(as_tensor(disp)[None, None], as_tensor(left).permute(2, 0, 1)[None],
-                                      as_tensor(unc)[None, None])[0, 0].numpy()
+        disp = filter_disparity(disp, left, unc)
     return disp, unc
 
 

@@ -10,7 +10,7 @@ from PIL import Image
 from deeppruner import cli
 from deeppruner.network.model import load_model
 from deeppruner.inference.export import ExportWrapper, example_inputs, export_torchscript
-from deeppruner.inference.filtering import weighted_median_filter
+from deeppruner.inference.filtering import filter_disparity
 from deeppruner.network.weights import save_weights
 
 try:
@@ -83,10 +83,8 @@ def test_predict_with_onnxruntime_backend_matches_torch(tmp_path, ckpt, onnx_fil
     # By default the ONNX backend's map is median-filtered like the PyTorch one.
     assert cli.main(["predict", *common, "-o", str(tmp_path / "ortf"), "--backend", "onnxruntime",
                      "--onnx", str(onnx_file)]) == 0
-    unc = np.load(tmp_path / "ort" / "l_unc.npy")
-    t = lambda x: torch.from_numpy(np.array(x, dtype=np.float32))  # noqa: E731
-    want = weighted_median_filter(t(a)[None, None], t(img[:, 4:]).permute(2, 0, 1)[None], t(unc)[None, None])
-    np.testing.assert_array_equal(np.load(tmp_path / "ortf" / "l_disp.npy"), want[0, 0].numpy())
+    want = filter_disparity(a, img[:, 4:], np.load(tmp_path / "ort" / "l_unc.npy"))
+    np.testing.assert_array_equal(np.load(tmp_path / "ortf" / "l_disp.npy"), want)
 
     big = rng.integers(0, 256, (300, 20, 3), dtype=np.uint8)
     Image.fromarray(big).save(tmp_path / "big.png")

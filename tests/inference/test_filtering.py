@@ -9,7 +9,7 @@ import torch
 from deeppruner.errors import DeepPrunerInputError
 from deeppruner.evaluation.metrics import bad_pixel, epe
 from deeppruner.inference.demo import demo_asset_paths
-from deeppruner.inference.filtering import MedianFilterConfig, weighted_median_filter
+from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity, weighted_median_filter
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.pairs import read_pair
 from deeppruner.inference.predictor import FilteredPredictor, TorchPredictor
@@ -128,6 +128,19 @@ def test_the_window_is_symmetric_and_holds_the_centre():
         assert (0, 0) in offsets and len(offsets) == len(set(offsets)) == (2 * (radius // step) + 1) ** 2
         assert set(offsets) == {(-dy, -dx) for dy, dx in offsets}
         assert all(abs(dy) <= radius and abs(dx) <= radius and dy % step == 0 for dy, dx in offsets)
+
+
+def test_numpy_entry_point_and_median_hook():
+    rng = np.random.default_rng(5)
+    disp = rng.uniform(0, 50, (20, 28)).astype(np.float32)
+    img = rng.integers(0, 256, (20, 28, 3), dtype=np.uint8)
+    unc = rng.uniform(0, 10, (20, 28)).astype(np.float32)
+    want = weighted_median_filter(_t(disp)[None, None], _t(img).permute(2, 0, 1)[None], _t(unc)[None, None])
+    np.testing.assert_array_equal(filter_disparity(disp, img, unc), want[0, 0].numpy())
+    # median_of replaces only the median search: the centre value gives the input back.
+    centre = weighted_median_filter(_t(disp)[None, None], _t(img).permute(2, 0, 1)[None], _t(unc)[None, None],
+                                    median_of=lambda c, w, it: c[len(c) // 2])
+    np.testing.assert_array_equal(centre[0, 0].numpy(), disp)
 
 
 def test_bad_shapes_and_settings_are_refused():

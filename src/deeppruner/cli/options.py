@@ -29,7 +29,9 @@ def add_precision_option(parser: Any, default: str | None = "auto") -> None:
 
 def add_filter_option(parser: Any) -> None:
     """The ``--filter`` option shared by predict, evaluate, demo and serve."""
-    parser.add_argument("--filter", default="median", choices=("median", "none"),
+    from ..inference.predictor import DEFAULT_FILTER, FILTERS
+
+    parser.add_argument("--filter", default=DEFAULT_FILTER, choices=FILTERS,
                         help="median (default): edge-aware weighted median of the disparity, guided "
                              "by the left image and the uncertainty (deeppruner.inference.filtering; sharper "
                              "depth edges, fewer outliers; 1.2-1.7 s at 384x1248 on 2 CPU cores); "

@@ -17,6 +17,7 @@ from typing import Any
 
 from ..io import PathLike, write_image, write_kitti_disparity
 from ..network.config import DEFAULT_PRESET
+from .predictor import DEFAULT_FILTER
 
 __all__ = ["DEMO_SIZE", "DemoReport", "demo_asset_paths",
            "generate_demo_assets", "run_demo"]
@@ -73,7 +74,7 @@ class DemoReport:
 
 
 def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu",
-             precision: str = "auto", filter: str = "median") -> DemoReport:  # noqa: A002
+             precision: str = "auto", filter: str = DEFAULT_FILTER) -> DemoReport:  # noqa: A002
     """Run ``load_model(preset)`` on the shipped pair and write disparity, colour and uncertainty.
 
     ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS` (``auto``:
@@ -87,7 +88,7 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     from ..network.model import RANDOM_WEIGHTS, default_weights_path, load_model
     from .pairs import read_pair
     from .precision import apply_precision
-    from .predictor import FilteredPredictor, Predictor, TorchPredictor, check_filter
+    from .predictor import TorchPredictor, with_filter
     from .running import PairResult, SaveOptions, save_prediction
 
     assets = demo_asset_paths()
@@ -95,10 +96,8 @@ def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu
     start = time.perf_counter()
     # Without shipped weights the demo still runs, and says so loudly (DemoReport.trained).
     weights = None if default_weights_path(preset) is not None else RANDOM_WEIGHTS
-    check_filter(filter)
-    predictor: Predictor = TorchPredictor(apply_precision(load_model(preset, weights, device=device), precision))
-    if filter == "median":
-        predictor = FilteredPredictor(predictor, device=device)
+    predictor = with_filter(TorchPredictor(apply_precision(load_model(preset, weights, device=device), precision)),
+                            filter, device)
     timings["load"] = time.perf_counter() - start
     left, right = read_pair(assets["left"], assets["right"])
     start = time.perf_counter()

@@ -21,11 +21,16 @@ of the exact weighted median.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["MedianFilterConfig", "weighted_median_filter"]
+__all__ = ["MedianFilterConfig", "filter_disparity", "weighted_median_filter"]
+
+MedianOf = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
+"""(candidates (K, h, w), weights (K, h, w), iterations) -> weighted median (h, w)."""
 
 
 @dataclass(frozen=True)
@@ -86,13 +91,15 @@ def _median_tile(cands: torch.Tensor, weights: torch.Tensor, iterations: int) ->
 
 def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
                            uncertainty: torch.Tensor | None = None,
-                           config: MedianFilterConfig = MedianFilterConfig()) -> torch.Tensor:
+                           config: MedianFilterConfig = MedianFilterConfig(),
+                           median_of: MedianOf = _median_tile) -> torch.Tensor:
     """Colour- and confidence-weighted median of ``disparity`` (B, 1, H, W) over a window.
 
     ``image`` (B, 3, H, W, values 0-255) guides the weights; ``uncertainty`` (B, 1, H, W, px),
     when given and ``config.sigma_uncertainty`` is set, down-weights unsure neighbours.  Borders
     replicate the edge pixels.  Returns a (B, 1, H, W) float32 map whose every value is a
-    disparity of the input window (never an average), on the input's device.
+    disparity of the input window (never an average), on the input's device.  ``median_of``
+    finds each tile's median (the bisection; ``benchmarks/filter_bench.py`` times a sort there).
     """
     if disparity.dim() != 4 or disparity.shape[1] != 1:
         raise ValueError(f"disparity must be (B, 1, H, W), got {tuple(disparity.shape)}")
@@ -122,5 +129,18 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
                 logw.sub_(_shifted(unc_p[i, :, rows], offsets, r, th, w)[:, 0] / config.sigma_uncertainty)
             # Relative weights only matter: scaled so the largest is 1, none underflows to all-zero.
             logw.sub_(logw.amax(0, keepdim=True))
-            out[i, 0, y0:y0 + th] = _median_tile(cands, logw.exp_(), config.iterations)
+            out[i, 0, y0:y0 + th] = median_of(cands, logw.exp_(), config.iterations)
     return out
+
+
+def filter_disparity(disparity: np.ndarray, left_rgb: np.ndarray, uncertainty: np.ndarray | None = None,
+                     config: MedianFilterConfig = MedianFilterConfig(), device: str = "cpu") -> np.ndarray:
+    """:func:`weighted_median_filter` on numpy maps: HxW disparity and uncertainty (px), the
+    HxWx3 uint8 left image; returns the filtered float32 HxW disparity (computed on ``device``)."""
+    def tensor(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.array(a, dtype=np.float32)).to(device)
+
+    with torch.inference_mode():
+        out = weighted_median_filter(tensor(disparity)[None, None], tensor(left_rgb).permute(2, 0, 1)[None],
+                                     None if uncertainty is None else tensor(uncertainty)[None, None], config)
+    return out[0, 0].cpu().numpy()

@@ -7,7 +7,7 @@ from pathlib import Path
 from ..errors import DeepPrunerInputError
 from ..io import PathLike
 from .precision import apply_precision, check_precision
-from .predictor import DEFAULT_FILTER, FilteredPredictor, Predictor, TorchPredictor, check_filter
+from .predictor import DEFAULT_FILTER, Predictor, TorchPredictor, check_filter, with_filter
 
 def resolve_model(spec: str | None, preset: str | None = None,
                   random_weights: bool = False) -> tuple[str | None, Path | str | None]:
@@ -92,9 +92,9 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     from ..network.devices import check_device
 
     check_device(device)
-    check_filter(filter)
-    predictor = _load_unfiltered(model, preset, device, backend, onnx_path, precision, random_weights)
-    return FilteredPredictor(predictor, device=device) if filter == "median" else predictor
+    check_filter(filter)  # before the (slow) model load
+    return with_filter(_load_unfiltered(model, preset, device, backend, onnx_path, precision, random_weights),
+                       filter, device)
 
 
 def _load_unfiltered(model: str | None, preset: str | None, device: str, backend: str | None,

@@ -72,6 +72,13 @@ def check_filter(name: str) -> None:
         raise DeepPrunerInputError(f"--filter: unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
 
 
+def with_filter(predictor: Predictor, name: str, device: str = "cpu") -> Predictor:
+    """``predictor`` as ``--filter name`` asks: in a :class:`FilteredPredictor` (on ``device``)
+    for ``median``, unchanged for ``none`` (:func:`check_filter` refuses anything else)."""
+    check_filter(name)
+    return FilteredPredictor(predictor, device=device) if name == "median" else predictor
+
+
 class FilteredPredictor(Predictor):
     """Any predictor followed by the left-image-guided weighted median filter on its disparity.
 
@@ -111,16 +118,7 @@ class FilteredPredictor(Predictor):
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The wrapped prediction with its disparity median-filtered, guided by ``left_rgb``."""
-        import torch
-
-        from .filtering import weighted_median_filter
+        from .filtering import filter_disparity
 
         disparity, uncertainty = self.base.predict(left_rgb, right_rgb, seed=seed)
-        def tensor(a: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.array(a, dtype=np.float32)).to(self.device)
-
-        with torch.inference_mode():
-            filtered = weighted_median_filter(tensor(disparity)[None, None],
-                                              tensor(left_rgb).permute(2, 0, 1)[None],
-                                              tensor(uncertainty)[None, None], self.filter_config)
-        return filtered[0, 0].cpu().numpy(), uncertainty
+        return filter_disparity(disparity, left_rgb, uncertainty, self.filter_config, self.device), uncertainty

@@ -53,7 +53,7 @@ from ..inference.memory import check_memory
 from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
 from ..inference.precision import DEFAULT_PRECISION
-from ..inference.predictor import Predictor
+from ..inference.predictor import DEFAULT_FILTER, Predictor
 from ..inference.running import PairResult, SaveOptions, save_prediction
 from ..network.config import DEFAULT_PRESET
 from .queue import InferenceQueue, QueueFull
@@ -86,7 +86,7 @@ class ServeSettings:
 
     model_name: str = DEFAULT_PRESET
     precision: str = DEFAULT_PRECISION  # what --precision auto means on this CPU
-    filter: str = "median"  # --filter: what the predictor applies after the network
+    filter: str = DEFAULT_FILTER  # --filter: what the predictor applies after the network
     device: str = "cpu"
     max_queue: int = 4
     max_pixels: int = 2_000_000
