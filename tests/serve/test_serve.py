@@ -23,7 +23,7 @@ with warnings.catch_warnings():  # starlette 1.x prefers httpx2 but still works 
 
 from deeppruner import cli  # noqa: E402
 from deeppruner.inference import DEFAULT_PRECISION  # noqa: E402
-from deeppruner.network.config import DEFAULT_PRESET  # noqa: E402
+from deeppruner.network.config import DEFAULT_MODEL  # noqa: E402
 from deeppruner.inference.loading import load_predictor  # noqa: E402
 from deeppruner.serve.app import (ASSETS_DIR, SCRATCH_PREFIX, ServeSettings, create_app,  # noqa: E402
                                   download_stem, scratch_dir)
@@ -47,7 +47,7 @@ def pair(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 @pytest.fixture(scope="module")
 def predictor():
-    return load_predictor()  # the CLI's defaults: DEFAULT_PRESET, auto precision, cpu
+    return load_predictor()  # the CLI's defaults: DEFAULT_MODEL, auto precision, cpu
 
 
 @pytest.fixture(scope="module")
@@ -198,7 +198,7 @@ def test_page_demo_and_predict_json(client, pair):
     for side in ("left", "right"):
         assert client.get(f"/demo/{side}.png").content == (ASSETS_DIR / f"demo_{side}.png").read_bytes()
     health = client.get("/healthz").json()
-    assert health["model"] == DEFAULT_PRESET and health["precision"] == DEFAULT_PRECISION and "queue_length" in health
+    assert health["model"] == DEFAULT_MODEL and health["precision"] == DEFAULT_PRECISION and "queue_length" in health
     assert health["filter"] == "median"
     body = client.post("/v1/predict?focal=300&baseline=0.5", files=_files(pair)).json()
     assert body["width"] == W and body["height"] == H

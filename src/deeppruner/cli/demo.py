@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from ..network.config import DEFAULT_PRESET
+from ..errors import DeepPrunerInputError
+from ..network.config import DEFAULT_MODEL
 from .options import add_filter_option, add_precision_option
 
 DEFAULT_OUT_DIR = "deeppruner-demo"
@@ -15,10 +16,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``demo`` and its options."""
     p = subparsers.add_parser(
         "demo", help="run the default model on the bundled stereo pair",
-        description=f"Run the default model ({DEFAULT_PRESET}) on the stereo pair shipped with the "
-                    "package and write its disparity, colour map and uncertainty map.")
+        description=f"Run the default model ({DEFAULT_MODEL}: both embedded networks, each pixel "
+                    "from the less uncertain) on the stereo pair shipped with the package and "
+                    "write its disparity, colour map and uncertainty map.")
     p.add_argument("-o", "--output-dir", default=DEFAULT_OUT_DIR, metavar="OUT_DIR",
                    help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
+    p.add_argument("--model", default=DEFAULT_MODEL, metavar="PRESET",
+                   help="a preset, or presets joined by '+' (default: " + DEFAULT_MODEL + ")")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     add_precision_option(p)
     add_filter_option(p)
@@ -31,17 +35,24 @@ def run(args: argparse.Namespace) -> int:
     from ..evaluation.metrics import d1, epe
     from ..inference.demo import run_demo
     from ..io import check_output_dir, read_kitti_disparity
+    from ..inference.combine import split_model_spec
+    from ..network.config import PRESETS
     from ..network.devices import check_device
 
     check_device(args.device)
+    unknown = [m for m in split_model_spec(args.model) if m not in PRESETS]
+    if unknown:
+        raise DeepPrunerInputError(f"--model {args.model}: {unknown[0]!r} is not a preset; demo takes "
+                                   f"{', '.join(PRESETS)}, or several joined by '+'")
     check_output_dir(args.output_dir, "-o/--output-dir")
-    report = run_demo(args.output_dir, device=args.device, precision=args.precision, filter=args.filter)
+    report = run_demo(args.output_dir, args.model, device=args.device, precision=args.precision,
+                      filter=args.filter)
     h, w = report.size
     if report.trained:
-        print(f"model: {DEFAULT_PRESET}, weights {report.weights_source}, precision {report.precision}, "
+        print(f"model: {args.model}, weights {report.weights_source}, precision {report.precision}, "
               f"filter {args.filter}")
     else:
-        print(f"model: {DEFAULT_PRESET} with UNTRAINED (randomly initialised) weights - no trained default "
+        print(f"model: {args.model} with UNTRAINED (randomly initialised) weights - no trained default "
               "ships with this installation, so the disparity below is meaningless; pass trained "
               "weights to 'deeppruner predict --model FILE'")
     t = report.timings

@@ -7,7 +7,7 @@ import sys
 from typing import Any
 
 from ..errors import DeepPrunerInputError
-from ..network.config import DEFAULT_PRESET
+from ..network.config import DEFAULT_MODEL
 from .options import add_filter_option, add_precision_option, add_random_weights_option
 
 from ..data import DATASETS
@@ -29,7 +29,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                         "combined; default: the whole set")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
                    help="preset (best-kitti, best-sceneflow, fast-kitti, fast-sceneflow) or a "
-                        "checkpoint file (default: " + DEFAULT_PRESET + ")")
+                        "checkpoint file; several joined by '+' keep each pixel from the least "
+                        "uncertain (default: " + DEFAULT_MODEL + ")")
     p.add_argument("--preset", default=None,
                    help="preset of a checkpoint given with --model (default: read from the "
                         "checkpoint, else guessed)")
@@ -65,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     """Open the dataset, load the model, evaluate, print a summary and write the JSON."""
     from ..data import open_dataset
     from ..evaluation.evaluate import evaluate, summary_lines, write_report
-    from ..inference.loading import load_predictor
+    from ..inference.loading import load_predictor, model_label
     from ..io import check_output_dir, check_output_file
 
     if args.limit is not None and args.limit <= 0:
@@ -100,7 +101,8 @@ def run(args: argparse.Namespace) -> int:
     report = evaluate(predict_fn, dataset, limit=args.limit, max_disp=args.max_disp,
                       progress=not args.quiet, error_map_dir=args.error_maps,
                       dataset_name=args.dataset)
-    report["model"] = {"spec": args.model or DEFAULT_PRESET, "preset": args.preset,
+    report["model"] = {"spec": model_label(args.model, args.preset, args.random_weights),
+                       "preset": args.preset,
                        "weights_source": getattr(predictor, "weights_source", "unknown"),
                        "random_weights": args.random_weights,
                        "precision": getattr(predictor, "precision", args.precision),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_PRESET
 from .options import add_random_weights_option
 
@@ -31,14 +32,20 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner export``; returns the exit code."""
+    from ..inference.combine import split_model_spec
     from ..inference.export import export_model
     from ..inference.loading import load_predictor
     from ..inference.predictor import TorchPredictor
     from ..io import check_output_file
 
     check_output_file(args.output, "-o/--output")
+    if len(split_model_spec(args.model)) > 1:
+        raise DeepPrunerInputError(f"--model {args.model}: export writes one network; export each "
+                                   "of the '+'-joined models on its own")
+    # One network: without --model or --preset, the default preset (not the predictor's pair).
+    model = args.model if args.model is not None or args.preset is not None else DEFAULT_PRESET
     # Export traces the model with the reference float operations.
-    predictor = load_predictor(args.model, args.preset, precision="exact", random_weights=args.random_weights,
+    predictor = load_predictor(model, args.preset, precision="exact", random_weights=args.random_weights,
                                filter="none")
     assert isinstance(predictor, TorchPredictor)
     height, width = predictor.config.padded_size(args.height, args.width)

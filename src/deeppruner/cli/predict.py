@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import DeepPrunerInputError
-from ..network.config import DEFAULT_PRESET
+from ..network.config import DEFAULT_MODEL
 from .options import add_filter_option, add_precision_option, add_random_weights_option
 
 DEFAULT_OUT_DIR = "deeppruner-output"
@@ -35,7 +35,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help=f"folder for the outputs (default: {DEFAULT_OUT_DIR})")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
                    help="preset name (default weights), checkpoint file, or an exported .onnx file "
-                        "(run with onnxruntime) (default: " + DEFAULT_PRESET + ")")
+                        "(run with onnxruntime); several joined by '+' keep each pixel from the "
+                        "least uncertain (default: " + DEFAULT_MODEL + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model "
                    "(default: read from the checkpoint), or the preset to run instead of --model")
     add_random_weights_option(p)

@@ -7,7 +7,7 @@ import sys
 from typing import Any
 
 from ..errors import DeepPrunerInputError
-from ..network.config import DEFAULT_PRESET
+from ..network.config import DEFAULT_MODEL
 from .options import add_filter_option, add_precision_option
 
 
@@ -21,7 +21,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1)")
     p.add_argument("--port", type=int, default=8000, help="port (default: 8000)")
     p.add_argument("--model", default=None, metavar="PRESET_OR_PATH",
-                   help="preset name or checkpoint file (default: " + DEFAULT_PRESET + ")")
+                   help="preset name or checkpoint file; several joined by '+' keep each pixel from "
+                        "the least uncertain (default: " + DEFAULT_MODEL + ")")
     p.add_argument("--preset", default=None, help="preset of a checkpoint given with --model")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     add_precision_option(p)
@@ -55,13 +56,12 @@ def run(args: argparse.Namespace) -> int:
         raise DeepPrunerInputError(
             f"serve: needs the 'serve' extra (missing module {exc.name}); "
             "pip install 'deeppruner[serve]'") from None
-    from ..inference.loading import load_predictor, resolve_model
+    from ..inference.loading import load_predictor, model_label
 
     predictor = load_predictor(args.model, args.preset, args.device, "torch", None, args.precision,
                                filter=args.filter)
-    name, weights = resolve_model(args.model, args.preset)
     precision = getattr(predictor, "precision", args.precision)  # auto resolved: bf16 or fp32
-    settings = ServeSettings(model_name=str(weights or name), precision=precision, filter=args.filter,
+    settings = ServeSettings(model_name=model_label(args.model, args.preset), precision=precision, filter=args.filter,
                              device=args.device, max_queue=args.max_queue, max_pixels=args.max_pixels,
                              max_body_bytes=int(args.max_body_mb * 2 ** 20), seed=args.seed)
     app = create_app(predictor, settings)

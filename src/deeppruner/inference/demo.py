@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..io import PathLike, write_image, write_kitti_disparity
-from ..network.config import DEFAULT_PRESET
+from ..network.config import DEFAULT_MODEL
 from .predictor import DEFAULT_FILTER
 
 __all__ = ["DEMO_SIZE", "DemoReport", "demo_asset_paths",
@@ -73,31 +73,36 @@ class DemoReport:
     precision: str = "exact"
 
 
-def run_demo(out_dir: PathLike, preset: str = DEFAULT_PRESET, device: str = "cpu",
+def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
              precision: str = "auto", filter: str = DEFAULT_FILTER) -> DemoReport:  # noqa: A002
-    """Run ``load_model(preset)`` on the shipped pair and write disparity, colour and uncertainty.
+    """Run ``model`` (a preset or ``+``-joined presets, as ``predict --model`` takes them) on the
+    shipped pair and write disparity, colour and uncertainty.
 
     ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS` (``auto``:
     :func:`~deeppruner.inference.precision.resolve_precision`; the report says which ran).
     ``filter`` is ``"median"`` (:class:`~deeppruner.inference.predictor.FilteredPredictor`,
-    as ``predict`` does by default) or ``"none"``.
+    as ``predict`` does by default) or ``"none"``.  A preset without shipped weights runs with
+    seeded random ones (``DemoReport.trained`` is then False).
 
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,
     ``demo_unc.png``, ``demo_unc.pfm`` and ``demo_unc_color.png`` into ``out_dir``.
     """
-    from ..network.model import RANDOM_WEIGHTS, default_weights_path, load_model
+    from ..network.model import default_weights_path
+    from .combine import split_model_spec
+    from .loading import load_predictor
     from .pairs import read_pair
-    from .precision import apply_precision
-    from .predictor import TorchPredictor, with_filter
     from .running import PairResult, SaveOptions, save_prediction
 
     assets = demo_asset_paths()
     timings: dict[str, float] = {}
     start = time.perf_counter()
     # Without shipped weights the demo still runs, and says so loudly (DemoReport.trained).
-    weights = None if default_weights_path(preset) is not None else RANDOM_WEIGHTS
-    predictor = with_filter(TorchPredictor(apply_precision(load_model(preset, weights, device=device), precision)),
-                            filter, device)
+    parts = split_model_spec(model)
+    if all(default_weights_path(p) is not None for p in parts):
+        predictor = load_predictor(model, device=device, precision=precision, filter=filter)
+    else:
+        predictor = load_predictor(parts[0], device=device, precision=precision, random_weights=True,
+                                   filter=filter)
     timings["load"] = time.perf_counter() - start
     left, right = read_pair(assets["left"], assets["right"])
     start = time.perf_counter()

@@ -6,14 +6,41 @@ from pathlib import Path
 
 from ..errors import DeepPrunerInputError
 from ..io import PathLike
+from ..network.config import DEFAULT_MODEL
+from .combine import CombinedPredictor, split_model_spec
 from .precision import apply_precision, check_precision
 from .predictor import DEFAULT_FILTER, Predictor, TorchPredictor, check_filter, with_filter
+
+
+def default_model_spec(model: str | None, preset: str | None = None, random_weights: bool = False,
+                       backend: str | None = None, onnx_path: PathLike | None = None) -> str | None:
+    """``model``, or :data:`~deeppruner.network.config.DEFAULT_MODEL` where the options name no
+    model at all (both embedded networks, each pixel from the less uncertain; ``--model
+    best-kitti`` is Best alone).
+
+    ``--preset`` alone, ``--random-weights`` (untrained weights of the default preset) and an
+    ONNX file keep their single-model meaning.
+    """
+    if model is None and preset is None and not random_weights and backend != "onnxruntime" and onnx_path is None:
+        return DEFAULT_MODEL
+    return model
+
+
+def model_label(model: str | None, preset: str | None = None, random_weights: bool = False) -> str:
+    """How reports name the model the options select: a combined spec as given, a checkpoint
+    by its path, a preset by its name."""
+    model = default_model_spec(model, preset, random_weights)
+    if len(split_model_spec(model)) > 1:
+        return str(model)
+    name, weights = resolve_model(model, preset, random_weights)
+    return str(weights or name)
+
 
 def resolve_model(spec: str | None, preset: str | None = None,
                   random_weights: bool = False) -> tuple[str | None, Path | str | None]:
     """(preset or None, weights) for :func:`deeppruner.load_model` from the model options.
 
-    ``--model PRESET`` (or ``--preset PRESET`` alone; default ``fast-kitti``) means that
+    ``--model PRESET`` (or ``--preset PRESET`` alone; default ``DEFAULT_PRESET``) means that
     preset's shipped weights (``load_model`` refuses a preset without them) or, with
     ``--random-weights``, seeded untrained ones.  ``--model PRESET --preset OTHER`` is a
     conflict and refused.  For a checkpoint file the network comes from the file's stored
@@ -83,7 +110,10 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
                    filter: str = DEFAULT_FILTER) -> Predictor:  # noqa: A002 - the --filter option
     """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights/--filter``.
 
-    ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`).
+    ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`),
+    or several of them joined by ``+`` (``best-kitti+fast-kitti``): a
+    :class:`~deeppruner.inference.combine.CombinedPredictor` that keeps each pixel from the least
+    uncertain model.  With no model, preset or ONNX file it is ``DEFAULT_MODEL`` (:func:`default_model_spec`).
     ``precision`` (torch backend only) is one of :data:`PRECISIONS`; see :func:`apply_precision`.
     ``filter`` is one of :data:`~deeppruner.inference.predictor.FILTERS`: ``"median"`` (the
     default) wraps the predictor in :class:`FilteredPredictor`; ``"none"`` gives the network's
@@ -93,8 +123,17 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
 
     check_device(device)
     check_filter(filter)  # before the (slow) model load
-    return with_filter(_load_unfiltered(model, preset, device, backend, onnx_path, precision, random_weights),
-                       filter, device)
+    model = default_model_spec(model, preset, random_weights, backend, onnx_path)
+    parts = split_model_spec(model)
+    if len(parts) == 1:
+        return with_filter(_load_unfiltered(model, preset, device, backend, onnx_path, precision, random_weights),
+                           filter, device)
+    if preset is not None or onnx_path is not None:
+        raise DeepPrunerInputError(
+            f"--model {model}: a '+'-joined list of models takes no --preset or --onnx "
+            "(name presets, checkpoint files with their config, or .onnx files in the list)")
+    return with_filter(CombinedPredictor([_load_unfiltered(part, None, device, backend, None, precision,
+                                                           random_weights) for part in parts]), filter, device)
 
 
 def _load_unfiltered(model: str | None, preset: str | None, device: str, backend: str | None,

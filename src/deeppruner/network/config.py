@@ -29,9 +29,14 @@ Axis = Literal["horizontal", "vertical"]
 PRESETS: tuple[str, ...] = ("best-kitti", "best-sceneflow", "fast-kitti", "fast-sceneflow")
 
 
-# The preset that demo, predict, evaluate, serve, benchmark and load_model() use when none is
-# named: the one whose embedded weights are the package's best (network/model.DEFAULT_WEIGHTS).
+# The network that load_model(), benchmark and export use when none is named, and the first part
+# of DEFAULT_MODEL (network/model.DEFAULT_WEIGHTS holds its embedded weights).
 DEFAULT_PRESET = "best-kitti"
+
+# What predict, evaluate, demo and serve run when no model is named: both embedded networks,
+# each pixel from the less uncertain (deeppruner.inference.combine; kept here, beside
+# DEFAULT_PRESET, because the command line's help reads it without importing torch).
+DEFAULT_MODEL = DEFAULT_PRESET + "+fast-kitti"
 
 @dataclass(frozen=True)
 class PatchMatchConfig:

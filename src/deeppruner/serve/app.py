@@ -55,7 +55,7 @@ from ..inference.pairs import check_pair_sizes
 from ..inference.precision import DEFAULT_PRECISION
 from ..inference.predictor import DEFAULT_FILTER, Predictor
 from ..inference.running import PairResult, SaveOptions, save_prediction
-from ..network.config import DEFAULT_PRESET
+from ..network.config import DEFAULT_MODEL
 from .queue import InferenceQueue, QueueFull
 from .requests import (
     ServeError,
@@ -84,7 +84,7 @@ _SUFFIX = {"png16": ".png", "pfm": ".pfm", "npy": ".npy"}
 class ServeSettings:
     """Server limits and what ``/healthz`` reports."""
 
-    model_name: str = DEFAULT_PRESET
+    model_name: str = DEFAULT_MODEL
     precision: str = DEFAULT_PRECISION  # what --precision auto means on this CPU
     filter: str = DEFAULT_FILTER  # --filter: what the predictor applies after the network
     device: str = "cpu"

@@ -1,0 +1,57 @@
+"""Time what ``deeppruner predict`` runs for several ``--model`` specs, in one run.
+
+The default model is a combination (``best-kitti+fast-kitti``: both networks, each pixel from
+the less uncertain, then the weighted median filter); this prints the end-to-end
+``predict`` time of each spec on one synthetic pair, the median of ``--repeats`` runs, with its
+ratio against the first spec (by default Best alone, filtered: the default before the
+combination).  Usage::
+
+    python benchmarks/default_cost.py [--size 384 1248] [--threads 2] [--repeats 3]
+        [--precision fp32] [--filter median] [--models best-kitti fast-kitti best-kitti+fast-kitti]
+
+Timings are only meaningful on an otherwise idle machine (stop any training run first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+
+def main() -> None:
+    """Print the timings and ratios."""
+    from deeppruner.data import SyntheticStereo
+    from deeppruner.inference.loading import load_predictor
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, nargs=2, default=[384, 1248], metavar=("H", "W"))
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--precision", default="fp32")
+    parser.add_argument("--filter", default="median")
+    parser.add_argument("--models", nargs="+", default=["best-kitti", "fast-kitti", "best-kitti+fast-kitti"])
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
+    h, w = args.size
+    print(f"{h}x{w}, {args.threads} threads, {args.precision}, --filter {args.filter}, "
+          f"median of {args.repeats} (after one warm-up)")
+    base = None
+    for spec in args.models:
+        predictor = load_predictor(spec, precision=args.precision, filter=args.filter)
+        predictor.predict(sample.left, sample.right)  # warm-up
+        times = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            predictor.predict(sample.left, sample.right)
+            times.append(time.perf_counter() - start)
+        t = statistics.median(times)
+        base = base or t
+        print(f"{spec:28s} {t:7.3f} s   {t / base:.2f}x {args.models[0]}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,103 @@
+"""Several networks on one pair, each pixel taken from the most confident of them.
+
+DeepPruner predicts, beside each pixel's disparity, the width of its pruned search range (the
+confidence range predictor's upper minus lower bound), which ``predict`` returns as the
+uncertainty.  Two networks trained differently fail in different places, and where one is
+unsure the other often is not: taking, per pixel, the disparity of the network with the
+narrower range keeps the better of the two more often than either network alone (measured on
+synthetic validation sets in ``benchmarks/NOTES_train.md``).  The networks run one after the
+other, so the time is their sum and the peak memory the largest of theirs.
+
+``--model best-kitti+fast-kitti`` on the command line builds a :class:`CombinedPredictor`
+(see :func:`deeppruner.inference.loading.load_predictor`); the weighted median filter, when
+asked for, runs once on the combined map.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from .predictor import Predictor
+
+__all__ = ["MODEL_SEPARATOR", "CombinedPredictor", "combine_by_uncertainty", "split_model_spec"]
+
+MODEL_SEPARATOR = "+"
+"""Joins the parts of a combined ``--model`` spec, e.g. ``best-kitti+fast-kitti``."""
+
+
+def split_model_spec(spec: str | None) -> list[str | None]:
+    """The parts of a ``--model`` spec: ``[spec]`` for one model, several for ``a+b``.
+
+    Raises :class:`~deeppruner.DeepPrunerInputError` for an empty part (``a+``, ``+b``).
+    """
+    from ..errors import DeepPrunerInputError
+
+    if spec is None or MODEL_SEPARATOR not in spec:
+        return [spec]
+    parts = [p.strip() for p in spec.split(MODEL_SEPARATOR)]
+    if any(not p for p in parts):
+        raise DeepPrunerInputError(f"--model {spec}: empty model name in a '{MODEL_SEPARATOR}'-joined list")
+    return list(parts)
+
+
+def combine_by_uncertainty(disparities: Sequence[np.ndarray],
+                           uncertainties: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the disparity whose uncertainty is smallest (the first one on a tie).
+
+    ``disparities`` and ``uncertainties``: equal-length sequences of HxW maps of one size.
+    Returns (disparity, uncertainty) float32 HxW, the uncertainty being the chosen one.
+    """
+    if len(disparities) == 0 or len(disparities) != len(uncertainties):
+        raise ValueError(f"combine_by_uncertainty: {len(disparities)} disparities and "
+                         f"{len(uncertainties)} uncertainties; need the same number, at least one")
+    d = np.stack([np.asarray(a, dtype=np.float32) for a in disparities])
+    u = np.stack([np.asarray(a, dtype=np.float32) for a in uncertainties])
+    # argmin returns the first minimum, so ties keep the earlier model's value.
+    pick = np.argmin(u, axis=0)[None]
+    return np.take_along_axis(d, pick, 0)[0], np.take_along_axis(u, pick, 0)[0]
+
+
+class CombinedPredictor(Predictor):
+    """Runs each of ``parts`` on the pair and keeps, per pixel, the least uncertain disparity.
+
+    ``config`` (used for the memory check and the colour scale) is the part with the largest
+    ``max_disp``, the first of those on a tie; ``name``, ``weights_source`` and ``precision`` join
+    the parts'.  Every part gets the same PatchMatch ``seed``.
+    """
+
+    def __init__(self, parts: Sequence[Predictor]) -> None:
+        if len(parts) < 2:
+            raise ValueError(f"CombinedPredictor needs at least two predictors, got {len(parts)}")
+        self.parts = list(parts)
+        self.config = max(self.parts, key=lambda p: float(p.config.max_disp)).config
+        self.name = MODEL_SEPARATOR.join(p.name for p in self.parts)
+        self.weights_source = MODEL_SEPARATOR.join(str(p.weights_source) for p in self.parts)
+
+    @property
+    def precision(self) -> str:
+        """The parts' precisions, ``+``-joined when they differ."""
+        kinds = [str(getattr(p, "precision", "exact")) for p in self.parts]
+        return kinds[0] if len(set(kinds)) == 1 else MODEL_SEPARATOR.join(kinds)
+
+    @property
+    def model(self) -> Any:
+        """The first part's network (what a single-model caller inspects)."""
+        return getattr(self.parts[0], "model")
+
+    def max_image_size(self) -> tuple[int, int] | None:
+        """The parts' limits, the smallest height and width of them (None when none has one)."""
+        limits = [lim for lim in (p.max_image_size() for p in self.parts) if lim is not None]
+        return (min(h for h, _ in limits), min(w for _, w in limits)) if limits else None
+
+    def check_image_size(self, name: Any, height: int, width: int) -> None:
+        """Every part's check."""
+        for p in self.parts:
+            p.check_image_size(name, height, width)
+
+    def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Each part's prediction, combined by :func:`combine_by_uncertainty`."""
+        outputs = [p.predict(left_rgb, right_rgb, seed=seed) for p in self.parts]
+        return combine_by_uncertainty([d for d, _ in outputs], [u for _, u in outputs])

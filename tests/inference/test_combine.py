@@ -1,0 +1,144 @@
+"""Combined predictors (deeppruner.inference.combine) and the default model spec."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from deeppruner import DeepPrunerInputError
+from deeppruner.cli import main
+from deeppruner.evaluation.metrics import bad_pixel, epe
+from deeppruner.inference.combine import CombinedPredictor, combine_by_uncertainty, split_model_spec
+from deeppruner.inference.demo import demo_asset_paths
+from deeppruner.inference.loading import default_model_spec, load_predictor, model_label
+from deeppruner.inference.pairs import read_pair
+from deeppruner.inference.predictor import FilteredPredictor, Predictor, TorchPredictor
+from deeppruner.io import read_kitti_disparity
+from deeppruner.network.config import DEFAULT_MODEL, DEFAULT_PRESET
+
+
+class _Constant(Predictor):
+    """Returns fixed maps and records the seeds it was called with."""
+
+    def __init__(self, disparity: np.ndarray, uncertainty: np.ndarray, max_disp: float,
+                 limit: tuple[int, int] | None = None, name: str = "c") -> None:
+        self.d, self.u, self.limit, self.name = disparity, uncertainty, limit, name
+        self.config = type("Cfg", (), {"max_disp": max_disp})()
+        self.weights_source = f"{name}.pt"
+        self.seeds: list[int] = []
+
+    def predict(self, left_rgb, right_rgb, seed=0):
+        self.seeds.append(seed)
+        return self.d, self.u
+
+    def max_image_size(self):
+        return self.limit
+
+    def check_image_size(self, name, height, width):
+        if self.limit is not None and (height > self.limit[0] or width > self.limit[1]):
+            raise DeepPrunerInputError(f"{name}: too large for {self.name}")
+
+
+def test_combine_takes_each_pixel_from_the_least_uncertain_and_the_first_on_ties():
+    d1, d2 = np.full((2, 3), 1.0, np.float32), np.full((2, 3), 2.0, np.float32)
+    u1 = np.array([[1, 5, 3], [0, 2, 9]], np.float32)
+    u2 = np.array([[2, 4, 3], [1, 1, 8]], np.float32)
+    d, u = combine_by_uncertainty([d1, d2], [u1, u2])
+    np.testing.assert_array_equal(d, [[1, 2, 1], [1, 2, 2]])  # [0, 2] is a tie: the first
+    np.testing.assert_array_equal(u, np.minimum(u1, u2))
+    assert d.dtype == np.float32 and u.dtype == np.float32
+    with pytest.raises(ValueError, match="same number"):
+        combine_by_uncertainty([d1, d2], [u1])
+
+
+def test_split_model_spec():
+    assert split_model_spec(None) == [None]
+    assert split_model_spec("best-kitti") == ["best-kitti"]
+    assert split_model_spec("best-kitti+fast-kitti") == ["best-kitti", "fast-kitti"]
+    assert split_model_spec(DEFAULT_MODEL) == [DEFAULT_PRESET, "fast-kitti"]
+    with pytest.raises(DeepPrunerInputError, match="empty model name"):
+        split_model_spec("best-kitti+")
+
+
+def test_combined_predictor_runs_every_part_with_the_same_seed_and_joins_their_limits():
+    a = _Constant(np.zeros((2, 2), np.float32), np.ones((2, 2), np.float32), 192, (400, 600), "a")
+    b = _Constant(np.ones((2, 2), np.float32), np.array([[0, 2], [2, 0]], np.float32), 96, (500, 500), "b")
+    c = CombinedPredictor([b, a])
+    d, u = c.predict(None, None, seed=7)
+    np.testing.assert_array_equal(d, [[1, 0], [0, 1]])
+    assert a.seeds == [7] and b.seeds == [7]
+    assert c.config.max_disp == 192  # the widest range decides the colour scale and memory check
+    assert c.max_image_size() == (400, 500)
+    assert c.name == "b+a" and c.weights_source == "b.pt+a.pt"
+    with pytest.raises(DeepPrunerInputError, match="too large for b"):
+        c.check_image_size("x.png", 450, 520)
+    with pytest.raises(ValueError, match="at least two"):
+        CombinedPredictor([a])
+
+
+def test_default_model_spec_keeps_the_single_model_options():
+    assert default_model_spec(None) == DEFAULT_MODEL
+    assert default_model_spec(None, preset="fast-kitti") is None
+    assert default_model_spec(None, random_weights=True) is None
+    assert default_model_spec(None, backend="onnxruntime") is None
+    assert default_model_spec("fast-kitti") == "fast-kitti"
+    assert model_label(None) == DEFAULT_MODEL
+    assert model_label(None, preset="fast-kitti") == "fast-kitti"
+    assert model_label("fast-kitti") == "fast-kitti"
+
+
+def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_networks():
+    default = load_predictor(precision="exact")
+    assert isinstance(default, FilteredPredictor) and isinstance(default.base, CombinedPredictor)
+    assert [p.config.variant for p in default.base.parts] == ["best", "fast"]
+    assert all(isinstance(p, TorchPredictor) for p in default.base.parts)
+    single = load_predictor(preset="fast-kitti", precision="exact", filter="none")
+    assert isinstance(single, TorchPredictor)
+    with pytest.raises(DeepPrunerInputError, match="takes no --preset or --onnx"):
+        load_predictor("best-kitti+fast-kitti", preset="best-kitti")
+    with pytest.raises(DeepPrunerInputError, match="nope: no such checkpoint"):
+        load_predictor("fast-kitti+nope")
+
+
+def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
+    # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered): best-kitti EPE 5.341
+    # px / bad-2 41.06 %, best-kitti+fast-kitti 4.415 / 32.14 %.
+    assets = demo_asset_paths()
+    left, right = read_pair(assets["left"], assets["right"])
+    gt, valid = read_kitti_disparity(assets["gt"])
+    best = load_predictor("best-kitti", precision="exact", filter="none")
+    fast = load_predictor("fast-kitti", precision="exact", filter="none")
+    both = load_predictor("best-kitti+fast-kitti", precision="exact", filter="none")
+    outputs = [p.predict(left, right, seed=3) for p in (best, fast)]
+    d, u = both.predict(left, right, seed=3)
+    want_d, want_u = combine_by_uncertainty([o[0] for o in outputs], [o[1] for o in outputs])
+    np.testing.assert_array_equal(d, want_d)
+    np.testing.assert_array_equal(u, want_u)
+    assert 0.2 < np.mean(want_d == outputs[0][0]) < 0.8  # both networks contribute
+    from deeppruner.inference.filtering import filter_disparity
+
+    best_f = filter_disparity(outputs[0][0], left, outputs[0][1])
+    both_f = filter_disparity(d, left, u)
+    assert epe(both_f, gt, valid) < epe(best_f, gt, valid) - 0.5
+    assert bad_pixel(both_f, gt, valid, 2.0) < bad_pixel(best_f, gt, valid, 2.0) - 4.0
+
+
+def test_cli_refuses_combinations_where_one_network_is_needed(tmp_path, capsys):
+    rc = main(["export", "--model", "best-kitti+fast-kitti", "-o", str(tmp_path / "m.onnx")])
+    assert rc == 2 and "export writes one network" in capsys.readouterr().err
+    assert not (tmp_path / "m.onnx").exists()
+    rc = main(["demo", "--model", "best-kitti+mine.pt", "-o", str(tmp_path / "d")])
+    assert rc == 2 and "'mine.pt' is not a preset" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists()
+
+
+def test_evaluate_reports_the_combined_spec(tmp_path):
+    out = tmp_path / "r.json"
+    rc = main(["evaluate", "--dataset", "synthetic", "--count", "1", "--size", "256", "256",
+               "--model", "fast-kitti+fast-kitti", "--filter", "none", "--quiet", "--json", str(out)])
+    assert rc == 0
+    report = json.loads(out.read_text())
+    assert report["model"]["spec"] == "fast-kitti+fast-kitti"
+    assert report["model"]["filter"] == "none"
