@@ -53,7 +53,10 @@ def test_combine_takes_each_pixel_from_the_least_uncertain_and_the_first_on_ties
         combine_by_uncertainty([d1, d2], [u1])
 
 
-def test_split_model_spec():
+def test_split_model_spec(tmp_path):
+    odd = tmp_path / "run+1.pt"
+    odd.write_bytes(b"")
+    assert split_model_spec(str(odd)) == [str(odd)]  # a file named with a '+' is one model
     assert split_model_spec(None) == [None]
     assert split_model_spec("best-kitti") == ["best-kitti"]
     assert split_model_spec("best-kitti+fast-kitti") == ["best-kitti", "fast-kitti"]

@@ -15,6 +15,7 @@ asked for, runs once on the combined map.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -30,11 +31,12 @@ MODEL_SEPARATOR = "+"
 def split_model_spec(spec: str | None) -> list[str | None]:
     """The parts of a ``--model`` spec: ``[spec]`` for one model, several for ``a+b``.
 
-    Raises :class:`~deeppruner.DeepPrunerInputError` for an empty part (``a+``, ``+b``).
+    An existing file whose name holds a ``+`` is one model.  Raises
+    :class:`~deeppruner.DeepPrunerInputError` for an empty part (``a+``, ``+b``).
     """
     from ..errors import DeepPrunerInputError
 
-    if spec is None or MODEL_SEPARATOR not in spec:
+    if spec is None or MODEL_SEPARATOR not in spec or Path(spec).is_file():
         return [spec]
     parts = [p.strip() for p in spec.split(MODEL_SEPARATOR)]
     if any(not p for p in parts):
