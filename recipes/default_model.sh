@@ -136,3 +136,8 @@ deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 
 # 9. The embedded files are the two snapshot means (our format; Best float32, about 30 MB):
 echo "cp $run/best_mean.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"
 echo "python -c \"from deeppruner.network.model import DeepPruner; from deeppruner.network.config import DeepPrunerConfig; from deeppruner.network.weights import load_weights, save_weights; m = DeepPruner(DeepPrunerConfig.preset('fast-kitti')); load_weights(m, '$run/fast_mean.pt'); save_weights(m, 'src/deeppruner/assets/fast_kitti_synthetic.pt', half=True)\"   # Fast: float16 storage (15 MB; held-out EPE moved 0.001 px)"
+
+# 10. What predict/evaluate/demo/serve run by default is the pair of the two files, each pixel
+#     from the network with the narrower confidence range, then the weighted median filter
+#     (deeppruner.network.config.DEFAULT_MODEL). Once both are embedded, score it on the held-out set:
+echo "deeppruner evaluate --dataset synthetic --count 20 --size 256 512 --precision exact --model best-kitti+fast-kitti   # the default"
