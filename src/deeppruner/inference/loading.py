@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ..errors import DeepPrunerInputError
 from ..io import PathLike
-from ..network.config import DEFAULT_MODEL
+from ..network.config import DEFAULT_MODEL, DEFAULT_PRESET
 from .combine import CombinedPredictor, split_model_spec
 from .precision import apply_precision, check_precision
 from .predictor import DEFAULT_FILTER, Predictor, TorchPredictor, check_filter, with_filter
@@ -27,13 +27,10 @@ def default_model_spec(model: str | None, preset: str | None = None, random_weig
 
 
 def model_label(model: str | None, preset: str | None = None, random_weights: bool = False) -> str:
-    """How reports name the model the options select: a combined spec as given, a checkpoint
-    by its path, a preset by its name."""
-    model = default_model_spec(model, preset, random_weights)
-    if len(split_model_spec(model)) > 1:
-        return str(model)
-    name, weights = resolve_model(model, preset, random_weights)
-    return str(weights or name)
+    """How reports name the model the options select: the ``--model`` spec as given (a preset,
+    a checkpoint path or a ``+``-joined list), else ``--preset``, else the default.  Reads no
+    file (the predictor has already loaded it)."""
+    return default_model_spec(model, preset, random_weights) or preset or DEFAULT_PRESET
 
 
 def resolve_model(spec: str | None, preset: str | None = None,
