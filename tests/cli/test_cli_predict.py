@@ -23,13 +23,21 @@ from deeppruner.network.weights import save_weights
 
 
 def _pair(h: int, w: int, shift: int = 6, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Random texture, the right view shifted the impossible way (disparity ``-shift``).
+
+    No network can match it, so its map is arbitrary and spans many disparities: enough for
+    the tests of the command line's plumbing, which compare it with the library on the same
+    pair.  ``shift < 0`` gives a real pair instead, at disparity ``-shift`` everywhere.
+    """
     rng = np.random.default_rng(seed)
-    left = rng.integers(0, 256, (h, w + shift, 3), dtype=np.uint8)
-    return np.ascontiguousarray(left[:, shift:]), np.ascontiguousarray(left[:, :w])
+    scene = rng.integers(0, 256, (h, w + abs(shift), 3), dtype=np.uint8)
+    a, b = np.ascontiguousarray(scene[:, abs(shift):]), np.ascontiguousarray(scene[:, :w])
+    return (a, b) if shift >= 0 else (b, a)
 
 
-def _save_pair(folder: Path, name: str, h: int, w: int, seed: int = 0) -> tuple[Path, Path]:
-    left, right = _pair(h, w, seed=seed)
+def _save_pair(folder: Path, name: str, h: int, w: int, seed: int = 0,
+               shift: int = 6) -> tuple[Path, Path]:
+    left, right = _pair(h, w, shift=shift, seed=seed)
     (folder / "L").mkdir(parents=True, exist_ok=True)
     (folder / "R").mkdir(parents=True, exist_ok=True)
     lp, rp = folder / "L" / name, folder / "R" / name
@@ -121,7 +129,9 @@ def test_precision_modes(tmp_path, ckpt, model, capsys):
     """
     from deeppruner.inference import DEFAULT_PRECISION
 
-    lp, rp = _save_pair(tmp_path, "p.png", 256, 320)
+    # A pair the network can match (disparity 6): on the unmatchable one every pixel is a
+    # near-tie, where summation order alone flips samples at random (see below).
+    lp, rp = _save_pair(tmp_path, "p.png", 256, 320, shift=-6)
     exact, _ = _reference(model, lp, rp, filtered=False)
     maps = {}
     has_bf16 = torch.ops.mkldnn._is_mkldnn_bf16_supported()
@@ -137,9 +147,10 @@ def test_precision_modes(tmp_path, ckpt, model, capsys):
         maps[precision] = np.load(out / "p_disp.npy")
     fp32_diff = np.abs(maps["fp32"] - exact)
     # Summation order only: pixels move by hundredths of a pixel; an integer sample flip moves
-    # some by more, and is allowed for a tiny share.  Measured on an AVX2-only EPYC: mean
-    # 0.0056 px, 99th percentile 0.074 px, 0.06 % of pixels over 0.5 px (an AVX-512 Xeon had
-    # under 1 % over 0.05 px).
+    # some by more, and is allowed for a tiny share.  Measured on an AVX2-only EPYC with the
+    # embedded Fast file at 2 threads: mean 0.0000 px, 99th percentile 0.000 px, none over 0.5 px.
+    # On the unmatchable pair the same kernels and weights gave 0.038 px mean at 2 threads and
+    # 0.000 at 1 thread (the F4 Fast file: 0.0056), with no difference in held-out accuracy.
     assert fp32_diff.mean() < 0.01
     assert np.quantile(fp32_diff, 0.99) < 0.15 and (fp32_diff > 0.5).mean() < 0.005
     if "bf16" in maps:

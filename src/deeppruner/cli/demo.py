@@ -33,9 +33,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     """Run ``deeppruner demo``; returns the exit code."""
     from ..evaluation.metrics import d1, epe
+    from ..inference.combine import split_model_spec
     from ..inference.demo import run_demo
     from ..io import check_output_dir, read_kitti_disparity
-    from ..inference.combine import split_model_spec
     from ..network.config import PRESETS
     from ..network.devices import check_device
 
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"model: {args.model}, weights {report.weights_source}, precision {report.precision}, "
               f"filter {args.filter}")
     else:
-        print(f"model: {args.model} with UNTRAINED (randomly initialised) weights - no trained default "
+        print(f"model: {split_model_spec(args.model)[0]} with UNTRAINED (randomly initialised) weights - no trained default "
               "ships with this installation, so the disparity below is meaningless; pass trained "
               "weights to 'deeppruner predict --model FILE'")
     t = report.timings
