@@ -149,8 +149,9 @@ def test_precision_modes(tmp_path, ckpt, model, capsys):
     # Summation order only: pixels move by hundredths of a pixel; an integer sample flip moves
     # some by more, and is allowed for a tiny share.  Measured on an AVX2-only EPYC with the
     # embedded Fast file at 2 threads: mean 0.0000 px, 99th percentile 0.000 px, none over 0.5 px.
-    # On the unmatchable pair the same kernels and weights gave 0.038 px mean at 2 threads and
-    # 0.000 at 1 thread (the F4 Fast file: 0.0056), with no difference in held-out accuracy.
+    # On the unmatchable pair the same kernels gave 0.038 px mean at 2 threads and 0.000 at 1
+    # thread with an earlier Fast file (benchmarks/precision_pairs.py; NOTES_train.md), with no
+    # difference in held-out accuracy.
     assert fp32_diff.mean() < 0.01
     assert np.quantile(fp32_diff, 0.99) < 0.15 and (fp32_diff > 0.5).mean() < 0.005
     if "bf16" in maps:

@@ -1,0 +1,39 @@
+"""EPE / D1 / bad-2 of model specs on the packaged demo pair, filtered and not (exact kernels).
+
+Usage::
+
+    python benchmarks/demo_pair_scores.py best-kitti+fast-kitti fast-kitti [--precision exact]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from deeppruner.evaluation.metrics import d1, epe
+from deeppruner.inference.demo import demo_asset_paths
+from deeppruner.inference.loading import load_predictor
+from deeppruner.io import read_kitti_disparity, read_pair
+
+
+def main() -> None:
+    """Print one row per spec and filter setting."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("specs", nargs="+", help="--model values (presets, files, A+B)")
+    parser.add_argument("--precision", default="exact")
+    args = parser.parse_args()
+    paths = demo_asset_paths()
+    left, right = read_pair(paths["left"], paths["right"])
+    truth, valid = read_kitti_disparity(paths["gt"])
+    for spec in args.specs:
+        for filter_name in ("median", "none"):
+            predictor = load_predictor(spec, precision=args.precision, filter=filter_name)
+            disparity, _ = predictor.predict(left, right, seed=0)
+            bad2 = 100 * float((np.abs(disparity - truth)[valid] > 2).mean())
+            print(f"{spec} --filter {filter_name}: EPE {epe(disparity, truth, valid):.3f} px, "
+                  f"D1 {d1(disparity, truth, valid):.2f} %, bad-2 {bad2:.2f} %", flush=True)
+
+
+if __name__ == "__main__":
+    main()
