@@ -10,7 +10,7 @@
 # PyPI for the PSMNet weights.  Every phase resumes: re-run the script after an interruption and
 # it continues where its checkpoint stopped.  Environment knobs: THREADS (default 1: on two
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
-# P5_STEPS, P6_STEPS, P7_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS.
+# P5_STEPS, P6_STEPS, P7_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -23,7 +23,8 @@ p6=${P6_STEPS:-300}
 p7=${P7_STEPS:-450}   # the shipped Best model is the mean of phase 7m's weights at steps 275-450
 pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
-pf4=${F4_STEPS:-1100}   # the shipped Fast model is the mean of F4's weights at steps 800-1100
+pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
+pf5=${F5_STEPS:-400}    # the shipped Fast model is the mean of F5's weights at steps 100-400
 mkdir -p "$run"
 # bfloat16 autocast where the CPU has it (deeppruner train refuses --bf16 elsewhere).
 if python -c "import sys, torch; sys.exit(0 if torch.ops.mkldnn._is_mkldnn_bf16_supported() else 1)"; then
@@ -129,6 +130,16 @@ deeppruner train --config fast-kitti --dataset synthetic --batch-size 2 --accumu
   --freeze-feature-bn "${textures[@]}" --synthetic-count 8000 --synthetic-seed 11 --snapshot-every 50 \
   --synthetic-version 1 2
 deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshots/step_$s.pt"; done) \
+  -o "$run/fast4_mean.pt"
+# 8d. Fast phase F5: the same recipe from that mean with fresh pairs (seed 14), weights kept every
+#     25 steps; shipped: the mean of steps 100-400 (13 files; chosen on the 100-pair validation
+#     set).  (Here F5 started from the embedded float16 copy of the F4 mean.)
+deeppruner train --config fast-kitti --dataset synthetic --batch-size 2 --accumulate 2 --schedule kitti "${bf16[@]}" \
+  --threads "$threads" --num-workers 1 --checkpoint-every 25 --log-every 5 --quiet --resume \
+  --out "$run/fast5" --max-steps "$pf5" --lr 1e-4 --init "$run/fast4_mean.pt" \
+  --freeze-feature-bn "${textures[@]}" --synthetic-count 8000 --synthetic-seed 14 --snapshot-every 25 \
+  --synthetic-version 1 2
+deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
   -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
