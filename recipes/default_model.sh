@@ -124,21 +124,18 @@ deeppruner average $(for s in $(seq 2300 50 "$pf3"); do echo "$run/fast3/snapsho
 # 8c. Fast phase F4: from that mean, batch 2 x 2 accumulated, lr 1e-4, an equal mix of generator
 #     versions 1 and 2 (8000 fresh pairs, seed 11); shipped: the mean of steps 800-1100.  (Here F4
 #     started from the embedded float16 copy of that mean; the held-out EPE of the two differed by 0.001 px.)
-deeppruner train --config fast-kitti --dataset synthetic --batch-size 2 --accumulate 2 --schedule kitti "${bf16[@]}" \
-  --threads "$threads" --num-workers 1 --checkpoint-every 50 --log-every 5 --quiet --resume \
-  --out "$run/fast4" --max-steps "$pf4" --lr 1e-4 --init "$run/fast3_mean.pt" \
-  --freeze-feature-bn "${textures[@]}" --synthetic-count 8000 --synthetic-seed 11 --snapshot-every 50 \
-  --synthetic-version 1 2
+fast_mix=(--config fast-kitti --dataset synthetic --batch-size 2 --accumulate 2 --schedule kitti "${bf16[@]}"
+          --threads "$threads" --num-workers 1 --log-every 5 --quiet --resume --lr 1e-4
+          --freeze-feature-bn "${textures[@]}" --synthetic-count 8000 --synthetic-version 1 2)
+deeppruner train "${fast_mix[@]}" --out "$run/fast4" --max-steps "$pf4" --init "$run/fast3_mean.pt" \
+  --synthetic-seed 11 --checkpoint-every 50 --snapshot-every 50
 deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshots/step_$s.pt"; done) \
   -o "$run/fast4_mean.pt"
 # 8d. Fast phase F5: the same recipe from that mean with fresh pairs (seed 14), weights kept every
 #     25 steps; shipped: the mean of steps 100-400 (13 files; chosen on the 100-pair validation
 #     set).  (Here F5 started from the embedded float16 copy of the F4 mean.)
-deeppruner train --config fast-kitti --dataset synthetic --batch-size 2 --accumulate 2 --schedule kitti "${bf16[@]}" \
-  --threads "$threads" --num-workers 1 --checkpoint-every 25 --log-every 5 --quiet --resume \
-  --out "$run/fast5" --max-steps "$pf5" --lr 1e-4 --init "$run/fast4_mean.pt" \
-  --freeze-feature-bn "${textures[@]}" --synthetic-count 8000 --synthetic-seed 14 --snapshot-every 25 \
-  --synthetic-version 1 2
+deeppruner train "${fast_mix[@]}" --out "$run/fast5" --max-steps "$pf5" --init "$run/fast4_mean.pt" \
+  --synthetic-seed 14 --checkpoint-every 25 --snapshot-every 25
 deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
   -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
