@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
-
-from deeppruner.evaluation.metrics import d1, epe
+from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.demo import demo_asset_paths
 from deeppruner.inference.loading import load_predictor
 from deeppruner.io import read_kitti_disparity, read_pair
@@ -30,9 +28,9 @@ def main() -> None:
         for filter_name in ("median", "none"):
             predictor = load_predictor(spec, precision=args.precision, filter=filter_name)
             disparity, _ = predictor.predict(left, right, seed=0)
-            bad2 = 100 * float((np.abs(disparity - truth)[valid] > 2).mean())
             print(f"{spec} --filter {filter_name}: EPE {epe(disparity, truth, valid):.3f} px, "
-                  f"D1 {d1(disparity, truth, valid):.2f} %, bad-2 {bad2:.2f} %", flush=True)
+                  f"D1 {d1(disparity, truth, valid):.2f} %, "
+                  f"bad-2 {bad_pixel(disparity, truth, valid, 2.0):.2f} %", flush=True)
 
 
 if __name__ == "__main__":
