@@ -22,22 +22,23 @@ from deeppruner.io import read_image, read_kitti_disparity, read_pfm
 from deeppruner.network.weights import save_weights
 
 
-def _pair(h: int, w: int, shift: int = 6, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Random texture, the right view shifted the impossible way (disparity ``-shift``).
+def _pair(h: int, w: int, disparity: int = -6, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Random texture seen at ``disparity`` px everywhere (left column x is right column x - d).
 
-    No network can match it, so its map is arbitrary and spans many disparities: enough for
-    the tests of the command line's plumbing, which compare it with the library on the same
-    pair.  ``shift < 0`` gives a real pair instead, at disparity ``-shift`` everywhere.
+    The default, a negative disparity, is a pair no network can match, so its map is arbitrary
+    and spans many disparities: enough for the tests of the command line's plumbing, which
+    compare it with the library on the same pair.
     """
     rng = np.random.default_rng(seed)
-    scene = rng.integers(0, 256, (h, w + abs(shift), 3), dtype=np.uint8)
-    a, b = np.ascontiguousarray(scene[:, abs(shift):]), np.ascontiguousarray(scene[:, :w])
-    return (a, b) if shift >= 0 else (b, a)
+    shift = abs(disparity)
+    scene = rng.integers(0, 256, (h, w + shift, 3), dtype=np.uint8)
+    unshifted, shifted = np.ascontiguousarray(scene[:, :w]), np.ascontiguousarray(scene[:, shift:])
+    return (unshifted, shifted) if disparity >= 0 else (shifted, unshifted)
 
 
 def _save_pair(folder: Path, name: str, h: int, w: int, seed: int = 0,
-               shift: int = 6) -> tuple[Path, Path]:
-    left, right = _pair(h, w, shift=shift, seed=seed)
+               disparity: int = -6) -> tuple[Path, Path]:
+    left, right = _pair(h, w, disparity=disparity, seed=seed)
     (folder / "L").mkdir(parents=True, exist_ok=True)
     (folder / "R").mkdir(parents=True, exist_ok=True)
     lp, rp = folder / "L" / name, folder / "R" / name
@@ -131,7 +132,7 @@ def test_precision_modes(tmp_path, ckpt, model, capsys):
 
     # A pair the network can match (disparity 6): on the unmatchable one every pixel is a
     # near-tie, where summation order alone flips samples at random (see below).
-    lp, rp = _save_pair(tmp_path, "p.png", 256, 320, shift=-6)
+    lp, rp = _save_pair(tmp_path, "p.png", 256, 320, disparity=6)
     exact, _ = _reference(model, lp, rp, filtered=False)
     maps = {}
     has_bf16 = torch.ops.mkldnn._is_mkldnn_bf16_supported()
