@@ -77,6 +77,7 @@ class StageFlops:
 
     @contextlib.contextmanager
     def stage(self, name: str) -> Iterator[None]:
+        """Count the floating-point operations run inside the block under ``name``."""
         from torch.utils.flop_counter import FlopCounterMode
 
         counter = FlopCounterMode(display=False)
@@ -121,6 +122,7 @@ def roofline_rows(result: dict[str, Any], peaks: dict[str, float]) -> list[dict[
 
 
 def format_peaks(peaks: dict[str, float]) -> str:
+    """One line of the machine's measured peaks, in GFLOP/s."""
     return ", ".join(f"{k} {v / 1e9:.0f} GFLOP/s" for k, v in peaks.items())
 
 

@@ -24,6 +24,7 @@ BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
 
 
 def check_precision(precision: str) -> None:
+    """Raise a one-line input error unless ``precision`` is one of :data:`PRECISIONS`."""
     if precision not in PRECISIONS:
         raise DeepPrunerInputError(f"--precision: unknown value {precision!r}; choose one of {', '.join(PRECISIONS)}")
 

@@ -14,6 +14,7 @@ CHECKPOINT_FORMAT = "deeppruner-train"
 
 
 def rng_state() -> dict[str, Any]:
+    """The Python, NumPy, torch and CUDA random states, for an exact ``--resume``."""
     # Plain types and tensors only: the checkpoint must load with weights_only=True.
     version, mt, gauss = random.getstate()
     kind, keys, pos, has_gauss, cached = np.random.get_state()
@@ -28,6 +29,7 @@ def rng_state() -> dict[str, Any]:
 
 
 def set_rng_state(state: Mapping[str, Any]) -> None:
+    """Restore the random states that :func:`rng_state` captured."""
     py = state["python"]
     random.setstate((py["version"], tuple(py["state"]), py["gauss"]))
     n = state["numpy"]

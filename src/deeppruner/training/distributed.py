@@ -20,6 +20,8 @@ import torch.distributed as dist
 
 @dataclass
 class Dist:
+    """Where this process stands in a (possibly single-process) distributed run."""
+
     world_size: int = 1
     rank: int = 0
     local_rank: int = 0
@@ -28,10 +30,12 @@ class Dist:
 
     @property
     def is_main(self) -> bool:
+        """Whether this is rank 0, the process that logs and saves."""
         return self.rank == 0
 
     @property
     def enabled(self) -> bool:
+        """Whether there is more than one process to synchronise with."""
         return self.world_size > 1
 
 
@@ -60,6 +64,7 @@ def setup_distributed(device: str | None) -> Dist:
 
 
 def all_reduce_sum(tensor: torch.Tensor, d: Dist) -> torch.Tensor:
+    """Sum ``tensor`` in place over all processes (a no-op in a single process)."""
     if d.enabled:
         dist.all_reduce(tensor, op=dist.ReduceOp.SUM)
     return tensor

@@ -42,6 +42,7 @@ class RunLog:
                                         purge_step=resume_step + 1 if resume_step is not None else None)
 
     def record(self, entry: Mapping[str, Any]) -> None:
+        """Append one entry to ``log.jsonl`` and its numbers to TensorBoard (main process only)."""
         if not self.enabled:
             return
         with open(self.path, "a", encoding="utf-8") as f:
@@ -53,11 +54,13 @@ class RunLog:
                     self.writer.add_scalar(f"{entry.get('kind', 'train')}/{key}", value, step)
 
     def images(self, step: int, images: Mapping[str, np.ndarray]) -> None:
+        """Write (H, W, 3) uint8 images to TensorBoard at ``step``, if it is installed."""
         if self.enabled and self.writer is not None:
             for key, rgb in images.items():
                 self.writer.add_image(key, rgb, step, dataformats="HWC")
 
     def close(self) -> None:
+        """Flush and close the TensorBoard writer."""
         if self.writer is not None:
             self.writer.close()
 

@@ -27,6 +27,7 @@ class _Surface:
         self.texture = texture  # rows y_lo..y_hi, columns x_lo..x_hi
 
     def disparity(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """This surface's disparity at left-image coordinates ``(x, y)`` (plane plus bump)."""
         d = self.c + self.a * (x - self.x0) + self.b * (y - self.y0)
         if self.bump is not None:
             amp, cx, cy, sx, sy = self.bump
@@ -50,6 +51,7 @@ class _Surface:
         return x
 
     def inside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Whether each ``(x, y)`` lies inside this surface's outline (everywhere if it has none)."""
         if self.shape is None:
             return np.ones(np.broadcast(x, y).shape, bool)
         kind, cx, cy, rx, ry, rot, extra = self.shape
