@@ -14,11 +14,14 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..errors import DeepPrunerInputError
 
 from ..data import DATASETS
+
+if TYPE_CHECKING:  # the training package imports torch: only for the hint
+    from ..training.config import TrainConfig
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -110,7 +113,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
-def config_from_args(args: argparse.Namespace):
+def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`~deeppruner.training.config.TrainConfig` that the parsed arguments describe."""
     from ..data.synthetic import parse_options
     from ..training.config import load_train_config

@@ -16,12 +16,15 @@ from __future__ import annotations
 import os
 import re
 from pathlib import Path
-from typing import Any, Union
+from typing import TYPE_CHECKING, Any, Union
 
 import numpy as np
 
 from ..errors import DeepPrunerInputError
 from .files import _reason, atomic_write, check_output_dir, check_output_file, read_bytes, read_text
+
+if TYPE_CHECKING:  # torch is imported only where a tensor is made
+    import torch
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -316,7 +319,7 @@ def read_pair(left: PathLike, right: PathLike) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def normalize_image(image: np.ndarray, device: Any = None):  # -> torch.Tensor
+def normalize_image(image: np.ndarray, device: Any = None) -> torch.Tensor:
     """HxWx3 RGB (uint8, or float 0..255) -> (3, H, W) float32 tensor, ImageNet-normalised.
 
     The one normalisation of the package: model input, training data and the ONNX backend.

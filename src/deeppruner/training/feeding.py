@@ -14,7 +14,7 @@ stored too, as tensors and plain lists (checkpoints load with ``weights_only=Tru
 
 from __future__ import annotations
 
-from typing import Any, Iterator
+from typing import TYPE_CHECKING, Any, Iterator
 
 import numpy as np
 import torch
@@ -23,6 +23,9 @@ from ..errors import DeepPrunerInputError
 from ..network.config import DeepPrunerConfig
 from ..network.patchmatch import make_patch_match_noise
 from .config import TrainConfig
+
+if TYPE_CHECKING:
+    from ..data.base import StereoDataset
 
 def item_seed(seed: int, epoch: int, index: int) -> int:
     """A 63-bit seed that is a pure function of ``(seed, epoch, index)``."""
@@ -107,7 +110,7 @@ def _mixed_synthetic(versions: tuple[int, ...], split: str | None, kwargs: dict[
 
 
 def open_reader(name: str, root: str | None, split: str | None, config: TrainConfig, seed_offset: int = 0,
-                root_option: str = "--root"):
+                root_option: str = "--root") -> StereoDataset:
     """The training (or validation) reader; ``root_option`` names the option of ``root`` in errors."""
     from ..data import open_dataset
 
