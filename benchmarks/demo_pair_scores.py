@@ -11,6 +11,7 @@ import argparse
 
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.demo import demo_asset_paths
+from deeppruner.inference.filtering import filter_disparity
 from deeppruner.inference.loading import load_predictor
 from deeppruner.io import read_kitti_disparity, read_pair
 
@@ -25,9 +26,12 @@ def main() -> None:
     left, right = read_pair(paths["left"], paths["right"])
     truth, valid = read_kitti_disparity(paths["gt"])
     for spec in args.specs:
-        for filter_name in ("median", "none"):
-            predictor = load_predictor(spec, precision=args.precision, filter=filter_name)
-            disparity, _ = predictor.predict(left, right, seed=0)
+        # One network run per spec: --filter median is the filter on this same output
+        # (FilteredPredictor.predict), so it is applied here instead of predicting again.
+        network = load_predictor(spec, precision=args.precision, filter="none")
+        raw, uncertainty = network.predict(left, right, seed=0)
+        filtered = filter_disparity(raw, left, uncertainty)
+        for filter_name, disparity in (("median", filtered), ("none", raw)):
             print(f"{spec} --filter {filter_name}: EPE {epe(disparity, truth, valid):.3f} px, "
                   f"D1 {d1(disparity, truth, valid):.2f} %, "
                   f"bad-2 {bad_pixel(disparity, truth, valid, 2.0):.2f} %", flush=True)

@@ -27,6 +27,7 @@ from .config import TrainConfig
 if TYPE_CHECKING:
     from ..data.base import StereoDataset
 
+
 def item_seed(seed: int, epoch: int, index: int) -> int:
     """A 63-bit seed that is a pure function of ``(seed, epoch, index)``."""
     state = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(epoch), int(index)]).generate_state(2, np.uint64)
