@@ -24,7 +24,7 @@ p7=${P7_STEPS:-450}   # the shipped Best model is the mean of phase 7m's weights
 pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
-pf5=${F5_STEPS:-600}    # the shipped Fast model is the mean of F5's weights at steps 100-600
+pf5=${F5_STEPS:-850}    # the shipped Fast model is the mean of F5's weights at steps 100-850
 mkdir -p "$run"
 # bfloat16 autocast where the CPU has it (deeppruner train refuses --bf16 elsewhere).
 if python -c "import sys, torch; sys.exit(0 if torch.ops.mkldnn._is_mkldnn_bf16_supported() else 1)"; then
@@ -132,7 +132,7 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast4" --max-steps "$pf4" --init "
 deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshots/step_$s.pt"; done) \
   -o "$run/fast4_mean.pt"
 # 8d. Fast phase F5: the same recipe from that mean with fresh pairs (seed 14), weights kept every
-#     25 steps; shipped: the mean of steps 100-600 (21 files; chosen on the 100-pair validation
+#     25 steps; shipped: the mean of steps 100-850 (31 files; chosen on the 100-pair validation
 #     set).  (Here F5 started from the embedded float16 copy of the F4 mean.)
 deeppruner train "${fast_mix[@]}" --out "$run/fast5" --max-steps "$pf5" --init "$run/fast4_mean.pt" \
   --synthetic-seed 14 --checkpoint-every 25 --snapshot-every 25
