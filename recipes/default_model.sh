@@ -10,7 +10,7 @@
 # PyPI for the PSMNet weights.  Every phase resumes: re-run the script after an interruption and
 # it continues where its checkpoint stopped.  Environment knobs: THREADS (default 1: on two
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
-# P5_STEPS, P6_STEPS, P7_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS.
+# P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -20,11 +20,12 @@ p3=${P3_STEPS:-1500}
 p4=${P4_STEPS:-800}
 p5=${P5_STEPS:-400}
 p6=${P6_STEPS:-300}
-p7=${P7_STEPS:-450}   # the shipped Best model is the mean of phase 7m's weights at steps 275-450
+p7=${P7_STEPS:-450}   # phase 7m's weights averaged over steps 275-450 start phase 9
+p9=${P9_STEPS:-275}   # the shipped Best model is the mean of phase 9's weights at steps 25-275
 pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
-pf5=${F5_STEPS:-850}    # the shipped Fast model is the mean of F5's weights at steps 100-850
+pf5=${F5_STEPS:-1125}   # the shipped Fast model is the mean of F5's weights at steps 100-1125
 mkdir -p "$run"
 # bfloat16 autocast where the CPU has it (deeppruner train refuses --bf16 elsewhere).
 if python -c "import sys, torch; sys.exit(0 if torch.ops.mkldnn._is_mkldnn_bf16_supported() else 1)"; then
@@ -91,11 +92,20 @@ deeppruner train "${late[@]}" --out "$run/phase5" --max-steps "$p5" --lr 1e-5 \
 deeppruner train "${late[@]}" --out "$run/phase6" --max-steps "$p6" --lr 5e-5 --accumulate 4 \
   --init "$run/phase5/model.pt" --synthetic-count 8000 --synthetic-seed 8 --checkpoint-every 25
 # 6c. Phase 7m: the same, on an equal mix of generator versions 1 and 2 (8000 fresh pairs),
-#     keeping the weights of every 25 steps; the shipped Best model is their mean over 275-450.
+#     keeping the weights of every 25 steps, averaged over steps 275-450.
 deeppruner train "${late[@]}" --out "$run/phase7m" --max-steps "$p7" --lr 5e-5 --accumulate 4 \
   --init "$run/phase6/model.pt" --synthetic-count 8000 --synthetic-seed 10 --checkpoint-every 25 \
   --synthetic-version 1 2 --snapshot-every 25
 deeppruner average $(for s in $(seq 275 25 "$p7"); do echo "$run/phase7m/snapshots/step_$s.pt"; done) \
+  -o "$run/phase7m_mean.pt"
+# 6d. Phase 9 (Fast phase F5's recipe for Best): from that mean, 2 batches of 2 accumulated,
+#     lr 1e-4, the v1 + v2 mix (8000 fresh pairs, seed 15), weights kept every 25 steps; the
+#     shipped Best model is their mean over steps 25-275 (chosen on the 100-pair validation set).
+#     (Phase 8, a float32 attempt on another machine, was not kept: benchmarks/NOTES_train.md.)
+deeppruner train "${late[@]}" --out "$run/phase9" --max-steps "$p9" --lr 1e-4 --accumulate 2 \
+  --init "$run/phase7m_mean.pt" --synthetic-count 8000 --synthetic-seed 15 --checkpoint-every 25 \
+  --synthetic-version 1 2 --snapshot-every 25
+deeppruner average $(for s in $(seq 25 25 "$p9"); do echo "$run/phase9/snapshots/step_$s.pt"; done) \
   -o "$run/best_mean.pt"
 
 # 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's), the
@@ -132,7 +142,7 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast4" --max-steps "$pf4" --init "
 deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshots/step_$s.pt"; done) \
   -o "$run/fast4_mean.pt"
 # 8d. Fast phase F5: the same recipe from that mean with fresh pairs (seed 14), weights kept every
-#     25 steps; shipped: the mean of steps 100-850 (31 files; chosen on the 100-pair validation
+#     25 steps; shipped: the mean of steps 100-1125 (42 files; chosen on the 100-pair validation
 #     set).  (Here F5 started from the embedded float16 copy of the F4 mean.)
 deeppruner train "${fast_mix[@]}" --out "$run/fast5" --max-steps "$pf5" --init "$run/fast4_mean.pt" \
   --synthetic-seed 14 --checkpoint-every 25 --snapshot-every 25
