@@ -106,8 +106,8 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 
 
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
-    # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered): best-kitti EPE 5.341
-    # px / bad-2 41.06 %, best-kitti+fast-kitti 4.432 / 30.91 %.
+    # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered): best-kitti EPE 5.339
+    # px / bad-2 40.59 %, best-kitti+fast-kitti 4.463 / 31.23 %.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])
