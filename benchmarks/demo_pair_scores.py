@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
+from deeppruner.inference.combine import combine_by_uncertainty
 from deeppruner.inference.demo import demo_asset_paths
 from deeppruner.inference.filtering import filter_disparity
 from deeppruner.inference.loading import load_predictor
@@ -26,11 +27,12 @@ def main() -> None:
     left, right = read_pair(paths["left"], paths["right"])
     truth, valid = read_kitti_disparity(paths["gt"])
     for spec in args.specs:
-        # One network run per spec: --filter median is the filter on this same output
-        # (FilteredPredictor.predict), so it is applied here instead of predicting again.
+        # One network run per spec: --filter median filters these same maps (FilteredPredictor,
+        # every part of a combined spec jointly), so it is applied here instead of predicting again.
         network = load_predictor(spec, precision=args.precision, filter="none")
-        raw, uncertainty = network.predict(left, right, seed=0)
-        filtered = filter_disparity(raw, left, uncertainty)
+        maps, uncertainties = network.predict_candidates(left, right, seed=0)
+        raw, _ = combine_by_uncertainty(list(maps), list(uncertainties))
+        filtered = filter_disparity(maps, left, uncertainties)
         for filter_name, disparity in (("median", filtered), ("none", raw)):
             print(f"{spec} --filter {filter_name}: EPE {epe(disparity, truth, valid):.3f} px, "
                   f"D1 {d1(disparity, truth, valid):.2f} %, "

@@ -3,7 +3,9 @@
 Prints, for one image size: the network's ``predict`` (the default model, ``--precision``),
 the filter (:func:`deeppruner.inference.filtering.weighted_median_filter`, bisection) and a
 sort-based weighted median of the same window (the obvious implementation, as the baseline the
-bisection replaced), each the median of ``--repeats`` runs, with ratios.  Usage::
+bisection replaced), and the filter on two maps (a combined model's parts: interleaved, the
+default, and with every map's whole window), each the median of ``--repeats`` runs, with
+ratios.  Usage::
 
     python benchmarks/filter_bench.py [--size 384 1248] [--threads 2] [--repeats 3]
         [--preset best-kitti] [--precision fp32]
@@ -67,6 +69,11 @@ def main() -> None:
         t_net = _time(lambda: predictor.predict(sample.left, sample.right), args.repeats)
         t_filter = _time(lambda: weighted_median_filter(d, img, u, cfg), args.repeats)
         t_sort = _time(lambda: weighted_median_filter(d, img, u, cfg, median_of=sorted_median), args.repeats)
+        # Two maps: timing only, so the second is the first moved by half a pixel.
+        d2, u2 = torch.cat([d, d + 0.5], 1), torch.cat([u, u], 1)
+        t_two = _time(lambda: weighted_median_filter(d2, img, u2, cfg), args.repeats)
+        t_two_full = _time(lambda: weighted_median_filter(d2, img, u2, MedianFilterConfig(interleave=False)),
+                           args.repeats)
         diff = (weighted_median_filter(d, img, u, cfg)
                 - weighted_median_filter(d, img, u, cfg, median_of=sorted_median)).abs()
     h, w = args.size
@@ -75,6 +82,8 @@ def main() -> None:
     print(f"filter (bisection)   {t_filter:7.3f} s   {t_filter / t_net:.2f}x the network")
     print(f"filter (sort, ref.)  {t_sort:7.3f} s   {t_sort / t_net:.2f}x the network; "
           f"bisection is {t_sort / t_filter:.2f}x faster")
+    print(f"filter, 2 maps       {t_two:7.3f} s   {t_two / t_filter:.2f}x one map (interleaved window)")
+    print(f"filter, 2 maps whole {t_two_full:7.3f} s   {t_two_full / t_filter:.2f}x one map (interleave=False)")
     print(f"bisection vs sort: max |diff| {diff.max():.4f} px, mean {diff.mean():.5f} px")
 
 

@@ -126,22 +126,24 @@ def main(argv: list[str] | None = None) -> int:
         return run
 
     # Every method maps (left, right) to (disparity, uncertainty or None).
-    base: dict[str, Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None]]] = {
-        f"SGBM {n} (holes filled)": (lambda left, right, f=sgbm_predictor(n): (f(left, right), None))
-        for n in args.num_disp}
+    Method = Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None]]
+    methods: dict[str, Method] = {}
+    for n in args.num_disp:
+        sgbm: Method = lambda left, right, f=sgbm_predictor(n): (f(left, right), None)
+        if "none" in args.filters:
+            methods[f"SGBM {n} (holes filled)"] = sgbm
+        if "median" in args.filters:
+            methods[f"SGBM {n} (holes filled) + median"] = median(sgbm)
     try:
         for spec in args.models:
-            predictor = load_predictor(spec, precision="exact", filter="none")
-            base[f"deeppruner {spec}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)
+            # The product's own filtering (a combined model's parts are filtered jointly).
+            for filter_name, suffix in (("none", ""), ("median", " + median")):
+                if filter_name in args.filters:
+                    predictor = load_predictor(spec, precision="exact", filter=filter_name)
+                    methods[f"deeppruner {spec}{suffix}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)
     except DeepPrunerInputError as exc:
         print(f"sgbm_baseline.py: {exc}", file=sys.stderr)
         return 2
-    methods = {}
-    for name, fn in base.items():
-        if "none" in args.filters:
-            methods[name] = fn
-        if "median" in args.filters:
-            methods[f"{name} + median"] = median(fn)
     rows: list[dict[str, Any]] = []
     print(f"{'set':<16} {'method':<43} {'EPE px':>8} {'D1 %':>7} {'bad-2 %':>8} "
           f"{'int. bad-2':>10} {'edge bad-2':>10}")

@@ -81,6 +81,29 @@ def test_combined_predictor_runs_every_part_with_the_same_seed_and_joins_their_l
         CombinedPredictor([a])
 
 
+def test_filtering_a_combination_filters_every_part_jointly():
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    maps = [rng.uniform(0, 40, (20, 30)).astype(np.float32) for _ in range(2)]
+    uncs = [rng.uniform(0, 10, (20, 30)).astype(np.float32) for _ in range(2)]
+    a, b = _Constant(maps[0], uncs[0], 192, name="a"), _Constant(maps[1], uncs[1], 96, name="b")
+    combined = CombinedPredictor([a, b])
+    cands, cand_u = combined.predict_candidates(left, left, seed=2)
+    np.testing.assert_array_equal(cands, np.stack(maps))
+    np.testing.assert_array_equal(cand_u, np.stack(uncs))
+    from deeppruner.inference.filtering import filter_disparity
+
+    d, u = FilteredPredictor(combined).predict(left, left, seed=2)
+    np.testing.assert_array_equal(d, filter_disparity(np.stack(maps), left, np.stack(uncs)))
+    np.testing.assert_array_equal(u, np.minimum(*uncs))
+    pick_d, pick_u = combine_by_uncertainty(maps, uncs)
+    assert not np.array_equal(d, filter_disparity(pick_d, left, pick_u))  # not the pick filtered
+    # One network: the filter sees its single map, as before.
+    d1, u1 = FilteredPredictor(a).predict(left, left)
+    np.testing.assert_array_equal(d1, filter_disparity(maps[0], left, uncs[0]))
+    np.testing.assert_array_equal(u1, uncs[0])
+
+
 def test_default_model_spec_keeps_the_single_model_options():
     assert default_model_spec(None) == DEFAULT_MODEL
     assert default_model_spec(None, preset="fast-kitti") is None
@@ -106,8 +129,9 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 
 
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
-    # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered): best-kitti EPE 5.339
-    # px / bad-2 40.59 %, best-kitti+fast-kitti 4.463 / 31.23 %.
+    # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered, seed 0): best-kitti
+    # EPE 5.339 px / bad-2 40.59 %, best-kitti+fast-kitti 4.434 / 29.67 % (both maps filtered
+    # jointly; the pick filtered alone 4.463 / 31.23 %).
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])
@@ -123,9 +147,11 @@ def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo
     from deeppruner.inference.filtering import filter_disparity
 
     best_f = filter_disparity(outputs[0][0], left, outputs[0][1])
-    both_f = filter_disparity(d, left, u)
+    both_f = filter_disparity(np.stack([o[0] for o in outputs]), left, np.stack([o[1] for o in outputs]))
     assert epe(both_f, gt, valid) < epe(best_f, gt, valid) - 0.5
     assert bad_pixel(both_f, gt, valid, 2.0) < bad_pixel(best_f, gt, valid, 2.0) - 4.0
+    # The joint filter keeps more than filtering the pick alone (29.67 against 31.23 % here).
+    assert bad_pixel(both_f, gt, valid, 2.0) < bad_pixel(filter_disparity(d, left, u), gt, valid, 2.0)
 
 
 def test_cli_refuses_combinations_where_one_network_is_needed(tmp_path, capsys):

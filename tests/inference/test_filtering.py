@@ -143,10 +143,60 @@ def test_numpy_entry_point_and_median_hook():
     np.testing.assert_array_equal(centre[0, 0].numpy(), disp)
 
 
+def test_several_maps_are_one_median_over_all_their_windows():
+    rng = np.random.default_rng(6)
+    maps = rng.uniform(0, 60, (2, 10, 13)).astype(np.float32)
+    img = rng.integers(0, 256, (10, 13, 3), dtype=np.uint8)
+    unc = rng.uniform(0, 20, (2, 10, 13)).astype(np.float32)
+    cfg = MedianFilterConfig(radius=4, step=2, sigma_color=40.0, iterations=40, tile_rows=4, interleave=False)
+    got = filter_disparity(maps, img, unc, cfg)
+    # The definition: candidates are both maps' window values, weights each map's own.
+    r, h, w = cfg.radius, 10, 13
+    dp = np.pad(maps, ((0, 0), (r, r), (r, r)), mode="edge")
+    up = np.pad(unc, ((0, 0), (r, r), (r, r)), mode="edge")
+    ip = np.pad(img.astype(np.float64), ((r, r), (r, r), (0, 0)), mode="edge")
+    want = np.empty((h, w), np.float32)
+    for y in range(h):
+        for x in range(w):
+            vals, ws = [], []
+            for k in range(2):
+                for dy, dx in cfg.offsets:
+                    vals.append(dp[k, y + r + dy, x + r + dx])
+                    col = ((ip[y + r + dy, x + r + dx] - ip[y + r, x + r]) ** 2).sum()
+                    ws.append(-col / (2 * cfg.sigma_color ** 2) - up[k, y + r + dy, x + r + dx] / cfg.sigma_uncertainty)
+            order = np.argsort(vals, kind="stable")
+            v, wt = np.array(vals)[order], np.exp(np.array(ws)[order] - max(ws))
+            want[y, x] = v[np.searchsorted(np.cumsum(wt), wt.sum() / 2)]
+    assert (got == want).mean() > 0.98
+    assert np.isin(got, maps).all()
+    # A second map that is the first one again changes nothing (every weight doubles).
+    np.testing.assert_array_equal(filter_disparity(np.stack([maps[0]] * 2), img, np.stack([unc[0]] * 2), cfg),
+                                  filter_disparity(maps[0], img, unc[0], cfg))
+
+
+def test_interleaving_deals_the_window_to_the_maps_and_keeps_each_centre():
+    cfg = MedianFilterConfig()
+    assert cfg.offsets_of_map(0, 1) == cfg.offsets
+    for m in (2, 3):
+        shares = [cfg.offsets_of_map(k, m) for k in range(m)]
+        assert all((0, 0) in share for share in shares)
+        assert set().union(*shares) == set(cfg.offsets)
+        assert sum(len(share) for share in shares) == len(cfg.offsets) + m - 1  # disjoint but the centre
+    assert MedianFilterConfig(interleave=False).offsets_of_map(1, 2) == cfg.offsets
+    # Interleaved, two maps cost what one does and give one of their own values.
+    rng = np.random.default_rng(7)
+    maps = rng.uniform(0, 60, (2, 24, 30)).astype(np.float32)
+    img = rng.integers(0, 256, (24, 30, 3), dtype=np.uint8)
+    out = filter_disparity(maps, img, rng.uniform(0, 5, (2, 24, 30)).astype(np.float32))
+    assert np.isin(out, maps).all() and np.isin(out, maps[0]).any() and np.isin(out, maps[1]).any()
+
+
 def test_bad_shapes_and_settings_are_refused():
     disp, img = torch.zeros(1, 1, 8, 8), torch.zeros(1, 3, 8, 8)
     with pytest.raises(ValueError, match="disparity must be"):
         weighted_median_filter(disp[0], img)
+    with pytest.raises(ValueError, match="disparity must be"):
+        weighted_median_filter(disp[:, :0], img)
     with pytest.raises(ValueError, match="image must be"):
         weighted_median_filter(disp, img[:, :1])
     with pytest.raises(ValueError, match="uncertainty must"):
@@ -174,9 +224,9 @@ def test_load_predictor_filters_by_default_and_not_when_asked():
 
 
 def test_the_filter_improves_the_default_model_on_the_demo_pair():
-    # Measured on the AVX2 EPYC (exact precision, the default best-kitti+fast-kitti): EPE 5.253 ->
-    # 4.463 px, bad-2 39.47 -> 31.23 % (best-kitti alone: 6.480 -> 5.339, 48.10 -> 40.59 %); a
-    # filter that stops helping (or stops being applied) fails.
+    # Measured on the AVX2 EPYC (exact precision, the default best-kitti+fast-kitti, both maps
+    # filtered jointly): EPE 5.253 -> 4.434 px, bad-2 39.47 -> 29.67 % (best-kitti alone: 6.480 ->
+    # 5.339, 48.10 -> 40.59 %); a filter that stops helping (or stops being applied) fails.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])

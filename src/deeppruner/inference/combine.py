@@ -10,7 +10,9 @@ other, so the time is their sum and the peak memory the largest of theirs.
 
 ``--model best-kitti+fast-kitti`` on the command line builds a :class:`CombinedPredictor`
 (see :func:`deeppruner.inference.loading.load_predictor`); the weighted median filter, when
-asked for, runs once on the combined map.
+asked for, runs once on all the parts' maps together (:meth:`CombinedPredictor.predict_candidates`,
+:class:`~deeppruner.inference.predictor.FilteredPredictor`): the pick above is what
+``--filter none`` returns, and the filtered map can take a value from either network.
 """
 
 from __future__ import annotations
@@ -101,5 +103,12 @@ class CombinedPredictor(Predictor):
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Each part's prediction, combined by :func:`combine_by_uncertainty`."""
+        disparities, uncertainties = self.predict_candidates(left_rgb, right_rgb, seed=seed)
+        return combine_by_uncertainty(list(disparities), list(uncertainties))
+
+    def predict_candidates(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                           seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Every part's (disparity, uncertainty), stacked to (parts, H, W) float32 in part order."""
         outputs = [p.predict(left_rgb, right_rgb, seed=seed) for p in self.parts]
-        return combine_by_uncertainty([d for d, _ in outputs], [u for _, u in outputs])
+        return (np.stack([np.asarray(d, dtype=np.float32) for d, _ in outputs]),
+                np.stack([np.asarray(u, dtype=np.float32) for _, u in outputs]))

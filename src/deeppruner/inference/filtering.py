@@ -8,8 +8,17 @@ a value the neighbourhood agrees on; unlike a weighted mean it never invents a d
 between two surfaces.  This is the classical post-process of local stereo matchers (Ma et al.,
 "Constant time weighted median filtering for stereo matching", ICCV 2013, among others).
 
-Layout: ``disparity`` and ``uncertainty`` are (B, 1, H, W) in input pixels; ``image`` is
-(B, 3, H, W) with 8-bit values (0-255), so ``sigma_color`` is in grey levels.
+Several maps of the same view (the parts of a combined model, :mod:`.combine`) can be filtered
+*jointly*: the maps' window values are candidates of one median, each weighted by its own
+confidence (by default the maps share the window like a checkerboard, so two maps cost what one
+does).  Where the two networks disagree the neighbourhood's majority then decides between
+them, instead of the per-pixel pick by the narrower range alone, and a value one network got
+right next to the pixel is not lost because the other network was more confident at the
+centre (measured in ``benchmarks/NOTES_train.md``).
+
+Layout: ``disparity`` and ``uncertainty`` are (B, M, H, W) in input pixels, M >= 1 maps of the
+left view; ``image`` is (B, 3, H, W) with 8-bit values (0-255), so ``sigma_color`` is in grey
+levels.
 
 The median is found without sorting (a sort of K candidates per pixel costs several times
 more on a CPU): a bisection on the disparity value, ``iterations`` halvings of each pixel's
@@ -44,6 +53,9 @@ class MedianFilterConfig:
       pixels with a narrow confidence range count more; ``None`` ignores the uncertainty.
     * ``iterations``: bisection steps (the output is exact once an interval holds one candidate).
     * ``tile_rows``: rows processed at once (bounds memory at K x tile_rows x W floats).
+    * ``interleave``: with M > 1 maps, deal the window to them like a checkerboard (map k takes
+      the grid offsets (i, j) with (i + j) mod M = k, every map its centre), so M maps cost about
+      what one does; ``False`` gives every map the whole window (M times the candidates).
     """
 
     radius: int = 12
@@ -52,6 +64,7 @@ class MedianFilterConfig:
     sigma_uncertainty: float | None = 10.0
     iterations: int = 10
     tile_rows: int = 32
+    interleave: bool = True
 
     def __post_init__(self) -> None:
         if self.radius < 0 or self.step < 1 or self.iterations < 1 or self.tile_rows < 1:
@@ -65,6 +78,15 @@ class MedianFilterConfig:
         """(dy, dx) of the window's neighbours: multiples of ``step``, the centre included."""
         n, s = self.radius // self.step, self.step
         return [(i * s, j * s) for i in range(-n, n + 1) for j in range(-n, n + 1)]
+
+    def offsets_of_map(self, index: int, maps: int) -> list[tuple[int, int]]:
+        """The offsets map ``index`` of ``maps`` contributes (all of them for one map or without
+        ``interleave``; else its checkerboard share and the centre), in :attr:`offsets` order."""
+        if maps == 1 or not self.interleave:
+            return self.offsets
+        s = self.step
+        return [(dy, dx) for dy, dx in self.offsets
+                if (dy // s + dx // s) % maps == index or (dy, dx) == (0, 0)]
 
 
 def _shifted(padded: torch.Tensor, offsets: list[tuple[int, int]], r: int, h: int, w: int) -> torch.Tensor:
@@ -93,54 +115,66 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
                            uncertainty: torch.Tensor | None = None,
                            config: MedianFilterConfig = MedianFilterConfig(),
                            median_of: MedianOf = _median_tile) -> torch.Tensor:
-    """Colour- and confidence-weighted median of ``disparity`` (B, 1, H, W) over a window.
+    """Colour- and confidence-weighted median of ``disparity`` (B, M, H, W) over a window.
 
-    ``image`` (B, 3, H, W, values 0-255) guides the weights; ``uncertainty`` (B, 1, H, W, px),
-    when given and ``config.sigma_uncertainty`` is set, down-weights unsure neighbours.  Borders
+    Each of the M maps contributes its window's values as candidates (M = 1: the usual filter;
+    ``config.interleave`` shares one window among the maps).
+    ``image`` (B, 3, H, W, values 0-255) guides the weights; ``uncertainty`` (B, M, H, W, px),
+    when given and ``config.sigma_uncertainty`` is set, down-weights unsure candidates.  Borders
     replicate the edge pixels.  Returns a (B, 1, H, W) float32 map whose every value is a
-    disparity of the input window (never an average), on the input's device.  ``median_of``
-    finds each tile's median (the bisection; ``benchmarks/filter_bench.py`` times a sort there).
+    disparity of the input windows (never an average), on the input's device.  ``median_of``
+    finds each tile's median over the candidates, map by map, each in
+    :meth:`MedianFilterConfig.offsets_of_map` order (the bisection;
+    ``benchmarks/filter_bench.py`` times a sort there).
     """
-    if disparity.dim() != 4 or disparity.shape[1] != 1:
-        raise ValueError(f"disparity must be (B, 1, H, W), got {tuple(disparity.shape)}")
-    b, _, h, w = disparity.shape
+    if disparity.dim() != 4 or disparity.shape[1] < 1:
+        raise ValueError(f"disparity must be (B, M, H, W) with M >= 1 maps, got {tuple(disparity.shape)}")
+    b, m, h, w = disparity.shape
     if image.shape != (b, 3, h, w):
         raise ValueError(f"image must be (B, 3, H, W) = {(b, 3, h, w)}, got {tuple(image.shape)}")
     use_unc = uncertainty is not None and config.sigma_uncertainty is not None
     if use_unc and uncertainty.shape != disparity.shape:  # type: ignore[union-attr]
         raise ValueError(f"uncertainty must have the disparity's shape {tuple(disparity.shape)}, "
                          f"got {tuple(uncertainty.shape)}")  # type: ignore[union-attr]
-    r, offsets = config.radius, config.offsets
+    r = config.radius
+    per_map = [config.offsets_of_map(k, m) for k in range(m)]
     pad = (r, r, r, r)
     disp_p = F.pad(disparity.float(), pad, mode="replicate")
     img_p = F.pad(image.float(), pad, mode="replicate")
     unc_p = F.pad(uncertainty.float(), pad, mode="replicate") if use_unc else None  # type: ignore[union-attr]
     colour_scale = -1.0 / (2.0 * config.sigma_color ** 2)
-    out = torch.empty_like(disparity, dtype=torch.float32)
+    out = torch.empty((b, 1, h, w), dtype=torch.float32, device=disparity.device)
     for i in range(b):
         for y0 in range(0, h, config.tile_rows):
             th = min(h, y0 + config.tile_rows) - y0
             rows = slice(y0, y0 + th + 2 * r)
-            cands = _shifted(disp_p[i, :, rows], offsets, r, th, w)[:, 0]
-            colours = _shifted(img_p[i, :, rows], offsets, r, th, w)
             centre = img_p[i, :, y0 + r:y0 + r + th, r:r + w]
-            logw = (colours - centre).square_().sum(1).mul_(colour_scale)
-            if unc_p is not None:
-                logw.sub_(_shifted(unc_p[i, :, rows], offsets, r, th, w)[:, 0] / config.sigma_uncertainty)
+            cands, logws = [], []
+            for k, offsets in enumerate(per_map):
+                cands.append(_shifted(disp_p[i, k:k + 1, rows], offsets, r, th, w)[:, 0])
+                colours = _shifted(img_p[i, :, rows], offsets, r, th, w)
+                logw = (colours - centre).square_().sum(1).mul_(colour_scale)
+                if unc_p is not None:
+                    logw.sub_(_shifted(unc_p[i, k:k + 1, rows], offsets, r, th, w)[:, 0] / config.sigma_uncertainty)
+                logws.append(logw)
+            cand, logw = (cands[0], logws[0]) if m == 1 else (torch.cat(cands), torch.cat(logws))
             # Relative weights only matter: scaled so the largest is 1, none underflows to all-zero.
             logw.sub_(logw.amax(0, keepdim=True))
-            out[i, 0, y0:y0 + th] = median_of(cands, logw.exp_(), config.iterations)
+            out[i, 0, y0:y0 + th] = median_of(cand, logw.exp_(), config.iterations)
     return out
 
 
 def filter_disparity(disparity: np.ndarray, left_rgb: np.ndarray, uncertainty: np.ndarray | None = None,
                      config: MedianFilterConfig = MedianFilterConfig(), device: str = "cpu") -> np.ndarray:
-    """:func:`weighted_median_filter` on numpy maps: HxW disparity and uncertainty (px), the
-    HxWx3 uint8 left image; returns the filtered float32 HxW disparity (computed on ``device``)."""
-    def tensor(a: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(np.array(a, dtype=np.float32)).to(device)
+    """:func:`weighted_median_filter` on numpy maps: HxW disparity and uncertainty (px), or MxHxW
+    for M maps filtered jointly, and the HxWx3 uint8 left image; returns the filtered float32 HxW
+    disparity (computed on ``device``)."""
+    def maps(a: np.ndarray) -> torch.Tensor:
+        t = torch.from_numpy(np.array(a, dtype=np.float32)).to(device)
+        return t[None, None] if t.dim() == 2 else t[None]
 
+    image = torch.from_numpy(np.array(left_rgb, dtype=np.float32)).to(device).permute(2, 0, 1)[None]
     with torch.inference_mode():
-        out = weighted_median_filter(tensor(disparity)[None, None], tensor(left_rgb).permute(2, 0, 1)[None],
-                                     None if uncertainty is None else tensor(uncertainty)[None, None], config)
+        out = weighted_median_filter(maps(disparity), image, None if uncertainty is None else maps(uncertainty),
+                                     config)
     return out[0, 0].cpu().numpy()

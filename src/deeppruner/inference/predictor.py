@@ -30,6 +30,16 @@ class Predictor:
         """(disparity, uncertainty) float32 HxW for HxWx3 uint8 images."""
         raise NotImplementedError
 
+    def predict_candidates(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                           seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Every map this predictor makes of the left view, (M, H, W) disparities and uncertainties.
+
+        One map (M = 1, :meth:`predict`'s) here; a combined predictor returns each part's, so that
+        :class:`FilteredPredictor` can filter them jointly.
+        """
+        disparity, uncertainty = self.predict(left_rgb, right_rgb, seed=seed)
+        return disparity[None], uncertainty[None]
+
     def max_image_size(self) -> tuple[int, int] | None:
         """Largest (height, width) accepted, or None for any size."""
         return None
@@ -82,7 +92,10 @@ def with_filter(predictor: Predictor, name: str, device: str = "cpu") -> Predict
 class FilteredPredictor(Predictor):
     """Any predictor followed by the left-image-guided weighted median filter on its disparity.
 
-    The uncertainty is the network's, unfiltered.  The filter runs on ``device`` (the model's).
+    The filter takes all of the wrapped predictor's maps (:meth:`Predictor.predict_candidates`:
+    one network's, or every part's of a combined model, filtered jointly).  The uncertainty is the
+    networks' unfiltered one, per pixel the smallest of the maps'.  The filter runs on ``device``
+    (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
     wrapped predictor's.
     """
@@ -117,8 +130,9 @@ class FilteredPredictor(Predictor):
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """The wrapped prediction with its disparity median-filtered, guided by ``left_rgb``."""
+        """The wrapped predictor's maps median-filtered into one, guided by ``left_rgb``."""
         from .filtering import filter_disparity
 
-        disparity, uncertainty = self.base.predict(left_rgb, right_rgb, seed=seed)
-        return filter_disparity(disparity, left_rgb, uncertainty, self.filter_config, self.device), uncertainty
+        disparities, uncertainties = self.base.predict_candidates(left_rgb, right_rgb, seed=seed)
+        filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device)
+        return filtered, np.asarray(uncertainties, dtype=np.float32).min(0)
