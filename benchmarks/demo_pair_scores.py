@@ -27,13 +27,15 @@ def main() -> None:
     left, right = read_pair(paths["left"], paths["right"])
     truth, valid = read_kitti_disparity(paths["gt"])
     for spec in args.specs:
-        # One network run per spec: --filter median filters these same maps (FilteredPredictor,
-        # every part of a combined spec jointly), so it is applied here instead of predicting again.
+        # One network run per spec: --filter median / joint filter these same maps
+        # (FilteredPredictor), so they are applied here instead of predicting again.
         network = load_predictor(spec, precision=args.precision, filter="none")
         maps, uncertainties = network.predict_candidates(left, right, seed=0)
-        raw, _ = combine_by_uncertainty(list(maps), list(uncertainties))
-        filtered = filter_disparity(maps, left, uncertainties)
-        for filter_name, disparity in (("median", filtered), ("none", raw)):
+        raw, uncertainty = combine_by_uncertainty(list(maps), list(uncertainties))
+        rows = [("median", filter_disparity(raw, left, uncertainty))]
+        if len(maps) > 1:
+            rows.append(("joint", filter_disparity(maps, left, uncertainties)))
+        for filter_name, disparity in rows + [("none", raw)]:
             print(f"{spec} --filter {filter_name}: EPE {epe(disparity, truth, valid):.3f} px, "
                   f"D1 {d1(disparity, truth, valid):.2f} %, "
                   f"bad-2 {bad_pixel(disparity, truth, valid, 2.0):.2f} %", flush=True)

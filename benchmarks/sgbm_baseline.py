@@ -10,11 +10,12 @@ surfaces and behaviour at discontinuities can be told apart.  Usage::
 
     pip install opencv-python-headless
     python benchmarks/sgbm_baseline.py [--count 20] [--versions 1 2] [--models best-kitti fast-kitti]
-        [--num-disp 128 192] [--filters none median] [--json OUT.json]
+        [--num-disp 128 192] [--filters none median joint] [--json OUT.json]
 
 ``--filters`` runs every method as it comes (``none``) and followed by the product's weighted
 median (``median``, :func:`deeppruner.inference.filtering.weighted_median_filter`; for SGBM,
-which has no uncertainty, colour weights only), so the filter's gain is seen on SGBM too.
+which has no uncertainty, colour weights only), so the filter's gain is seen on SGBM too;
+``joint`` is ``--filter joint`` (models only: a combined model's maps filtered together).
 
 Accuracy only: the script prints no timings (runs on a busy machine must not be quoted).
 """
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="our presets or weight files (default: the two embedded defaults)")
     parser.add_argument("--num-disp", type=int, nargs="+", default=[128, 192],
                         help="SGBM disparity ranges, multiples of 16 (default 128 192)")
-    parser.add_argument("--filters", nargs="+", default=["none", "median"], choices=["none", "median"],
+    parser.add_argument("--filters", nargs="+", default=["none", "median"], choices=["none", "median", "joint"],
                         help="each method without and/or with the weighted median (default both)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--json", default=None, help="also write the table as JSON here")
@@ -136,8 +137,8 @@ def main(argv: list[str] | None = None) -> int:
             methods[f"SGBM {n} (holes filled) + median"] = median(sgbm)
     try:
         for spec in args.models:
-            # The product's own filtering (a combined model's parts are filtered jointly).
-            for filter_name, suffix in (("none", ""), ("median", " + median")):
+            # The product's own --filter, exactly as predict applies it.
+            for filter_name, suffix in (("none", ""), ("median", " + median"), ("joint", " + joint median")):
                 if filter_name in args.filters:
                     predictor = load_predictor(spec, precision="exact", filter=filter_name)
                     methods[f"deeppruner {spec}{suffix}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)
@@ -145,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sgbm_baseline.py: {exc}", file=sys.stderr)
         return 2
     rows: list[dict[str, Any]] = []
-    print(f"{'set':<16} {'method':<43} {'EPE px':>8} {'D1 %':>7} {'bad-2 %':>8} "
+    print(f"{'set':<16} {'method':<50} {'EPE px':>8} {'D1 %':>7} {'bad-2 %':>8} "
           f"{'int. bad-2':>10} {'edge bad-2':>10}")
     for version in args.versions:
         dataset = open_dataset("synthetic", None, None, count=args.count, size=(256, 512), version=version)
@@ -165,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
                    "interior_bad2": mean["interior"]["bad2_all"], "interior_epe": mean["interior"]["epe_all"],
                    "edge_bad2": mean["edge"]["bad2_all"], "edge_epe": mean["edge"]["epe_all"]}
             rows.append(row)
-            print(f"{row['set']:<16} {name:<43} {row['epe']:8.3f} {row['d1']:7.2f} {row['bad2']:8.2f} "
+            print(f"{row['set']:<16} {name:<50} {row['epe']:8.3f} {row['d1']:7.2f} {row['bad2']:8.2f} "
                   f"{row['interior_bad2']:10.2f} {row['edge_bad2']:10.2f}", flush=True)
     if args.json:
         write_report(args.json, {"command": sys.argv, "rows": rows})

@@ -81,7 +81,7 @@ def test_combined_predictor_runs_every_part_with_the_same_seed_and_joins_their_l
         CombinedPredictor([a])
 
 
-def test_filtering_a_combination_filters_every_part_jointly():
+def test_filter_joint_filters_every_part_of_a_combination_together():
     rng = np.random.default_rng(0)
     left = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
     maps = [rng.uniform(0, 40, (20, 30)).astype(np.float32) for _ in range(2)]
@@ -93,15 +93,24 @@ def test_filtering_a_combination_filters_every_part_jointly():
     np.testing.assert_array_equal(cand_u, np.stack(uncs))
     from deeppruner.inference.filtering import filter_disparity
 
-    d, u = FilteredPredictor(combined).predict(left, left, seed=2)
+    d, u = FilteredPredictor(combined, joint=True).predict(left, left, seed=2)
     np.testing.assert_array_equal(d, filter_disparity(np.stack(maps), left, np.stack(uncs)))
     np.testing.assert_array_equal(u, np.minimum(*uncs))
+    # --filter median (the default) filters the per-pixel pick instead.
     pick_d, pick_u = combine_by_uncertainty(maps, uncs)
-    assert not np.array_equal(d, filter_disparity(pick_d, left, pick_u))  # not the pick filtered
-    # One network: the filter sees its single map, as before.
-    d1, u1 = FilteredPredictor(a).predict(left, left)
-    np.testing.assert_array_equal(d1, filter_disparity(maps[0], left, uncs[0]))
-    np.testing.assert_array_equal(u1, uncs[0])
+    d_pick, u_pick = FilteredPredictor(combined).predict(left, left, seed=2)
+    np.testing.assert_array_equal(d_pick, filter_disparity(pick_d, left, pick_u))
+    np.testing.assert_array_equal(u_pick, u)
+    assert not np.array_equal(d, d_pick)
+    # One network: both filters see its single map.
+    for joint in (False, True):
+        d1, u1 = FilteredPredictor(a, joint=joint).predict(left, left)
+        np.testing.assert_array_equal(d1, filter_disparity(maps[0], left, uncs[0]))
+        np.testing.assert_array_equal(u1, uncs[0])
+    from deeppruner.inference.predictor import with_filter
+
+    assert with_filter(combined, "joint").joint and not with_filter(combined, "median").joint
+    assert with_filter(combined, "none") is combined
 
 
 def test_default_model_spec_keeps_the_single_model_options():
@@ -129,9 +138,10 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 
 
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
-    # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered, seed 0): best-kitti
-    # EPE 5.339 px / bad-2 40.59 %, best-kitti+fast-kitti 4.434 / 29.67 % (both maps filtered
-    # jointly; the pick filtered alone 4.463 / 31.23 %).
+    # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
+    # test's): best-kitti EPE 5.339 / 5.240 px, bad-2 40.59 / 40.33 %; best-kitti+fast-kitti, the
+    # pick filtered (--filter median) 4.463 / 4.434 px, 31.23 / 31.24 %; both maps filtered
+    # jointly (--filter joint) 4.434 / 4.411 px, 29.67 / 29.60 %.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])
@@ -147,11 +157,12 @@ def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo
     from deeppruner.inference.filtering import filter_disparity
 
     best_f = filter_disparity(outputs[0][0], left, outputs[0][1])
-    both_f = filter_disparity(np.stack([o[0] for o in outputs]), left, np.stack([o[1] for o in outputs]))
+    both_f = filter_disparity(d, left, u)
     assert epe(both_f, gt, valid) < epe(best_f, gt, valid) - 0.5
     assert bad_pixel(both_f, gt, valid, 2.0) < bad_pixel(best_f, gt, valid, 2.0) - 4.0
-    # The joint filter keeps more than filtering the pick alone (29.67 against 31.23 % here).
-    assert bad_pixel(both_f, gt, valid, 2.0) < bad_pixel(filter_disparity(d, left, u), gt, valid, 2.0)
+    joint_f = filter_disparity(np.stack([o[0] for o in outputs]), left, np.stack([o[1] for o in outputs]))
+    assert bad_pixel(joint_f, gt, valid, 2.0) < bad_pixel(best_f, gt, valid, 2.0) - 4.0
+    assert np.mean(joint_f != both_f) > 0.01  # --filter joint is a different map
 
 
 def test_cli_refuses_combinations_where_one_network_is_needed(tmp_path, capsys):
@@ -171,3 +182,19 @@ def test_evaluate_reports_the_combined_spec(tmp_path):
     report = json.loads(out.read_text())
     assert report["model"]["spec"] == "fast-kitti+fast-kitti"
     assert report["model"]["filter"] == "none"
+
+
+def test_evaluate_filter_joint_reaches_the_predictor(tmp_path):
+    from deeppruner.data import SyntheticStereo
+
+    out = tmp_path / "r.json"
+    spec = "fast-kitti+fast-kitti"
+    assert main(["evaluate", "--dataset", "synthetic", "--count", "1", "--size", "256", "256",
+                 "--model", spec, "--filter", "joint", "--quiet", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["model"]["filter"] == "joint"
+    sample = SyntheticStereo(1, (256, 256), seed=0, version=1)[0]
+    joint = load_predictor(spec, filter="joint")
+    assert isinstance(joint, FilteredPredictor) and joint.joint
+    want = epe(joint.predict(sample.left, sample.right, seed=0)[0], sample.disparity, sample.valid)
+    assert report["mean"]["epe_all"] == pytest.approx(want, rel=1e-5)

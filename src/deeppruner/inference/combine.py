@@ -10,9 +10,9 @@ other, so the time is their sum and the peak memory the largest of theirs.
 
 ``--model best-kitti+fast-kitti`` on the command line builds a :class:`CombinedPredictor`
 (see :func:`deeppruner.inference.loading.load_predictor`); the weighted median filter, when
-asked for, runs once on all the parts' maps together (:meth:`CombinedPredictor.predict_candidates`,
-:class:`~deeppruner.inference.predictor.FilteredPredictor`): the pick above is what
-``--filter none`` returns, and the filtered map can take a value from either network.
+asked for, runs once on the combined map, or with ``--filter joint`` on all the parts' maps
+together (:meth:`CombinedPredictor.predict_candidates`), so the filtered map can take a value
+from either network wherever the neighbourhood agrees on it.
 """
 
 from __future__ import annotations

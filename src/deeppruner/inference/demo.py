@@ -81,7 +81,7 @@ def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
     ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS` (``auto``:
     :func:`~deeppruner.inference.precision.resolve_precision`; the report says which ran).
     ``filter`` is ``"median"`` (:class:`~deeppruner.inference.predictor.FilteredPredictor`,
-    as ``predict`` does by default) or ``"none"``.  A preset without shipped weights runs with
+    as ``predict`` does by default), ``"joint"`` or ``"none"``.  A preset without shipped weights runs with
     seeded random ones (``DemoReport.trained`` is then False).
 
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,

@@ -9,12 +9,12 @@ between two surfaces.  This is the classical post-process of local stereo matche
 "Constant time weighted median filtering for stereo matching", ICCV 2013, among others).
 
 Several maps of the same view (the parts of a combined model, :mod:`.combine`) can be filtered
-*jointly*: the maps' window values are candidates of one median, each weighted by its own
-confidence (by default the maps share the window like a checkerboard, so two maps cost what one
-does).  Where the two networks disagree the neighbourhood's majority then decides between
-them, instead of the per-pixel pick by the narrower range alone, and a value one network got
-right next to the pixel is not lost because the other network was more confident at the
-centre (measured in ``benchmarks/NOTES_train.md``).
+*jointly* (``--filter joint``): the maps' window values are candidates of one median, each
+weighted by its own confidence (by default the maps share the window like a checkerboard, so two
+maps hold as many candidates as one).  Where the two networks disagree the neighbourhood's majority then
+decides between them, instead of the per-pixel pick by the narrower range alone.  Measured in
+``benchmarks/NOTES_train.md``: better on the version-1 synthetic world, worse on the indoor-like
+version 2, so not the default.
 
 Layout: ``disparity`` and ``uncertainty`` are (B, M, H, W) in input pixels, M >= 1 maps of the
 left view; ``image`` is (B, 3, H, W) with 8-bit values (0-255), so ``sigma_color`` is in grey
@@ -54,8 +54,8 @@ class MedianFilterConfig:
     * ``iterations``: bisection steps (the output is exact once an interval holds one candidate).
     * ``tile_rows``: rows processed at once (bounds memory at K x tile_rows x W floats).
     * ``interleave``: with M > 1 maps, deal the window to them like a checkerboard (map k takes
-      the grid offsets (i, j) with (i + j) mod M = k, every map its centre), so M maps cost about
-      what one does; ``False`` gives every map the whole window (M times the candidates).
+      the grid offsets (i, j) with (i + j) mod M = k, every map its centre), so M maps hold about as many
+      candidates as one; ``False`` gives every map the whole window (M times the candidates).
     """
 
     radius: int = 12

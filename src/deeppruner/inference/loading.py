@@ -113,8 +113,8 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     uncertain model.  With no model, preset or ONNX file it is ``DEFAULT_MODEL`` (:func:`default_model_spec`).
     ``precision`` (torch backend only) is one of :data:`PRECISIONS`; see :func:`apply_precision`.
     ``filter`` is one of :data:`~deeppruner.inference.predictor.FILTERS`: ``"median"`` (the
-    default) wraps the predictor in :class:`FilteredPredictor`; ``"none"`` gives the network's
-    own map.
+    default) wraps the predictor in :class:`FilteredPredictor`, ``"joint"`` too, filtering a
+    combined model's maps together; ``"none"`` gives the network's own map.
     """
     from ..network.devices import check_device
 

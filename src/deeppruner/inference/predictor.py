@@ -67,8 +67,10 @@ class TorchPredictor(Predictor):
         return self.model.predict(left_rgb, right_rgb, seed=seed)
 
 
-FILTERS = ("median", "none")
-"""``--filter`` choices: ``median`` (:func:`deeppruner.inference.filtering.weighted_median_filter`) or ``none``."""
+FILTERS = ("median", "joint", "none")
+"""``--filter`` choices: ``median`` (:func:`deeppruner.inference.filtering.weighted_median_filter`
+on the predictor's map), ``joint`` (the same filter over every map of a combined model at once;
+``median`` for one network) or ``none``."""
 
 DEFAULT_FILTER = "median"
 """What ``predict``, ``evaluate``, ``demo`` and ``serve`` apply by default (and :func:`load_predictor`)."""
@@ -84,27 +86,31 @@ def check_filter(name: str) -> None:
 
 def with_filter(predictor: Predictor, name: str, device: str = "cpu") -> Predictor:
     """``predictor`` as ``--filter name`` asks: in a :class:`FilteredPredictor` (on ``device``)
-    for ``median``, unchanged for ``none`` (:func:`check_filter` refuses anything else)."""
+    for ``median`` and ``joint``, unchanged for ``none`` (:func:`check_filter` refuses anything else)."""
     check_filter(name)
-    return FilteredPredictor(predictor, device=device) if name == "median" else predictor
+    if name == "none":
+        return predictor
+    return FilteredPredictor(predictor, device=device, joint=name == "joint")
 
 
 class FilteredPredictor(Predictor):
     """Any predictor followed by the left-image-guided weighted median filter on its disparity.
 
-    The filter takes all of the wrapped predictor's maps (:meth:`Predictor.predict_candidates`:
-    one network's, or every part's of a combined model, filtered jointly).  The uncertainty is the
-    networks' unfiltered one, per pixel the smallest of the maps'.  The filter runs on ``device``
-    (the model's).
+    With ``joint``, the filter takes all of the wrapped predictor's maps at once
+    (:meth:`Predictor.predict_candidates`: every part's of a combined model; one network has one),
+    else the map :meth:`Predictor.predict` returns (a combined model's per-pixel pick).  The
+    uncertainty is the networks' unfiltered one (for ``joint`` the smallest of the maps', which is
+    the pick's).  The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
     wrapped predictor's.
     """
 
-    def __init__(self, base: Predictor, config: Any = None, device: str = "cpu") -> None:
+    def __init__(self, base: Predictor, config: Any = None, device: str = "cpu", joint: bool = False) -> None:
         from .filtering import MedianFilterConfig
 
         self.base = base
         self.device = device
+        self.joint = joint
         self.filter_config = config if config is not None else MedianFilterConfig()
         self.config = base.config
         self.weights_source = base.weights_source
@@ -130,9 +136,12 @@ class FilteredPredictor(Predictor):
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """The wrapped predictor's maps median-filtered into one, guided by ``left_rgb``."""
+        """The wrapped prediction (all its maps with ``joint``) median-filtered, guided by ``left_rgb``."""
         from .filtering import filter_disparity
 
+        if not self.joint:
+            disparity, uncertainty = self.base.predict(left_rgb, right_rgb, seed=seed)
+            return filter_disparity(disparity, left_rgb, uncertainty, self.filter_config, self.device), uncertainty
         disparities, uncertainties = self.base.predict_candidates(left_rgb, right_rgb, seed=seed)
         filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device)
         return filtered, np.asarray(uncertainties, dtype=np.float32).min(0)
