@@ -10,11 +10,11 @@ between two surfaces.  This is the classical post-process of local stereo matche
 
 Several maps of the same view (the parts of a combined model, :mod:`.combine`) can be filtered
 *jointly* (``--filter joint``): the maps' window values are candidates of one median, each
-weighted by its own confidence (by default the maps share the window like a checkerboard, so two
-maps hold as many candidates as one).  Where the two networks disagree the neighbourhood's majority then
-decides between them, instead of the per-pixel pick by the narrower range alone.  Measured in
-``benchmarks/NOTES_train.md``: better on the version-1 synthetic world, worse on the indoor-like
-version 2, so not the default.
+weighted by its own confidence (by default the maps share the window like a checkerboard, so
+two maps hold as many candidates as one).  Where the two networks disagree the
+neighbourhood's majority then decides between them, instead of the per-pixel pick by the
+narrower range alone.  Measured in ``benchmarks/NOTES_train.md``: better on the version-1
+synthetic world, worse on the indoor-like version 2, so not the default.
 
 Layout: ``disparity`` and ``uncertainty`` are (B, M, H, W) in input pixels, M >= 1 maps of the
 left view; ``image`` is (B, 3, H, W) with 8-bit values (0-255), so ``sigma_color`` is in grey
@@ -54,8 +54,9 @@ class MedianFilterConfig:
     * ``iterations``: bisection steps (the output is exact once an interval holds one candidate).
     * ``tile_rows``: rows processed at once (bounds memory at K x tile_rows x W floats).
     * ``interleave``: with M > 1 maps, deal the window to them like a checkerboard (map k takes
-      the grid offsets (i, j) with (i + j) mod M = k, every map its centre), so M maps hold about as many
-      candidates as one; ``False`` gives every map the whole window (M times the candidates).
+      the grid offsets (i, j) with (i + j) mod M = k, every map its centre), so M maps hold
+      about as many candidates as one; ``False`` gives every map the whole window (M times the
+      candidates).
     """
 
     radius: int = 12
@@ -155,7 +156,8 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
                 colours = _shifted(img_p[i, :, rows], offsets, r, th, w)
                 logw = (colours - centre).square_().sum(1).mul_(colour_scale)
                 if unc_p is not None:
-                    logw.sub_(_shifted(unc_p[i, k:k + 1, rows], offsets, r, th, w)[:, 0] / config.sigma_uncertainty)
+                    unc = _shifted(unc_p[i, k:k + 1, rows], offsets, r, th, w)[:, 0]
+                    logw.sub_(unc / config.sigma_uncertainty)
                 logws.append(logw)
             cand, logw = (cands[0], logws[0]) if m == 1 else (torch.cat(cands), torch.cat(logws))
             # Relative weights only matter: scaled so the largest is 1, none underflows to all-zero.
@@ -175,6 +177,6 @@ def filter_disparity(disparity: np.ndarray, left_rgb: np.ndarray, uncertainty: n
 
     image = torch.from_numpy(np.array(left_rgb, dtype=np.float32)).to(device).permute(2, 0, 1)[None]
     with torch.inference_mode():
-        out = weighted_median_filter(maps(disparity), image, None if uncertainty is None else maps(uncertainty),
-                                     config)
+        unc = None if uncertainty is None else maps(uncertainty)
+        out = weighted_median_filter(maps(disparity), image, unc, config)
     return out[0, 0].cpu().numpy()

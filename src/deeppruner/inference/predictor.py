@@ -136,12 +136,13 @@ class FilteredPredictor(Predictor):
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """The wrapped prediction (all its maps with ``joint``) median-filtered, guided by ``left_rgb``."""
+        """The wrapped prediction (all its maps with ``joint``) median-filtered, guided by the left image."""
         from .filtering import filter_disparity
 
         if not self.joint:
             disparity, uncertainty = self.base.predict(left_rgb, right_rgb, seed=seed)
-            return filter_disparity(disparity, left_rgb, uncertainty, self.filter_config, self.device), uncertainty
+            filtered = filter_disparity(disparity, left_rgb, uncertainty, self.filter_config, self.device)
+            return filtered, uncertainty
         disparities, uncertainties = self.base.predict_candidates(left_rgb, right_rgb, seed=seed)
         filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device)
         return filtered, np.asarray(uncertainties, dtype=np.float32).min(0)
