@@ -117,6 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     from deeppruner.evaluation.metrics import aggregate, compute_metrics
     from deeppruner.inference.filtering import filter_disparity
     from deeppruner.inference.loading import load_predictor
+    from deeppruner.inference.predictor import with_filter
 
     torch.set_num_threads(args.threads)
     def median(fn: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray | None]]
@@ -137,10 +138,11 @@ def main(argv: list[str] | None = None) -> int:
             methods[f"SGBM {n} (holes filled) + median"] = median(sgbm)
     try:
         for spec in args.models:
-            # The product's own --filter, exactly as predict applies it.
+            # The product's own --filter (with_filter, as predict applies it) on one loaded model.
+            network = load_predictor(spec, precision="exact", filter="none")
             for filter_name, suffix in (("none", ""), ("median", " + median"), ("joint", " + joint median")):
                 if filter_name in args.filters:
-                    predictor = load_predictor(spec, precision="exact", filter=filter_name)
+                    predictor = with_filter(network, filter_name)
                     methods[f"deeppruner {spec}{suffix}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)
     except DeepPrunerInputError as exc:
         print(f"sgbm_baseline.py: {exc}", file=sys.stderr)

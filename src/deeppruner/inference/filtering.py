@@ -137,8 +137,11 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
     if use_unc and uncertainty.shape != disparity.shape:  # type: ignore[union-attr]
         raise ValueError(f"uncertainty must have the disparity's shape {tuple(disparity.shape)}, "
                          f"got {tuple(uncertainty.shape)}")  # type: ignore[union-attr]
-    r = config.radius
+    r, offsets = config.radius, config.offsets
     per_map = [config.offsets_of_map(k, m) for k in range(m)]
+    # Each map's rows of the window's colour weights, which every map shares (computed once).
+    position = {o: n for n, o in enumerate(offsets)}
+    rows_of = [torch.tensor([position[o] for o in share], device=disparity.device) for share in per_map]
     pad = (r, r, r, r)
     disp_p = F.pad(disparity.float(), pad, mode="replicate")
     img_p = F.pad(image.float(), pad, mode="replicate")
@@ -150,13 +153,15 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
             th = min(h, y0 + config.tile_rows) - y0
             rows = slice(y0, y0 + th + 2 * r)
             centre = img_p[i, :, y0 + r:y0 + r + th, r:r + w]
+            colours = _shifted(img_p[i, :, rows], offsets, r, th, w)
+            colour_logw = (colours - centre).square_().sum(1).mul_(colour_scale)
             cands, logws = [], []
-            for k, offsets in enumerate(per_map):
-                cands.append(_shifted(disp_p[i, k:k + 1, rows], offsets, r, th, w)[:, 0])
-                colours = _shifted(img_p[i, :, rows], offsets, r, th, w)
-                logw = (colours - centre).square_().sum(1).mul_(colour_scale)
+            for k, share in enumerate(per_map):
+                cands.append(_shifted(disp_p[i, k:k + 1, rows], share, r, th, w)[:, 0])
+                # One map uses the weights in place; several take copies of their rows.
+                logw = colour_logw if m == 1 else colour_logw.index_select(0, rows_of[k])
                 if unc_p is not None:
-                    unc = _shifted(unc_p[i, k:k + 1, rows], offsets, r, th, w)[:, 0]
+                    unc = _shifted(unc_p[i, k:k + 1, rows], share, r, th, w)[:, 0]
                     logw.sub_(unc / config.sigma_uncertainty)
                 logws.append(logw)
             cand, logw = (cands[0], logws[0]) if m == 1 else (torch.cat(cands), torch.cat(logws))
