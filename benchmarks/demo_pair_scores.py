@@ -34,7 +34,8 @@ def main() -> None:
         raw, uncertainty = combine_by_uncertainty(list(maps), list(uncertainties))
         rows = [("median", filter_disparity(raw, left, uncertainty))]
         if len(maps) > 1:
-            rows.append(("joint", filter_disparity(maps, left, uncertainties)))
+            rows.append(("joint", filter_disparity(maps, left, uncertainties,
+                                                   map_weights=network.candidate_weights())))
         for filter_name, disparity in rows + [("none", raw)]:
             print(f"{spec} --filter {filter_name}: EPE {epe(disparity, truth, valid):.3f} px, "
                   f"D1 {d1(disparity, truth, valid):.2f} %, "

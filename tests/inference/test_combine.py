@@ -111,6 +111,36 @@ def test_filter_joint_filters_every_part_of_a_combination_together():
 
     assert with_filter(combined, "joint").joint and not with_filter(combined, "median").joint
     assert with_filter(combined, "none") is combined
+    # Each part's filter_weight scales its candidates in the joint filter (not in the pick's).
+    a.filter_weight = 0.3
+    assert combined.candidate_weights() == (0.3, 1.0)
+    d_w, _ = FilteredPredictor(combined, joint=True).predict(left, left, seed=2)
+    np.testing.assert_array_equal(d_w, filter_disparity(np.stack(maps), left, np.stack(uncs), map_weights=(0.3, 1.0)))
+    assert not np.array_equal(d_w, d)
+    np.testing.assert_array_equal(FilteredPredictor(combined).predict(left, left, seed=2)[0], d_pick)
+
+
+def test_the_embedded_best_weighs_less_in_the_joint_filter_and_only_the_embedded_file(tmp_path):
+    import hashlib
+    import math
+    import shutil
+
+    from deeppruner.inference.combine import EMBEDDED_FILTER_WEIGHTS
+    from deeppruner.network.model import default_weights_path
+
+    # The weight was chosen for this file (benchmarks/NOTES_train.md): a new embedded Best needs
+    # it measured again, and this checksum updated with it.
+    path = default_weights_path("best-kitti")
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == \
+        "dc77f92a60924f4bb0a0793b29d518728fb34eff5e2a806509c7a2b83b1e107d"
+    assert EMBEDDED_FILTER_WEIGHTS["best-kitti"] == pytest.approx(math.exp(-0.5))
+    default = load_predictor(precision="exact", filter="joint")
+    assert default.base.candidate_weights() == (pytest.approx(math.exp(-0.5)), 1.0)
+    copy = tmp_path / "my_best.pt"
+    shutil.copy(path, copy)
+    mine = load_predictor(f"{copy}+fast-kitti", precision="exact", filter="joint")
+    assert mine.base.candidate_weights() == (1.0, 1.0)
+    assert load_predictor("best-kitti", random_weights=True, filter="none").filter_weight == 1.0
 
 
 def test_default_model_spec_keeps_the_single_model_options():
@@ -141,7 +171,8 @@ def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo
     # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
     # test's): best-kitti EPE 5.339 / 5.240 px, bad-2 40.59 / 40.33 %; best-kitti+fast-kitti, the
     # pick filtered (--filter median) 4.463 / 4.434 px, 31.23 / 31.24 %; both maps filtered
-    # jointly (--filter joint) 4.434 / 4.411 px, 29.67 / 29.60 %.
+    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.425 / 4.411 px,
+    # 30.32 / 30.35 % (unweighted: 4.434 / 4.411 px, 29.67 / 29.60 %).
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])
@@ -160,7 +191,8 @@ def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo
     both_f = filter_disparity(d, left, u)
     assert epe(both_f, gt, valid) < epe(best_f, gt, valid) - 0.5
     assert bad_pixel(both_f, gt, valid, 2.0) < bad_pixel(best_f, gt, valid, 2.0) - 4.0
-    joint_f = filter_disparity(np.stack([o[0] for o in outputs]), left, np.stack([o[1] for o in outputs]))
+    joint_f = filter_disparity(np.stack([o[0] for o in outputs]), left, np.stack([o[1] for o in outputs]),
+                               map_weights=both.candidate_weights())
     assert bad_pixel(joint_f, gt, valid, 2.0) < bad_pixel(best_f, gt, valid, 2.0) - 4.0
     assert np.mean(joint_f != both_f) > 0.01  # --filter joint is a different map
 

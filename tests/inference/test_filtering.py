@@ -174,6 +174,48 @@ def test_several_maps_are_one_median_over_all_their_windows():
                                   filter_disparity(maps[0], img, unc[0], cfg))
 
 
+def test_map_weights_scale_each_maps_candidates():
+    rng = np.random.default_rng(8)
+    maps = rng.uniform(0, 60, (2, 10, 13)).astype(np.float32)
+    img = rng.integers(0, 256, (10, 13, 3), dtype=np.uint8)
+    unc = rng.uniform(0, 20, (2, 10, 13)).astype(np.float32)
+    cfg = MedianFilterConfig(radius=4, step=2, sigma_color=40.0, iterations=40, tile_rows=4)
+    weights = (0.2, 1.5)
+    got = filter_disparity(maps, img, unc, cfg, map_weights=weights)
+    # The definition: the interleaved median with map k's weights times weights[k].
+    r, h, w = cfg.radius, 10, 13
+    dp = np.pad(maps, ((0, 0), (r, r), (r, r)), mode="edge")
+    up = np.pad(unc, ((0, 0), (r, r), (r, r)), mode="edge")
+    ip = np.pad(img.astype(np.float64), ((r, r), (r, r), (0, 0)), mode="edge")
+    want = np.empty((h, w), np.float32)
+    for y in range(h):
+        for x in range(w):
+            vals, ws = [], []
+            for k in range(2):
+                for dy, dx in cfg.offsets_of_map(k, 2):
+                    vals.append(dp[k, y + r + dy, x + r + dx])
+                    col = ((ip[y + r + dy, x + r + dx] - ip[y + r, x + r]) ** 2).sum()
+                    ws.append(np.log(weights[k]) - col / (2 * cfg.sigma_color ** 2)
+                              - up[k, y + r + dy, x + r + dx] / cfg.sigma_uncertainty)
+            order = np.argsort(vals, kind="stable")
+            v, wt = np.array(vals)[order], np.exp(np.array(ws)[order] - max(ws))
+            want[y, x] = v[np.searchsorted(np.cumsum(wt), wt.sum() / 2)]
+    assert (got == want).mean() > 0.98
+    assert (got != filter_disparity(maps, img, unc, cfg)).mean() > 0.05  # the weights matter
+    # A weight exp(-o / sigma_uncertainty) is the same as widening that map's ranges by o px.
+    wider = unc.copy()
+    wider[0] += 5.0
+    np.testing.assert_array_equal(filter_disparity(maps, img, unc, cfg, map_weights=(np.exp(-0.5), 1.0)),
+                                  filter_disparity(maps, img, wider, cfg))
+    # Only ratios count, and one map has nothing to weigh against.
+    np.testing.assert_array_equal(filter_disparity(maps, img, unc, cfg, map_weights=(0.4, 3.0)), got)
+    np.testing.assert_array_equal(filter_disparity(maps[0], img, unc[0], cfg, map_weights=(0.1,)),
+                                  filter_disparity(maps[0], img, unc[0], cfg))
+    for bad in ((1.0,), (1.0, 0.0), (1.0, -2.0), (1.0, float("nan"))):
+        with pytest.raises(ValueError, match="map_weights must be 2 finite positive"):
+            filter_disparity(maps, img, unc, cfg, map_weights=bad)
+
+
 def test_interleaving_deals_the_window_to_the_maps_and_keeps_each_centre():
     cfg = MedianFilterConfig()
     assert cfg.offsets_of_map(0, 1) == cfg.offsets

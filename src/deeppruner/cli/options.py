@@ -36,6 +36,7 @@ def add_filter_option(parser: Any) -> None:
                              "by the left image and the uncertainty (deeppruner.inference.filtering; sharper "
                              "depth edges, fewer outliers; 1.2-1.7 s at 384x1248 on 2 CPU cores); "
                              "joint: for a '+'-combined model, the same filter over every network's map "
-                             "at once instead of the per-pixel pick (better on synthetic outdoor-like "
-                             "scenes, worse on indoor-like ones; about 1.3x the filter's time); "
+                             "at once instead of the per-pixel pick, the embedded Best's values weighted "
+                             "exp(-0.5) (better on synthetic outdoor-like scenes, mixed on indoor-like "
+                             "ones; about 1.3x the filter's time); "
                              "none: the network's own map (as the official code gives it)")

@@ -17,17 +17,31 @@ from either network wherever the neighbourhood agrees on it.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
-from typing import Any, Sequence
+from types import MappingProxyType
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from .predictor import Predictor
 
-__all__ = ["MODEL_SEPARATOR", "CombinedPredictor", "combine_by_uncertainty", "split_model_spec"]
+__all__ = ["EMBEDDED_FILTER_WEIGHTS", "MODEL_SEPARATOR", "CombinedPredictor", "combine_by_uncertainty",
+           "embedded_filter_weight", "split_model_spec"]
 
 MODEL_SEPARATOR = "+"
 """Joins the parts of a combined ``--model`` spec, e.g. ``best-kitti+fast-kitti``."""
+
+EMBEDDED_FILTER_WEIGHTS: Mapping[str, float] = MappingProxyType({"best-kitti": math.exp(-0.5)})
+"""Preset -> prior weight of its *embedded* network's candidates in the joint filter (others 1).
+
+The embedded Best's confidence ranges are narrower than its errors warrant next to the embedded
+Fast's (on version-2 validation maps its own bad-2 is 51.9 % against Fast's 44.4 %), so its
+candidates count exp(-0.5) as much: the same as widening its ranges by 5 px before the filter's
+exp(-uncertainty / 10 px).  Chosen among exp(-0.25), exp(-0.5), exp(-0.75) on the 100-pair
+validation sets (``benchmarks/NOTES_train.md``); it belongs to the embedded file it was measured
+with (``tests/inference/test_combine.py`` pins the file's checksum), so a checkpoint file or
+random weights get 1."""
 
 
 def split_model_spec(spec: str | None) -> list[str | None]:
@@ -61,6 +75,12 @@ def combine_by_uncertainty(disparities: Sequence[np.ndarray],
     # argmin returns the first minimum, so ties keep the earlier model's value.
     pick = np.argmin(u, axis=0)[None]
     return np.take_along_axis(d, pick, 0)[0], np.take_along_axis(u, pick, 0)[0]
+
+
+def embedded_filter_weight(preset: str | None, weights: object) -> float:
+    """The joint filter's prior weight for ``load_model(preset, weights)``: the
+    :data:`EMBEDDED_FILTER_WEIGHTS` entry when ``weights`` is None (the embedded file), else 1."""
+    return EMBEDDED_FILTER_WEIGHTS.get(preset, 1.0) if weights is None and preset is not None else 1.0
 
 
 class CombinedPredictor(Predictor):
@@ -105,6 +125,10 @@ class CombinedPredictor(Predictor):
         """Each part's prediction, combined by :func:`combine_by_uncertainty`."""
         disparities, uncertainties = self.predict_candidates(left_rgb, right_rgb, seed=seed)
         return combine_by_uncertainty(list(disparities), list(uncertainties))
+
+    def candidate_weights(self) -> tuple[float, ...]:
+        """Each part's :attr:`~deeppruner.inference.predictor.Predictor.filter_weight`, in part order."""
+        return tuple(float(p.filter_weight) for p in self.parts)
 
     def predict_candidates(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                            seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

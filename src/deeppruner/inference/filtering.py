@@ -11,10 +11,11 @@ between two surfaces.  This is the classical post-process of local stereo matche
 Several maps of the same view (the parts of a combined model, :mod:`.combine`) can be filtered
 *jointly* (``--filter joint``): the maps' window values are candidates of one median, each
 weighted by its own confidence (by default the maps share the window like a checkerboard, so
-two maps hold as many candidates as one).  Where the two networks disagree the
-neighbourhood's majority then decides between them, instead of the per-pixel pick by the
-narrower range alone.  Measured in ``benchmarks/NOTES_train.md``: better on the version-1
-synthetic world, worse on the indoor-like version 2, so not the default.
+two maps hold as many candidates as one), and each map's candidates may carry a prior weight
+(``map_weights``: one network's confidence ranges may be narrower than another's for the same
+errors).  Where the two networks disagree the neighbourhood's majority then decides between
+them, instead of the per-pixel pick by the narrower range alone (measured in
+``benchmarks/NOTES_train.md``).
 
 Layout: ``disparity`` and ``uncertainty`` are (B, M, H, W) in input pixels, M >= 1 maps of the
 left view; ``image`` is (B, 3, H, W) with 8-bit values (0-255), so ``sigma_color`` is in grey
@@ -29,8 +30,9 @@ of the exact weighted median.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -115,13 +117,16 @@ def _median_tile(cands: torch.Tensor, weights: torch.Tensor, iterations: int) ->
 def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
                            uncertainty: torch.Tensor | None = None,
                            config: MedianFilterConfig = MedianFilterConfig(),
-                           median_of: MedianOf = _median_tile) -> torch.Tensor:
+                           median_of: MedianOf = _median_tile,
+                           map_weights: Sequence[float] | None = None) -> torch.Tensor:
     """Colour- and confidence-weighted median of ``disparity`` (B, M, H, W) over a window.
 
     Each of the M maps contributes its window's values as candidates (M = 1: the usual filter;
     ``config.interleave`` shares one window among the maps).
     ``image`` (B, 3, H, W, values 0-255) guides the weights; ``uncertainty`` (B, M, H, W, px),
-    when given and ``config.sigma_uncertainty`` is set, down-weights unsure candidates.  Borders
+    when given and ``config.sigma_uncertainty`` is set, down-weights unsure candidates;
+    ``map_weights`` (M positive numbers, default all 1) multiplies every candidate of map k by
+    the k-th (only their ratios matter, so one map ignores it).  Borders
     replicate the edge pixels.  Returns a (B, 1, H, W) float32 map whose every value is a
     disparity of the input windows (never an average), on the input's device.  ``median_of``
     finds each tile's median over the candidates, map by map, each in
@@ -137,6 +142,10 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
     if use_unc and uncertainty.shape != disparity.shape:  # type: ignore[union-attr]
         raise ValueError(f"uncertainty must have the disparity's shape {tuple(disparity.shape)}, "
                          f"got {tuple(uncertainty.shape)}")  # type: ignore[union-attr]
+    if map_weights is not None and (len(map_weights) != m or not all(math.isfinite(x) and x > 0
+                                                                     for x in map_weights)):
+        raise ValueError(f"map_weights must be {m} finite positive numbers (one per map), got {tuple(map_weights)}")
+    map_logw = [0.0] * m if map_weights is None else [math.log(x) for x in map_weights]
     r, offsets = config.radius, config.offsets
     per_map = [config.offsets_of_map(k, m) for k in range(m)]
     # Each map's rows of the window's colour weights, which every map shares (computed once).
@@ -163,6 +172,8 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
                 if unc_p is not None:
                     unc = _shifted(unc_p[i, k:k + 1, rows], share, r, th, w)[:, 0]
                     logw.sub_(unc / config.sigma_uncertainty)
+                if m > 1 and map_logw[k] != 0.0:
+                    logw.add_(map_logw[k])
                 logws.append(logw)
             cand, logw = (cands[0], logws[0]) if m == 1 else (torch.cat(cands), torch.cat(logws))
             # Relative weights only matter: scaled so the largest is 1, none underflows to all-zero.
@@ -172,10 +183,11 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
 
 
 def filter_disparity(disparity: np.ndarray, left_rgb: np.ndarray, uncertainty: np.ndarray | None = None,
-                     config: MedianFilterConfig = MedianFilterConfig(), device: str = "cpu") -> np.ndarray:
+                     config: MedianFilterConfig = MedianFilterConfig(), device: str = "cpu",
+                     map_weights: Sequence[float] | None = None) -> np.ndarray:
     """:func:`weighted_median_filter` on numpy maps: HxW disparity and uncertainty (px), or MxHxW
-    for M maps filtered jointly, and the HxWx3 uint8 left image; returns the filtered float32 HxW
-    disparity (computed on ``device``)."""
+    for M maps filtered jointly (with ``map_weights``, one prior weight per map), and the HxWx3
+    uint8 left image; returns the filtered float32 HxW disparity (computed on ``device``)."""
     def maps(a: np.ndarray) -> torch.Tensor:
         t = torch.from_numpy(np.array(a, dtype=np.float32)).to(device)
         return t[None, None] if t.dim() == 2 else t[None]
@@ -183,5 +195,5 @@ def filter_disparity(disparity: np.ndarray, left_rgb: np.ndarray, uncertainty: n
     image = torch.from_numpy(np.array(left_rgb, dtype=np.float32)).to(device).permute(2, 0, 1)[None]
     with torch.inference_mode():
         unc = None if uncertainty is None else maps(uncertainty)
-        out = weighted_median_filter(maps(disparity), image, unc, config)
+        out = weighted_median_filter(maps(disparity), image, unc, config, map_weights=map_weights)
     return out[0, 0].cpu().numpy()

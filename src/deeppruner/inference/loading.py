@@ -7,7 +7,7 @@ from pathlib import Path
 from ..errors import DeepPrunerInputError
 from ..io import PathLike
 from ..network.config import DEFAULT_MODEL, DEFAULT_PRESET
-from .combine import CombinedPredictor, split_model_spec
+from .combine import CombinedPredictor, embedded_filter_weight, split_model_spec
 from .precision import apply_precision, check_precision
 from .predictor import DEFAULT_FILTER, Predictor, TorchPredictor, check_filter, with_filter
 
@@ -159,4 +159,4 @@ def _load_unfiltered(model: str | None, preset: str | None, device: str, backend
         raise
     except ValueError as exc:
         raise DeepPrunerInputError(str(exc).splitlines()[0]) from None
-    return TorchPredictor(apply_precision(net, precision))
+    return TorchPredictor(apply_precision(net, precision), filter_weight=embedded_filter_weight(name, weights))

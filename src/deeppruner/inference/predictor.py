@@ -24,6 +24,9 @@ class Predictor:
     config: Any
     weights_source: str = "unknown"
     name: str = "predictor"
+    filter_weight: float = 1.0
+    """Prior weight of this predictor's map among the maps of a joint filter (relative to the
+    others'; see :meth:`candidate_weights`)."""
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -40,6 +43,11 @@ class Predictor:
         disparity, uncertainty = self.predict(left_rgb, right_rgb, seed=seed)
         return disparity[None], uncertainty[None]
 
+    def candidate_weights(self) -> tuple[float, ...]:
+        """One prior weight per map of :meth:`predict_candidates`, for the joint filter's
+        ``map_weights`` (here this predictor's :attr:`filter_weight`)."""
+        return (self.filter_weight,)
+
     def max_image_size(self) -> tuple[int, int] | None:
         """Largest (height, width) accepted, or None for any size."""
         return None
@@ -49,12 +57,14 @@ class Predictor:
 
 
 class TorchPredictor(Predictor):
-    """A :class:`deeppruner.DeepPruner` with seeded PatchMatch noise."""
+    """A :class:`deeppruner.DeepPruner` with seeded PatchMatch noise (``filter_weight``: see
+    :attr:`Predictor.filter_weight`)."""
 
     name = "torch"
 
-    def __init__(self, model: Any) -> None:
+    def __init__(self, model: Any, filter_weight: float = 1.0) -> None:
         self.model = model
+        self.filter_weight = filter_weight
         self.config = model.config
         self.weights_source = getattr(model, "weights_source", "unknown")
         self.precision: str = getattr(model, "precision", "exact")  # set by apply_precision
@@ -98,7 +108,7 @@ class FilteredPredictor(Predictor):
 
     With ``joint``, the filter takes all of the wrapped predictor's maps at once
     (:meth:`Predictor.predict_candidates`: every part's of a combined model; one network has one),
-    else the map :meth:`Predictor.predict` returns (a combined model's per-pixel pick).  The
+    each map's candidates weighted by :meth:`Predictor.candidate_weights`, else the map :meth:`Predictor.predict` returns (a combined model's per-pixel pick).  The
     uncertainty is the networks' unfiltered one (for ``joint`` the smallest of the maps', which is
     the pick's).  The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
@@ -144,5 +154,6 @@ class FilteredPredictor(Predictor):
             filtered = filter_disparity(disparity, left_rgb, uncertainty, self.filter_config, self.device)
             return filtered, uncertainty
         disparities, uncertainties = self.base.predict_candidates(left_rgb, right_rgb, seed=seed)
-        filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device)
+        filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device,
+                                    map_weights=self.base.candidate_weights())
         return filtered, np.asarray(uncertainties, dtype=np.float32).min(0)
