@@ -143,15 +143,13 @@ def test_numpy_entry_point_and_median_hook():
     np.testing.assert_array_equal(centre[0, 0].numpy(), disp)
 
 
-def test_several_maps_are_one_median_over_all_their_windows():
-    rng = np.random.default_rng(6)
-    maps = rng.uniform(0, 60, (2, 10, 13)).astype(np.float32)
-    img = rng.integers(0, 256, (10, 13, 3), dtype=np.uint8)
-    unc = rng.uniform(0, 20, (2, 10, 13)).astype(np.float32)
-    cfg = MedianFilterConfig(radius=4, step=2, sigma_color=40.0, iterations=40, tile_rows=4, interleave=False)
-    got = filter_disparity(maps, img, unc, cfg)
-    # The definition: candidates are both maps' window values, weights each map's own.
-    r, h, w = cfg.radius, 10, 13
+def _sorted_joint_median(maps: np.ndarray, img: np.ndarray, unc: np.ndarray, cfg: MedianFilterConfig,
+                         log_weights: tuple[float, ...]) -> np.ndarray:
+    """The definition of the M-map filter by sorting: candidates are every map's share of the
+    window (:meth:`MedianFilterConfig.offsets_of_map`), weights its colour, its own uncertainty
+    and its map's log weight."""
+    m, h, w = maps.shape
+    r = cfg.radius
     dp = np.pad(maps, ((0, 0), (r, r), (r, r)), mode="edge")
     up = np.pad(unc, ((0, 0), (r, r), (r, r)), mode="edge")
     ip = np.pad(img.astype(np.float64), ((r, r), (r, r), (0, 0)), mode="edge")
@@ -159,15 +157,30 @@ def test_several_maps_are_one_median_over_all_their_windows():
     for y in range(h):
         for x in range(w):
             vals, ws = [], []
-            for k in range(2):
-                for dy, dx in cfg.offsets:
+            for k in range(m):
+                for dy, dx in cfg.offsets_of_map(k, m):
                     vals.append(dp[k, y + r + dy, x + r + dx])
                     col = ((ip[y + r + dy, x + r + dx] - ip[y + r, x + r]) ** 2).sum()
-                    ws.append(-col / (2 * cfg.sigma_color ** 2) - up[k, y + r + dy, x + r + dx] / cfg.sigma_uncertainty)
+                    ws.append(log_weights[k] - col / (2 * cfg.sigma_color ** 2)
+                              - up[k, y + r + dy, x + r + dx] / cfg.sigma_uncertainty)
             order = np.argsort(vals, kind="stable")
             v, wt = np.array(vals)[order], np.exp(np.array(ws)[order] - max(ws))
             want[y, x] = v[np.searchsorted(np.cumsum(wt), wt.sum() / 2)]
-    assert (got == want).mean() > 0.98
+    return want
+
+
+def _two_random_maps(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return (rng.uniform(0, 60, (2, 10, 13)).astype(np.float32),
+            rng.integers(0, 256, (10, 13, 3), dtype=np.uint8),
+            rng.uniform(0, 20, (2, 10, 13)).astype(np.float32))
+
+
+def test_several_maps_are_one_median_over_all_their_windows():
+    maps, img, unc = _two_random_maps(6)
+    cfg = MedianFilterConfig(radius=4, step=2, sigma_color=40.0, iterations=40, tile_rows=4, interleave=False)
+    got = filter_disparity(maps, img, unc, cfg)
+    assert (got == _sorted_joint_median(maps, img, unc, cfg, (0.0, 0.0))).mean() > 0.98
     assert np.isin(got, maps).all()
     # A second map that is the first one again changes nothing (every weight doubles).
     np.testing.assert_array_equal(filter_disparity(np.stack([maps[0]] * 2), img, np.stack([unc[0]] * 2), cfg),
@@ -175,31 +188,11 @@ def test_several_maps_are_one_median_over_all_their_windows():
 
 
 def test_map_weights_scale_each_maps_candidates():
-    rng = np.random.default_rng(8)
-    maps = rng.uniform(0, 60, (2, 10, 13)).astype(np.float32)
-    img = rng.integers(0, 256, (10, 13, 3), dtype=np.uint8)
-    unc = rng.uniform(0, 20, (2, 10, 13)).astype(np.float32)
+    maps, img, unc = _two_random_maps(8)
     cfg = MedianFilterConfig(radius=4, step=2, sigma_color=40.0, iterations=40, tile_rows=4)
     weights = (0.2, 1.5)
     got = filter_disparity(maps, img, unc, cfg, map_weights=weights)
-    # The definition: the interleaved median with map k's weights times weights[k].
-    r, h, w = cfg.radius, 10, 13
-    dp = np.pad(maps, ((0, 0), (r, r), (r, r)), mode="edge")
-    up = np.pad(unc, ((0, 0), (r, r), (r, r)), mode="edge")
-    ip = np.pad(img.astype(np.float64), ((r, r), (r, r), (0, 0)), mode="edge")
-    want = np.empty((h, w), np.float32)
-    for y in range(h):
-        for x in range(w):
-            vals, ws = [], []
-            for k in range(2):
-                for dy, dx in cfg.offsets_of_map(k, 2):
-                    vals.append(dp[k, y + r + dy, x + r + dx])
-                    col = ((ip[y + r + dy, x + r + dx] - ip[y + r, x + r]) ** 2).sum()
-                    ws.append(np.log(weights[k]) - col / (2 * cfg.sigma_color ** 2)
-                              - up[k, y + r + dy, x + r + dx] / cfg.sigma_uncertainty)
-            order = np.argsort(vals, kind="stable")
-            v, wt = np.array(vals)[order], np.exp(np.array(ws)[order] - max(ws))
-            want[y, x] = v[np.searchsorted(np.cumsum(wt), wt.sum() / 2)]
+    want = _sorted_joint_median(maps, img, unc, cfg, tuple(np.log(weights)))
     assert (got == want).mean() > 0.98
     assert (got != filter_disparity(maps, img, unc, cfg)).mean() > 0.05  # the weights matter
     # A weight exp(-o / sigma_uncertainty) is the same as widening that map's ranges by o px.
