@@ -132,7 +132,7 @@ def test_the_embedded_best_weighs_less_in_the_joint_filter_and_only_the_embedded
     # it measured again, and this checksum updated with it.
     path = default_weights_path("best-kitti")
     assert hashlib.sha256(path.read_bytes()).hexdigest() == \
-        "dc77f92a60924f4bb0a0793b29d518728fb34eff5e2a806509c7a2b83b1e107d"
+        "1e0a1ddd7d4d8bc6551579f9aa2a343872cf1fee14427cf8cc255187868bc61b"
     assert EMBEDDED_FILTER_WEIGHTS["best-kitti"] == pytest.approx(math.exp(-0.5))
     default = load_predictor(precision="exact", filter="joint")
     assert default.base.candidate_weights() == (pytest.approx(math.exp(-0.5)), 1.0)
@@ -169,10 +169,10 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
     # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
-    # test's): best-kitti EPE 5.339 / 5.240 px, bad-2 40.59 / 40.33 %; best-kitti+fast-kitti, the
-    # pick filtered (--filter median) 4.463 / 4.434 px, 31.23 / 31.24 %; both maps filtered
-    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.425 / 4.411 px,
-    # 30.32 / 30.35 % (unweighted: 4.434 / 4.411 px, 29.67 / 29.60 %).
+    # test's): best-kitti EPE 5.203 / 5.104 px, bad-2 40.59 / 39.93 %; best-kitti+fast-kitti, the
+    # pick filtered (--filter median) 4.500 / 4.452 px, 31.39 / 30.95 %; both maps filtered
+    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.477 / 4.443 px,
+    # 30.53 / 30.34 % (unweighted: 4.474 / 4.430 px, 29.60 / 29.53 %).
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])

@@ -36,12 +36,13 @@ EMBEDDED_FILTER_WEIGHTS: Mapping[str, float] = MappingProxyType({"best-kitti": m
 """Preset -> prior weight of its *embedded* network's candidates in the joint filter (others 1).
 
 The embedded Best's confidence ranges are narrower than its errors warrant next to the embedded
-Fast's (on version-2 validation maps its own bad-2 is 51.9 % against Fast's 44.4 %), so its
-candidates count exp(-0.5) as much: the same as widening its ranges by 5 px before the filter's
-exp(-uncertainty / 10 px).  Chosen among exp(-0.25), exp(-0.5), exp(-0.75) on the 100-pair
-validation sets (``benchmarks/NOTES_train.md``); it belongs to the embedded file it was measured
-with (``tests/inference/test_combine.py`` pins the file's checksum), so a checkpoint file or
-random weights get 1."""
+Fast's (on the 100 version-2 validation pairs its own bad-2 is 54.1 % against Fast's 43.7 %),
+so its candidates count exp(-0.5) as much: the same as widening its ranges by 5 px before the
+filter's exp(-uncertainty / 10 px).  Chosen among exp(-0.25), exp(-0.5), exp(-0.75) on the
+100-pair validation sets, for the previous embedded pair and again for this one
+(``benchmarks/NOTES_train.md``); it belongs to the embedded file it was measured with
+(``tests/inference/test_combine.py`` pins the file's checksum), so a checkpoint file, an ONNX
+export or random weights get 1."""
 
 
 def split_model_spec(spec: str | None) -> list[str | None]:
