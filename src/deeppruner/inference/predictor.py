@@ -108,9 +108,10 @@ class FilteredPredictor(Predictor):
 
     With ``joint``, the filter takes all of the wrapped predictor's maps at once
     (:meth:`Predictor.predict_candidates`: every part's of a combined model; one network has one),
-    each map's candidates weighted by :meth:`Predictor.candidate_weights`, else the map :meth:`Predictor.predict` returns (a combined model's per-pixel pick).  The
-    uncertainty is the networks' unfiltered one (for ``joint`` the smallest of the maps', which is
-    the pick's).  The filter runs on ``device`` (the model's).
+    each map's candidates weighted by :meth:`Predictor.candidate_weights`, else the map
+    :meth:`Predictor.predict` returns (a combined model's per-pixel pick).  The uncertainty is
+    the networks' unfiltered one (for ``joint`` the smallest of the maps', which is the pick's).
+    The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
     wrapped predictor's.
     """
