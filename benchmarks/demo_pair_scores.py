@@ -10,10 +10,9 @@ from __future__ import annotations
 import argparse
 
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
-from deeppruner.inference.combine import combine_by_uncertainty
 from deeppruner.inference.demo import demo_asset_paths
-from deeppruner.inference.filtering import filter_disparity
 from deeppruner.inference.loading import load_predictor
+from deeppruner.inference.predictor import FilteredPredictor
 from deeppruner.io import read_kitti_disparity, read_pair
 
 
@@ -27,15 +26,14 @@ def main() -> None:
     left, right = read_pair(paths["left"], paths["right"])
     truth, valid = read_kitti_disparity(paths["gt"])
     for spec in args.specs:
-        # One network run per spec: --filter median / joint filter these same maps
-        # (FilteredPredictor), so they are applied here instead of predicting again.
+        # One network run per spec, filtered the ways --filter median / joint would filter it.
         network = load_predictor(spec, precision=args.precision, filter="none")
         maps, uncertainties = network.predict_candidates(left, right, seed=0)
-        raw, uncertainty = combine_by_uncertainty(list(maps), list(uncertainties))
-        rows = [("median", filter_disparity(raw, left, uncertainty))]
+        rows = [("median", FilteredPredictor(network).filter_candidates(left, maps, uncertainties)[0])]
         if len(maps) > 1:
-            rows.append(("joint", filter_disparity(maps, left, uncertainties,
-                                                   map_weights=network.candidate_weights())))
+            joint = FilteredPredictor(network, joint=True)
+            rows.append(("joint", joint.filter_candidates(left, maps, uncertainties)[0]))
+        raw = network.pick_candidate(maps, uncertainties)[0]
         for filter_name, disparity in rows + [("none", raw)]:
             print(f"{spec} --filter {filter_name}: EPE {epe(disparity, truth, valid):.3f} px, "
                   f"D1 {d1(disparity, truth, valid):.2f} %, "

@@ -102,6 +102,13 @@ def test_filter_joint_filters_every_part_of_a_combination_together():
     np.testing.assert_array_equal(d_pick, filter_disparity(pick_d, left, pick_u))
     np.testing.assert_array_equal(u_pick, u)
     assert not np.array_equal(d, d_pick)
+    # The maps of one run, filtered afterwards, give what predict gives (and the pick is predict's).
+    for joint, want in ((True, (d, u)), (False, (d_pick, u_pick))):
+        got = FilteredPredictor(combined, joint=joint).filter_candidates(left, cands, cand_u)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+    np.testing.assert_array_equal(combined.pick_candidate(cands, cand_u)[0], pick_d)
+    np.testing.assert_array_equal(a.pick_candidate(cands[:1], cand_u[:1])[0], maps[0])
     # One network: both filters see its single map.
     for joint in (False, True):
         d1, u1 = FilteredPredictor(a, joint=joint).predict(left, left)
@@ -132,7 +139,7 @@ def test_the_embedded_best_weighs_less_in_the_joint_filter_and_only_the_embedded
     # it measured again, and this checksum updated with it.
     path = default_weights_path("best-kitti")
     assert hashlib.sha256(path.read_bytes()).hexdigest() == \
-        "1e0a1ddd7d4d8bc6551579f9aa2a343872cf1fee14427cf8cc255187868bc61b"
+        "1c7bcd63f16f514f7ea42473a40e35ebb691654055a4dd2bb5eca8768f0e3402"
     assert EMBEDDED_FILTER_WEIGHTS["best-kitti"] == pytest.approx(math.exp(-0.5))
     default = load_predictor(precision="exact", filter="joint")
     assert default.base.candidate_weights() == (pytest.approx(math.exp(-0.5)), 1.0)
@@ -169,10 +176,10 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
     # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
-    # test's): best-kitti EPE 5.203 / 5.104 px, bad-2 40.59 / 39.93 %; best-kitti+fast-kitti, the
-    # pick filtered (--filter median) 4.500 / 4.452 px, 31.39 / 30.95 %; both maps filtered
-    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.477 / 4.443 px,
-    # 30.53 / 30.34 % (unweighted: 4.474 / 4.430 px, 29.60 / 29.53 %).
+    # test's): best-kitti EPE 5.275 / 5.167 px, bad-2 40.97 / 40.93 %; best-kitti+fast-kitti, the
+    # pick filtered (--filter median) 4.540 / 4.471 px, 31.18 / 30.84 %; both maps filtered
+    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.519 / 4.471 px,
+    # 30.26 / 30.10 % (unweighted: 4.516 / 4.451 px, 29.46 / 29.40 %).
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])

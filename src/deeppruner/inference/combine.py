@@ -36,10 +36,10 @@ EMBEDDED_FILTER_WEIGHTS: Mapping[str, float] = MappingProxyType({"best-kitti": m
 """Preset -> prior weight of its *embedded* network's candidates in the joint filter (others 1).
 
 The embedded Best's confidence ranges are narrower than its errors warrant next to the embedded
-Fast's (on the 100 version-2 validation pairs its own bad-2 is 54.1 % against Fast's 43.7 %),
+Fast's (on the 100 version-2 validation pairs its own bad-2 is 53.8 % against Fast's 43.5 %),
 so its candidates count exp(-0.5) as much: the same as widening its ranges by 5 px before the
 filter's exp(-uncertainty / 10 px).  Chosen among exp(-0.25), exp(-0.5), exp(-0.75) on the
-100-pair validation sets, for the previous embedded pair and again for this one
+100-pair validation sets, for each embedded pair since it was introduced, this one included
 (``benchmarks/NOTES_train.md``); it belongs to the embedded file it was measured with
 (``tests/inference/test_combine.py`` pins the file's checksum), so a checkpoint file, an ONNX
 export or random weights get 1."""
@@ -124,7 +124,11 @@ class CombinedPredictor(Predictor):
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Each part's prediction, combined by :func:`combine_by_uncertainty`."""
-        disparities, uncertainties = self.predict_candidates(left_rgb, right_rgb, seed=seed)
+        return self.pick_candidate(*self.predict_candidates(left_rgb, right_rgb, seed=seed))
+
+    def pick_candidate(self, disparities: np.ndarray,
+                       uncertainties: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The parts' (parts, H, W) maps combined by :func:`combine_by_uncertainty`."""
         return combine_by_uncertainty(list(disparities), list(uncertainties))
 
     def candidate_weights(self) -> tuple[float, ...]:

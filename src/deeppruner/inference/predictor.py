@@ -48,6 +48,12 @@ class Predictor:
         ``map_weights`` (here this predictor's :attr:`filter_weight`)."""
         return (self.filter_weight,)
 
+    def pick_candidate(self, disparities: np.ndarray,
+                       uncertainties: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The (disparity, uncertainty) HxW that :meth:`predict` makes of
+        :meth:`predict_candidates`' (M, H, W) maps: the one map here."""
+        return disparities[0], uncertainties[0]
+
     def max_image_size(self) -> tuple[int, int] | None:
         """Largest (height, width) accepted, or None for any size."""
         return None
@@ -109,7 +115,8 @@ class FilteredPredictor(Predictor):
     With ``joint``, the filter takes all of the wrapped predictor's maps at once
     (:meth:`Predictor.predict_candidates`: every part's of a combined model; one network has one),
     each map's candidates weighted by :meth:`Predictor.candidate_weights`, else the map
-    :meth:`Predictor.predict` returns (a combined model's per-pixel pick).  The uncertainty is
+    :meth:`Predictor.predict` returns (:meth:`Predictor.pick_candidate` of those maps: a combined
+    model's per-pixel pick).  The uncertainty is
     the networks' unfiltered one (for ``joint`` the smallest of the maps', which is the pick's).
     The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
@@ -148,13 +155,19 @@ class FilteredPredictor(Predictor):
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The wrapped prediction (all its maps with ``joint``) median-filtered, guided by the left image."""
+        return self.filter_candidates(left_rgb, *self.base.predict_candidates(left_rgb, right_rgb, seed=seed))
+
+    def filter_candidates(self, left_rgb: np.ndarray, disparities: np.ndarray,
+                          uncertainties: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """What :meth:`predict` returns, from the wrapped predictor's
+        :meth:`~Predictor.predict_candidates` maps (M, H, W) of ``left_rgb``: lets one network run
+        be filtered several ways (``benchmarks/demo_pair_scores.py``)."""
         from .filtering import filter_disparity
 
         if not self.joint:
-            disparity, uncertainty = self.base.predict(left_rgb, right_rgb, seed=seed)
+            disparity, uncertainty = self.base.pick_candidate(disparities, uncertainties)
             filtered = filter_disparity(disparity, left_rgb, uncertainty, self.filter_config, self.device)
             return filtered, uncertainty
-        disparities, uncertainties = self.base.predict_candidates(left_rgb, right_rgb, seed=seed)
         filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device,
                                     map_weights=self.base.candidate_weights())
         return filtered, np.asarray(uncertainties, dtype=np.float32).min(0)
