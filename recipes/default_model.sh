@@ -21,11 +21,11 @@ p4=${P4_STEPS:-800}
 p5=${P5_STEPS:-400}
 p6=${P6_STEPS:-300}
 p7=${P7_STEPS:-450}   # phase 7m's weights averaged over steps 275-450 start phase 9
-p9=${P9_STEPS:-375}   # the shipped Best model is the mean of phase 9's weights at steps 25-375
+p9=${P9_STEPS:-450}   # the shipped Best model is the mean of phase 9's weights at steps 25-450
 pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
-pf5=${F5_STEPS:-1425}   # the shipped Fast model is the mean of F5's weights at steps 100-1425
+pf5=${F5_STEPS:-1600}   # the shipped Fast model is the mean of F5's weights at steps 100-1600
 mkdir -p "$run"
 # bfloat16 autocast where the CPU has it (deeppruner train refuses --bf16 elsewhere).
 if python -c "import sys, torch; sys.exit(0 if torch.ops.mkldnn._is_mkldnn_bf16_supported() else 1)"; then
@@ -100,7 +100,7 @@ deeppruner average $(for s in $(seq 275 25 "$p7"); do echo "$run/phase7m/snapsho
   -o "$run/phase7m_mean.pt"
 # 6d. Phase 9 (Fast phase F5's recipe for Best): from that mean, 2 batches of 2 accumulated,
 #     lr 1e-4, the v1 + v2 mix (8000 fresh pairs, seed 15), weights kept every 25 steps; the
-#     shipped Best model is their mean over steps 25-375 (15 files; chosen on the 100-pair validation sets).
+#     shipped Best model is their mean over steps 25-450 (18 files; chosen on the 100-pair validation sets).
 #     (Phase 8, a float32 attempt on another machine, was not kept: benchmarks/NOTES_train.md.)
 deeppruner train "${late[@]}" --out "$run/phase9" --max-steps "$p9" --lr 1e-4 --accumulate 2 \
   --init "$run/phase7m_mean.pt" --synthetic-count 8000 --synthetic-seed 15 --checkpoint-every 25 \
@@ -142,7 +142,7 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast4" --max-steps "$pf4" --init "
 deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshots/step_$s.pt"; done) \
   -o "$run/fast4_mean.pt"
 # 8d. Fast phase F5: the same recipe from that mean with fresh pairs (seed 14), weights kept every
-#     25 steps; shipped: the mean of steps 100-1425 (54 files; chosen on the 100-pair validation
+#     25 steps; shipped: the mean of steps 100-1600 (61 files; chosen on the 100-pair validation
 #     set).  (Here F5 started from the embedded float16 copy of the F4 mean.)
 deeppruner train "${fast_mix[@]}" --out "$run/fast5" --max-steps "$pf5" --init "$run/fast4_mean.pt" \
   --synthetic-seed 14 --checkpoint-every 25 --snapshot-every 25
