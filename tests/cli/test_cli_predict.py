@@ -7,6 +7,7 @@ import pickle
 import shutil
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -48,12 +49,13 @@ def _save_pair(folder: Path, name: str, h: int, w: int, seed: int = 0,
 
 
 @pytest.fixture(scope="module")
-def ckpt(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def ckpt(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
     """A fast-kitti checkpoint with fixed (seeded) weights, so every load gives one model."""
     torch.manual_seed(1234)
     path = tmp_path_factory.mktemp("ckpt") / "fast_kitti.pt"
     save_weights(load_model("fast-kitti"), path)
-    return path
+    yield path
+    shutil.rmtree(path.parent, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -25,22 +29,24 @@ needs_ort = pytest.mark.skipif(not HAVE_ORT, reason="onnx/onnxruntime not instal
 
 
 @pytest.fixture(scope="module")
-def ckpt(tmp_path_factory):
+def ckpt(tmp_path_factory) -> Iterator[Path]:
     # fast-sceneflow: its graph has both PatchMatch noise inputs.
     torch.manual_seed(99)
     path = tmp_path_factory.mktemp("export") / "fast_sceneflow.pt"
     save_weights(load_model("fast-sceneflow", weights="random"), path)
-    return path
+    yield path
+    shutil.rmtree(path.parent, ignore_errors=True)
 
 
 @pytest.fixture(scope="module")
-def onnx_file(ckpt, tmp_path_factory):
+def onnx_file(ckpt, tmp_path_factory) -> Iterator[Path]:
     if not HAVE_ORT:
         pytest.skip("onnx/onnxruntime not installed (pip install 'deeppruner[onnx]')")
     path = tmp_path_factory.mktemp("onnx") / "model.onnx"
     assert cli.main(["export", "--model", str(ckpt), "--format", "onnx", "-o", str(path),
                      "--height", "256", "--width", "256"]) == 0
-    return path
+    yield path
+    shutil.rmtree(path.parent, ignore_errors=True)
 
 
 def _rel(a: np.ndarray, b: np.ndarray) -> float:

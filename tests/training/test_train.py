@@ -8,12 +8,14 @@ the whole batch comparable with DDP).  Subprocesses use one torch thread.
 from __future__ import annotations
 
 import json
+import shutil
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -93,7 +95,7 @@ def _partly_invalid_pairs(root: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def reference_run(tmp_path_factory) -> tuple[Path, TrainConfig]:
+def reference_run(tmp_path_factory) -> Iterator[tuple[Path, TrainConfig]]:
     """One process, global batch 2, STEPS steps, one thread (as the subprocesses use)."""
     root = tmp_path_factory.mktemp("reference")
     data = _partly_invalid_pairs(root / "data")
@@ -105,7 +107,8 @@ def reference_run(tmp_path_factory) -> tuple[Path, TrainConfig]:
     finally:
         torch.set_num_threads(threads)
     assert summary["steps"] == STEPS
-    return root / "run", config
+    yield root / "run", config
+    shutil.rmtree(root, ignore_errors=True)  # ~120 MB of checkpoints: free the disk for the rest
 
 
 def test_schedules_follow_the_paper() -> None:
