@@ -1,0 +1,144 @@
+"""Choose embedded files on the 100-pair synthetic validation sets, every pairing from one network run each.
+
+Each model file runs once per validation pair (exact kernels, PatchMatch seed 0, ``--filter
+none``); its maps are cached in ``--cache`` (keyed by the file's sha256, so a changed file is run
+again), and every Best x Fast pairing is then scored the ways ``predict`` would filter it: the
+default ``median`` (:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
+:func:`~deeppruner.inference.filtering.filter_disparity`) and the joint filter with Best's
+candidates weighted ``exp(-w)`` for each ``--joint-weights`` w.  The sets are the ones
+``deeppruner evaluate --dataset synthetic --synthetic-version V --synthetic-seed 1001 --count 100
+--size 256 512 --precision exact`` reads (never the held-out seed 0), and the scores are its
+per-pair means, so a row equals that command's numbers for the same files.
+
+Usage (the shipped pair against two candidates; labels are free)::
+
+    python benchmarks/validate_candidates.py --version 1 --cache /tmp/val \\
+        --best shipped=best-kitti new=runs/best_mean.pt \\
+        --fast shipped=fast-kitti new=runs/fast_mean.pt --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import itertools
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from deeppruner.data import open_dataset
+from deeppruner.evaluation.metrics import bad_pixel, d1, epe
+from deeppruner.inference.combine import combine_by_uncertainty
+from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
+from deeppruner.inference.loading import load_predictor
+from deeppruner.network.model import default_weights_path
+
+SIZE = (256, 512)
+SEED = 1001  # the validation seed (benchmarks/NOTES_train.md); 0 is the held-out set
+
+
+def _file_of(spec: str) -> Path:
+    """The weights file behind a preset or a path (its sha256 keys the cache)."""
+    path = default_weights_path(spec)
+    return path if path is not None else Path(spec)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def network_maps(spec: str, version: int, count: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(count, H, W) disparities and uncertainties of ``spec`` alone on the validation set, cached."""
+    sha = _sha256(_file_of(spec))
+    path = cache / f"{sha[:16]}_v{version}_s{SEED}_n{count}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return z["d"], z["u"]
+    network = load_predictor(spec, precision="exact", filter="none")
+    data = open_dataset("synthetic", None, None, count=count, size=SIZE, version=version, seed=SEED)
+    ds, us = [], []
+    start = time.perf_counter()
+    for i in range(len(data)):
+        sample = data[i]
+        d, u = network.predict(sample.left, sample.right, seed=0)  # evaluate's default seed
+        ds.append(np.asarray(d, np.float32))
+        us.append(np.asarray(u, np.float32))
+        print(f"  {spec} v{version}: pair {i + 1}/{count} ({time.perf_counter() - start:.0f} s)",
+              end="\r", flush=True)
+    print()
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, d=np.stack(ds), u=np.stack(us), spec=spec, sha256=sha)
+    tmp.replace(path)  # a killed run leaves no half-written cache
+    return np.stack(ds), np.stack(us)
+
+
+def score(maps: list[np.ndarray], truths: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
+    """Per-pair means of EPE (px), D1 and bad-2 (%), as ``deeppruner evaluate`` reports them."""
+    rows = [(epe(m, g, v), d1(m, g, v), bad_pixel(m, g, v, 2.0)) for m, (g, v) in zip(maps, truths)]
+    mean = np.mean(rows, axis=0)
+    return {"epe": float(mean[0]), "d1": float(mean[1]), "bad2": float(mean[2])}
+
+
+def _labelled(items: list[str]) -> list[tuple[str, str]]:
+    out = []
+    for item in items:
+        label, sep, spec = item.partition("=")
+        out.append((label, spec) if sep else (item, item))
+    return out
+
+
+def main() -> None:
+    """Print and optionally write one row per pairing and filter."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--version", type=int, required=True, choices=(1, 2), help="generator version")
+    parser.add_argument("--count", type=int, default=100)
+    parser.add_argument("--best", nargs="+", required=True, metavar="LABEL=SPEC", help="Best files or presets")
+    parser.add_argument("--fast", nargs="+", required=True, metavar="LABEL=SPEC", help="Fast files or presets")
+    parser.add_argument("--joint-weights", type=float, nargs="*", default=[0.25, 0.5, 0.75], metavar="W",
+                        help="joint filter with Best's candidates weighted exp(-W), for every pairing")
+    parser.add_argument("--cache", type=Path, required=True, help="folder for the networks' cached maps")
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    data = open_dataset("synthetic", None, None, count=args.count, size=SIZE, version=args.version, seed=SEED)
+    samples = [data[i] for i in range(len(data))]
+    truths = [(s.disparity, s.valid) for s in samples]
+    best = {label: network_maps(spec, args.version, args.count, args.cache) for label, spec in _labelled(args.best)}
+    fast = {label: network_maps(spec, args.version, args.count, args.cache) for label, spec in _labelled(args.fast)}
+    config = MedianFilterConfig()
+    results = []
+
+    def report(name: str, maps: list[np.ndarray]) -> None:
+        row = {"name": name, **score(maps, truths)}
+        results.append(row)
+        print(f"{name:48s} {row['epe']:.3f} / {row['d1']:.2f} / {row['bad2']:.2f}", flush=True)
+
+    print(f"v{args.version}, {args.count} pairs, seed {SEED}: EPE px / D1 % / bad-2 %")
+    for kind, models in (("Best", best), ("Fast", fast)):
+        for label, (d, _) in models.items():
+            report(f"{kind} {label} alone, none", list(d))
+    for (bl, (bd, bu)), (fl, (fd, fu)) in itertools.product(best.items(), fast.items()):
+        picks = [combine_by_uncertainty([bd[i], fd[i]], [bu[i], fu[i]]) for i in range(len(samples))]
+        pair = f"Best {bl} + Fast {fl}"
+        report(f"{pair}, none", [p[0] for p in picks])
+        report(f"{pair}, median", [filter_disparity(p[0], s.left, p[1], config)
+                                          for p, s in zip(picks, samples)])
+        for w in args.joint_weights:
+            report(f"{pair}, joint exp(-{w:g})",
+                   [filter_disparity(np.stack([bd[i], fd[i]]), s.left, np.stack([bu[i], fu[i]]), config,
+                                     map_weights=(math.exp(-w), 1.0)) for i, s in enumerate(samples)])
+    if args.json is not None:
+        args.json.write_text(json.dumps({"version": args.version, "count": args.count, "seed": SEED,
+                                         "best": dict(_labelled(args.best)), "fast": dict(_labelled(args.fast)),
+                                         "rows": results}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
