@@ -151,7 +151,13 @@ deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshot
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 
-# 9. The embedded files are the two snapshot means (our format; Best float32, about 30 MB):
+# 9. Before embedding, choose on the validation sets (seed 1001, never the held-out seed 0): every
+#    pairing of the shipped and the new files, filtered as predict filters, for generator
+#    versions 1 and 2 (benchmarks/validate_candidates.py caches each file's maps in --cache):
+for v in 1 2; do
+  echo "python benchmarks/validate_candidates.py --version $v --cache $run/valcache --best shipped=best-kitti new=$run/best_mean.pt --fast shipped=fast-kitti new=$run/fast_mean.pt"
+done
+# The embedded files are the two snapshot means (our format; Best float32, about 30 MB):
 echo "cp $run/best_mean.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"
 echo "python -c \"from deeppruner.network.model import DeepPruner; from deeppruner.network.config import DeepPrunerConfig; from deeppruner.network.weights import load_weights, save_weights; m = DeepPruner(DeepPrunerConfig.preset('fast-kitti')); load_weights(m, '$run/fast_mean.pt'); save_weights(m, 'src/deeppruner/assets/fast_kitti_synthetic.pt', half=True)\"   # Fast: float16 storage (15 MB; held-out EPE moved 0.001 px)"
 
