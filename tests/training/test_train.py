@@ -8,8 +8,8 @@ the whole batch comparable with DDP).  Subprocesses use one torch thread.
 from __future__ import annotations
 
 import json
-import shutil
 import os
+import shutil
 import signal
 import socket
 import subprocess
