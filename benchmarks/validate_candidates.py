@@ -51,30 +51,30 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def network_maps(spec: str, version: int, count: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(count, H, W) disparities and uncertainties of ``spec`` alone on the validation set, cached."""
+def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(N, H, W) disparities and uncertainties of ``spec`` alone on ``samples`` (all N pairs of
+    validation set ``version``), cached."""
     sha = _sha256(_file_of(spec))
-    path = cache / f"{sha[:16]}_v{version}_s{SEED}_n{count}.npz"
+    path = cache / f"{sha[:16]}_v{version}_s{SEED}_n{len(samples)}.npz"
     if path.is_file():
         with np.load(path) as z:
             return z["d"], z["u"]
     network = load_predictor(spec, precision="exact", filter="none")
-    data = open_dataset("synthetic", None, None, count=count, size=SIZE, version=version, seed=SEED)
     ds, us = [], []
     start = time.perf_counter()
-    for i in range(len(data)):
-        sample = data[i]
+    for i, sample in enumerate(samples):
         d, u = network.predict(sample.left, sample.right, seed=0)  # evaluate's default seed
         ds.append(np.asarray(d, np.float32))
         us.append(np.asarray(u, np.float32))
-        print(f"  {spec} v{version}: pair {i + 1}/{count} ({time.perf_counter() - start:.0f} s)",
+        print(f"  {spec} v{version}: pair {i + 1}/{len(samples)} ({time.perf_counter() - start:.0f} s)",
               end="\r", flush=True)
     print()
     cache.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, d=np.stack(ds), u=np.stack(us), spec=spec, sha256=sha)
+    disparities, uncertainties = np.stack(ds), np.stack(us)
+    np.savez(tmp, d=disparities, u=uncertainties, spec=spec, sha256=sha)
     tmp.replace(path)  # a killed run leaves no half-written cache
-    return np.stack(ds), np.stack(us)
+    return disparities, uncertainties
 
 
 def score(maps: list[np.ndarray], truths: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
@@ -110,8 +110,8 @@ def main() -> None:
     data = open_dataset("synthetic", None, None, count=args.count, size=SIZE, version=args.version, seed=SEED)
     samples = [data[i] for i in range(len(data))]
     truths = [(s.disparity, s.valid) for s in samples]
-    best = {label: network_maps(spec, args.version, args.count, args.cache) for label, spec in _labelled(args.best)}
-    fast = {label: network_maps(spec, args.version, args.count, args.cache) for label, spec in _labelled(args.fast)}
+    best = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in _labelled(args.best)}
+    fast = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in _labelled(args.fast)}
     config = MedianFilterConfig()
     results = []
 
