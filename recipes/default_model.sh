@@ -10,7 +10,8 @@
 # PyPI for the PSMNet weights.  Every phase resumes: re-run the script after an interruption and
 # it continues where its checkpoint stopped.  Environment knobs: THREADS (default 1: on two
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
-# P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS.
+# P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, P10_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS,
+# F6_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -21,11 +22,13 @@ p4=${P4_STEPS:-800}
 p5=${P5_STEPS:-400}
 p6=${P6_STEPS:-300}
 p7=${P7_STEPS:-450}   # phase 7m's weights averaged over steps 275-450 start phase 9
-p9=${P9_STEPS:-450}   # the shipped Best model is the mean of phase 9's weights at steps 25-450
+p9=${P9_STEPS:-450}   # phase 9's weights averaged over steps 25-450 start phase 10
+p10=${P10_STEPS:-175} # the shipped Best: that mean counted 18 times with phase 10's steps 25-175
 pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
-pf5=${F5_STEPS:-1600}   # the shipped Fast model is the mean of F5's weights at steps 100-1600
+pf5=${F5_STEPS:-1600}   # F5's weights averaged over steps 100-1600 start F6
+pf6=${F6_STEPS:-300}    # the shipped Fast: that mean counted 61 times with F6's steps 25-300
 mkdir -p "$run"
 # bfloat16 autocast where the CPU has it (deeppruner train refuses --bf16 elsewhere).
 if python -c "import sys, torch; sys.exit(0 if torch.ops.mkldnn._is_mkldnn_bf16_supported() else 1)"; then
@@ -99,14 +102,22 @@ deeppruner train "${late[@]}" --out "$run/phase7m" --max-steps "$p7" --lr 5e-5 -
 deeppruner average $(for s in $(seq 275 25 "$p7"); do echo "$run/phase7m/snapshots/step_$s.pt"; done) \
   -o "$run/phase7m_mean.pt"
 # 6d. Phase 9 (Fast phase F5's recipe for Best): from that mean, 2 batches of 2 accumulated,
-#     lr 1e-4, the v1 + v2 mix (8000 fresh pairs, seed 15), weights kept every 25 steps; the
-#     shipped Best model is their mean over steps 25-450 (18 files; chosen on the 100-pair validation sets).
+#     lr 1e-4, the v1 + v2 mix (8000 fresh pairs, seed 15), weights kept every 25 steps,
+#     averaged over steps 25-450 (18 files; shipped until 2026-12-18 15:30 UTC).
 #     (Phase 8, a float32 attempt on another machine, was not kept: benchmarks/NOTES_train.md.)
 deeppruner train "${late[@]}" --out "$run/phase9" --max-steps "$p9" --lr 1e-4 --accumulate 2 \
   --init "$run/phase7m_mean.pt" --synthetic-count 8000 --synthetic-seed 15 --checkpoint-every 25 \
   --synthetic-version 1 2 --snapshot-every 25
 deeppruner average $(for s in $(seq 25 25 "$p9"); do echo "$run/phase9/snapshots/step_$s.pt"; done) \
-  -o "$run/best_mean.pt"
+  -o "$run/phase9_mean.pt"
+# 6e. Phase 10: phase 9's recipe again from its mean (fresh pairs, seed 17).  The shipped Best is
+#     the running mean of both phases: phase 9's mean counted as its 18 snapshots, plus phase 10's
+#     steps 25-175 (7), i.e. one average over 25 snapshots (chosen on the 100-pair validation sets).
+deeppruner train "${late[@]}" --out "$run/phase10" --max-steps "$p10" --lr 1e-4 --accumulate 2 \
+  --init "$run/phase9_mean.pt" --synthetic-count 8000 --synthetic-seed 17 --checkpoint-every 25 \
+  --synthetic-version 1 2 --snapshot-every 25
+deeppruner average $(for i in $(seq 18); do echo "$run/phase9_mean.pt"; done) \
+  $(for s in $(seq 25 25 "$p10"); do echo "$run/phase10/snapshots/step_$s.pt"; done) -o "$run/best_mean.pt"
 
 # 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's), the
 #    network alone (--filter none), as benchmarks/NOTES_train.md compares trained files; drop it
@@ -142,12 +153,19 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast4" --max-steps "$pf4" --init "
 deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshots/step_$s.pt"; done) \
   -o "$run/fast4_mean.pt"
 # 8d. Fast phase F5: the same recipe from that mean with fresh pairs (seed 14), weights kept every
-#     25 steps; shipped: the mean of steps 100-1600 (61 files; chosen on the 100-pair validation
-#     set).  (Here F5 started from the embedded float16 copy of the F4 mean.)
+#     25 steps, averaged over steps 100-1600 (61 files; shipped until 2026-12-18 15:30 UTC).
+#     (Here F5 started from the embedded float16 copy of the F4 mean.)
 deeppruner train "${fast_mix[@]}" --out "$run/fast5" --max-steps "$pf5" --init "$run/fast4_mean.pt" \
   --synthetic-seed 14 --checkpoint-every 25 --snapshot-every 25
 deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
-  -o "$run/fast_mean.pt"
+  -o "$run/fast5_mean.pt"
+# 8e. Fast phase F6: the same recipe from that mean (fresh pairs, seed 18).  The shipped Fast is the
+#     running mean of both: F5's mean counted as its 61 snapshots plus F6's steps 25-300 (12).
+#     (Here F6 started from the embedded float16 copy of the F5 mean.)
+deeppruner train "${fast_mix[@]}" --out "$run/fast6" --max-steps "$pf6" --init "$run/fast5_mean.pt" \
+  --synthetic-seed 18 --checkpoint-every 25 --snapshot-every 25
+deeppruner average $(for i in $(seq 61); do echo "$run/fast5_mean.pt"; done) \
+  $(for s in $(seq 25 25 "$pf6"); do echo "$run/fast6/snapshots/step_$s.pt"; done) -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 
