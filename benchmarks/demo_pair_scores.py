@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/demo_pair_scores.py best-kitti+fast-kitti fast-kitti [--precision exact]
+    python benchmarks/demo_pair_scores.py best-kitti+fast-kitti fast-kitti [--precision exact] [--seed 0]
 """
 
 from __future__ import annotations
@@ -21,6 +21,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("specs", nargs="+", help="--model values (presets, files, A+B)")
     parser.add_argument("--precision", default="exact")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="PatchMatch noise seed (0: predict's; tests/inference/test_combine.py uses 3)")
     args = parser.parse_args()
     paths = demo_asset_paths()
     left, right = read_pair(paths["left"], paths["right"])
@@ -28,7 +30,7 @@ def main() -> None:
     for spec in args.specs:
         # One network run per spec, filtered the ways --filter median / joint would filter it.
         network = load_predictor(spec, precision=args.precision, filter="none")
-        maps, uncertainties = network.predict_candidates(left, right, seed=0)
+        maps, uncertainties = network.predict_candidates(left, right, seed=args.seed)
         rows = [("median", FilteredPredictor(network).filter_candidates(left, maps, uncertainties)[0])]
         if len(maps) > 1:
             joint = FilteredPredictor(network, joint=True)
