@@ -1,8 +1,8 @@
-"""Choose embedded files on the 100-pair synthetic validation sets, every pairing from one network run each.
+"""Choose embedded files on the synthetic validation sets (100 pairs, or --count), every pairing from one network run each.
 
 Each model file runs once per validation pair (exact kernels, PatchMatch seed 0, ``--filter
 none``); its maps are cached in ``--cache`` (keyed by the file's sha256, so a changed file is run
-again), and every Best x Fast pairing is then scored the ways ``predict`` would filter it: the
+again; a longer ``--count`` reuses a shorter set's maps and runs only the new pairs), and every Best x Fast pairing is then scored the ways ``predict`` would filter it: the
 default ``median`` (:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
 :func:`~deeppruner.inference.filtering.filter_disparity`) and the joint filter with Best's
 candidates weighted ``exp(-w)`` for each ``--joint-weights`` w.  The sets are the ones
@@ -56,13 +56,21 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
     validation set ``version``), cached."""
     sha = _sha256(_file_of(spec))
     path = cache / f"{sha[:16]}_v{version}_s{SEED}_n{len(samples)}.npz"
-    if path.is_file():
-        with np.load(path) as z:
-            return z["d"], z["u"]
-    network = load_predictor(spec, precision="exact", filter="none")
+    # Pair i of a set does not depend on the set's count, so a cache of another count is a prefix
+    # of this set or has it as a prefix: slice the longest one, or extend it.
+    counts = {f: f.stem.rsplit("_n", 1)[1] for f in cache.glob(f"{sha[:16]}_v{version}_s{SEED}_n*.npz")}
+    cached = sorted((f for f, n in counts.items() if n.isdigit()), key=lambda f: int(counts[f]))
     ds, us = [], []
+    if cached:
+        with np.load(cached[-1]) as z:
+            if len(z["d"]) >= len(samples):
+                return z["d"][: len(samples)], z["u"][: len(samples)]
+            ds, us = list(z["d"]), list(z["u"])
+    network = load_predictor(spec, precision="exact", filter="none")
     start = time.perf_counter()
     for i, sample in enumerate(samples):
+        if i < len(ds):
+            continue
         d, u = network.predict(sample.left, sample.right, seed=0)  # evaluate's default seed
         ds.append(np.asarray(d, np.float32))
         us.append(np.asarray(u, np.float32))

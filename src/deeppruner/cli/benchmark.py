@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(results, baseline))
     if baseline is not None:
         print(f"(ref = {baseline['label']})")
-    for name, ratios in per_network.items():
+    for ratios in per_network.values():
         cells = [f"{k} {v:.3f}" for k, v in ratios.items() if k != "label"]
         if cells:
             print(f"{ratios['label']}: " + ", ".join(cells))

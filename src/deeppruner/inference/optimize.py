@@ -25,7 +25,6 @@ the plain network stays available for checks and timings (``deeppruner benchmark
 from __future__ import annotations
 
 import copy
-from typing import Sequence
 
 import torch
 import torch.nn.functional as F
