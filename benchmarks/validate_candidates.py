@@ -1,14 +1,17 @@
-"""Choose embedded files on the synthetic validation sets (100 pairs, or --count), every pairing from one network run each.
+"""Choose embedded files on the synthetic validation sets, every pairing from one network run each.
 
 Each model file runs once per validation pair (exact kernels, PatchMatch seed 0, ``--filter
 none``); its maps are cached in ``--cache`` (keyed by the file's sha256, so a changed file is run
-again; a longer ``--count`` reuses a shorter set's maps and runs only the new pairs), and every Best x Fast pairing is then scored the ways ``predict`` would filter it: the
-default ``median`` (:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
+again; pair i does not depend on the set's size, so a longer ``--count`` reuses a shorter set's
+maps and runs only the new pairs), and every Best x Fast pairing is then scored the ways
+``predict`` would filter it: the default ``median``
+(:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
 :func:`~deeppruner.inference.filtering.filter_disparity`) and the joint filter with Best's
 candidates weighted ``exp(-w)`` for each ``--joint-weights`` w.  The sets are the ones
-``deeppruner evaluate --dataset synthetic --synthetic-version V --synthetic-seed 1001 --count 100
---size 256 512 --precision exact`` reads (never the held-out seed 0), and the scores are its
-per-pair means, so a row equals that command's numbers for the same files.
+``deeppruner evaluate --dataset synthetic --synthetic-version V --synthetic-seed 1001 --count N
+--size 256 512 --precision exact`` reads (never the held-out seed 0; N = 100 by default, 300 for
+v2 since the session of 2026-12-18 16:20 UTC), and the scores are its per-pair means, so a row
+equals that command's numbers for the same files.
 
 Usage (the shipped pair against two candidates; labels are free)::
 
