@@ -88,11 +88,16 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
     return disparities, uncertainties
 
 
-def score(maps: list[np.ndarray], truths: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, float]:
-    """Per-pair means of EPE (px), D1 and bad-2 (%), as ``deeppruner evaluate`` reports them."""
-    rows = [(epe(m, g, v), d1(m, g, v), bad_pixel(m, g, v, 2.0)) for m, (g, v) in zip(maps, truths)]
-    mean = np.mean(rows, axis=0)
-    return {"epe": float(mean[0]), "d1": float(mean[1]), "bad2": float(mean[2])}
+def score(maps: list[np.ndarray], truths: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:
+    """Per-pair EPE (px), D1 and bad-2 (%), as ``deeppruner evaluate`` computes them (it reports their means)."""
+    rows = np.array([(epe(m, g, v), d1(m, g, v), bad_pixel(m, g, v, 2.0)) for m, (g, v) in zip(maps, truths)])
+    return {"epe": rows[:, 0], "d1": rows[:, 1], "bad2": rows[:, 2]}
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Mean and standard error of the per-pair difference ``a - b`` (the same pairs in both)."""
+    diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)
+    return float(diff.mean()), float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
 
 
 def _labelled(items: list[str]) -> list[tuple[str, str]]:
@@ -125,13 +130,13 @@ def main() -> None:
     fast = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in _labelled(args.fast)}
     config = MedianFilterConfig()
     results = []
+    scored: list[tuple[str, dict[str, np.ndarray]]] = []
 
     def report(name: str, maps: list[np.ndarray]) -> None:
-        row = {"name": name, **score(maps, truths)}
-        results.append(row)
-        print(f"{name:48s} {row['epe']:.3f} / {row['d1']:.2f} / {row['bad2']:.2f}", flush=True)
+        scored.append((name, score(maps, truths)))
 
-    print(f"v{args.version}, {args.count} pairs, seed {SEED}: EPE px / D1 % / bad-2 %")
+    print(f"v{args.version}, {args.count} pairs, seed {SEED}: EPE px / D1 % / bad-2 %, then each minus the"
+          " reference's, mean +- standard error over the pairs")
     for kind, models in (("Best", best), ("Fast", fast)):
         for label, (d, _) in models.items():
             report(f"{kind} {label} alone, none", list(d))
@@ -145,6 +150,18 @@ def main() -> None:
             report(f"{pair}, joint exp(-{w:g})",
                    [filter_disparity(np.stack([bd[i], fd[i]]), s.left, np.stack([bu[i], fu[i]]), config,
                                      map_weights=(math.exp(-w), 1.0)) for i, s in enumerate(samples)])
+    # Differences are paired over the same pairs, so the scene-to-scene spread cancels out of them;
+    # the reference is the first pairing's median row (the shipped pair, by the usage's convention).
+    reference = next(p for n, p in scored if n.endswith(", median"))
+    for name, per_pair in scored:
+        row = {"name": name, **{k: float(v.mean()) for k, v in per_pair.items()}}
+        diffs = {k: paired_difference(per_pair[k], reference[k]) for k in per_pair}
+        row["minus_reference"] = {k: {"mean": m, "se": e} for k, (m, e) in diffs.items()}
+        row["per_pair"] = {k: v.tolist() for k, v in per_pair.items()}
+        results.append(row)
+        print(f"{name:48s} {row['epe']:.3f} / {row['d1']:.2f} / {row['bad2']:.2f}   "
+              + ("(reference)" if per_pair is reference else
+                 ", ".join(f"{m:+.3f} +- {e:.3f}" for m, e in diffs.values())), flush=True)
     if args.json is not None:
         args.json.write_text(json.dumps({"version": args.version, "count": args.count, "seed": SEED,
                                          "best": dict(_labelled(args.best)), "fast": dict(_labelled(args.fast)),
