@@ -174,9 +174,11 @@ deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 
 
 # 9. Before embedding, choose on the validation sets (seed 1001, never the held-out seed 0): every
 #    pairing of the shipped and the new files, filtered as predict filters, for generator
-#    versions 1 and 2 (benchmarks/validate_candidates.py caches each file's maps in --cache):
+#    versions 1 (100 pairs) and 2 (300 pairs: its scenes vary more; since the session of
+#    2026-12-18 16:22 UTC), judged by the per-pair differences from the shipped pair it prints
+#    (benchmarks/validate_candidates.py caches each file's maps in --cache):
 for v in 1 2; do
-  echo "python benchmarks/validate_candidates.py --version $v --cache $run/valcache --best shipped=best-kitti new=$run/best_mean.pt --fast shipped=fast-kitti new=$run/fast_mean.pt"
+  echo "python benchmarks/validate_candidates.py --version $v --count $((v == 1 ? 100 : 300)) --cache $run/valcache --best shipped=best-kitti new=$run/best_mean.pt --fast shipped=fast-kitti new=$run/fast_mean.pt"
 done
 # The embedded files are the two snapshot means (our format; Best float32, about 30 MB):
 echo "cp $run/best_mean.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"
