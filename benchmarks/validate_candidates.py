@@ -3,8 +3,9 @@
 Each model file runs once per validation pair (exact kernels, PatchMatch seed 0, ``--filter
 none``); its maps are cached in ``--cache`` (keyed by the file's sha256, so a changed file is run
 again; pair i does not depend on the set's size, so a longer ``--count`` reuses a shorter set's
-maps and runs only the new pairs), and every Best x Fast pairing is then scored the ways
-``predict`` would filter it: the default ``median``
+maps and runs only the new pairs, and a killed run goes on from its last save, every 25 pairs),
+and every Best x Fast pairing is then scored the ways ``predict`` would filter it: the default
+``median``
 (:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
 :func:`~deeppruner.inference.filtering.filter_disparity`) and the joint filter with Best's
 candidates weighted ``exp(-w)`` for each ``--joint-weights`` w.  The sets are the ones
@@ -54,11 +55,23 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+SAVE_EVERY = 25  # pairs between the saves that let a killed run go on from where it stopped
+
+
+def _save(cache: Path, sha: str, version: int, spec: str, ds: list, us: list) -> Path:
+    """Write the maps of the first ``len(ds)`` pairs atomically (a killed run leaves no half-written file)."""
+    cache.mkdir(parents=True, exist_ok=True)
+    path = cache / f"{sha[:16]}_v{version}_s{SEED}_n{len(ds)}.npz"
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, d=np.stack(ds), u=np.stack(us), spec=spec, sha256=sha)
+    tmp.replace(path)
+    return path
+
+
 def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
     """(N, H, W) disparities and uncertainties of ``spec`` alone on ``samples`` (all N pairs of
     validation set ``version``), cached."""
     sha = _sha256(_file_of(spec))
-    path = cache / f"{sha[:16]}_v{version}_s{SEED}_n{len(samples)}.npz"
     # Pair i of a set does not depend on the set's count, so a cache of another count is a prefix
     # of this set or has it as a prefix: slice the longest one, or extend it.
     counts = {f: f.stem.rsplit("_n", 1)[1] for f in cache.glob(f"{sha[:16]}_v{version}_s{SEED}_n*.npz")}
@@ -71,6 +84,7 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
             ds, us = list(z["d"]), list(z["u"])
     network = load_predictor(spec, precision="exact", filter="none")
     start = time.perf_counter()
+    partial: Path | None = None  # this run's last intermediate save, replaced by the next
     for i, sample in enumerate(samples):
         if i < len(ds):
             continue
@@ -79,13 +93,16 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
         us.append(np.asarray(u, np.float32))
         print(f"  {spec} v{version}: pair {i + 1}/{len(samples)} ({time.perf_counter() - start:.0f} s)",
               end="\r", flush=True)
+        if len(ds) % SAVE_EVERY == 0 and len(ds) < len(samples):
+            saved = _save(cache, sha, version, spec, ds, us)
+            if partial is not None:
+                partial.unlink()
+            partial = saved
     print()
-    cache.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    disparities, uncertainties = np.stack(ds), np.stack(us)
-    np.savez(tmp, d=disparities, u=uncertainties, spec=spec, sha256=sha)
-    tmp.replace(path)  # a killed run leaves no half-written cache
-    return disparities, uncertainties
+    path = _save(cache, sha, version, spec, ds, us)
+    if partial is not None and partial != path:
+        partial.unlink()
+    return np.stack(ds), np.stack(us)
 
 
 def score(maps: list[np.ndarray], truths: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:
