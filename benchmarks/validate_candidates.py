@@ -5,8 +5,7 @@ none``); its maps are cached in ``--cache`` (keyed by the file's sha256, so a ch
 again; pair i does not depend on the set's size, so a longer ``--count`` reuses a shorter set's
 maps and runs only the new pairs, and a killed run goes on from its last save, every 25 pairs),
 and every Best x Fast pairing is then scored the ways ``predict`` would filter it: the default
-``median``
-(:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
+``median`` (:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
 :func:`~deeppruner.inference.filtering.filter_disparity`) and the joint filter with Best's
 candidates weighted ``exp(-w)`` for each ``--joint-weights`` w.  The sets are the ones
 ``deeppruner evaluate --dataset synthetic --synthetic-version V --synthetic-seed 1001 --count N
@@ -99,8 +98,8 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
                 partial.unlink()
             partial = saved
     print()
-    path = _save(cache, sha, version, spec, ds, us)
-    if partial is not None and partial != path:
+    _save(cache, sha, version, spec, ds, us)
+    if partial is not None:  # always shorter than the set, so never the file just written
         partial.unlink()
     return np.stack(ds), np.stack(us)
 
@@ -114,7 +113,8 @@ def score(maps: list[np.ndarray], truths: list[tuple[np.ndarray, np.ndarray]]) -
 def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     """Mean and standard error of the per-pair difference ``a - b`` (the same pairs in both)."""
     diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)
-    return float(diff.mean()), float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
+    se = float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
+    return float(diff.mean()), se
 
 
 def _labelled(items: list[str]) -> list[tuple[str, str]]:
