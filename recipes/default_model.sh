@@ -23,12 +23,12 @@ p5=${P5_STEPS:-400}
 p6=${P6_STEPS:-300}
 p7=${P7_STEPS:-450}   # phase 7m's weights averaged over steps 275-450 start phase 9
 p9=${P9_STEPS:-450}   # phase 9's weights averaged over steps 25-450 start phase 10
-p10=${P10_STEPS:-175} # the shipped Best: the mean of phase 9's steps 25-450 and phase 10's 25-175
+p10=${P10_STEPS:-300} # the shipped Best: the mean of phase 9's steps 25-450 and phase 10's 25-300
 pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
 pf5=${F5_STEPS:-1600}   # F5's weights averaged over steps 100-1600 start F6
-pf6=${F6_STEPS:-300}    # the shipped Fast: the mean of F5's steps 100-1600 and F6's 25-300
+pf6=${F6_STEPS:-450}    # the shipped Fast: the mean of F5's steps 100-1600 and F6's 25-450
 mkdir -p "$run"
 # bfloat16 autocast where the CPU has it (deeppruner train refuses --bf16 elsewhere).
 if python -c "import sys, torch; sys.exit(0 if torch.ops.mkldnn._is_mkldnn_bf16_supported() else 1)"; then
@@ -111,8 +111,8 @@ deeppruner train "${late[@]}" --out "$run/phase9" --max-steps "$p9" --lr 1e-4 --
 deeppruner average $(for s in $(seq 25 25 "$p9"); do echo "$run/phase9/snapshots/step_$s.pt"; done) \
   -o "$run/phase9_mean.pt"
 # 6e. Phase 10: phase 9's recipe again from its mean (fresh pairs, seed 17).  The shipped Best is
-#     one mean over both phases' snapshots, phase 9's 18 and phase 10's steps 25-175 (7; chosen on
-#     the 100-pair validation sets).  (Here phase 9's snapshots were lost with their machine, so
+#     one mean over both phases' snapshots, phase 9's 18 and phase 10's steps 25-300 (12; chosen on
+#     the validation sets of step 9).  (Here phase 9's snapshots were lost with their machine, so
 #     the embedded phase 9 mean, listed 18 times, stood in for them: the same mean to float32
 #     rounding.)
 deeppruner train "${late[@]}" --out "$run/phase10" --max-steps "$p10" --lr 1e-4 --accumulate 2 \
@@ -162,7 +162,7 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast5" --max-steps "$pf5" --init "
 deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
   -o "$run/fast5_mean.pt"
 # 8e. Fast phase F6: the same recipe from that mean (fresh pairs, seed 18).  The shipped Fast is one
-#     mean over both phases' snapshots, F5's 61 and F6's steps 25-300 (12).  (Here F6 started from
+#     mean over both phases' snapshots, F5's 61 and F6's steps 25-450 (18).  (Here F6 started from
 #     the embedded float16 copy of the F5 mean, which, listed 61 times, also stood in for F5's lost
 #     snapshots.)
 deeppruner train "${fast_mix[@]}" --out "$run/fast6" --max-steps "$pf6" --init "$run/fast5_mean.pt" \

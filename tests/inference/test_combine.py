@@ -139,7 +139,7 @@ def test_the_embedded_best_weighs_less_in_the_joint_filter_and_only_the_embedded
     # it measured again, and this checksum updated with it.
     path = default_weights_path("best-kitti")
     assert hashlib.sha256(path.read_bytes()).hexdigest() == \
-        "b3a896bd05140c280b0009a5897c1fbdf24f350a5eda5998d98d06c5e02fc311"
+        "bc9aa112e77b71bcd3071788253c30e374d59478e88fcb8baa57f172d5a5585b"
     assert EMBEDDED_FILTER_WEIGHTS["best-kitti"] == pytest.approx(math.exp(-0.5))
     default = load_predictor(precision="exact", filter="joint")
     assert default.base.candidate_weights() == (pytest.approx(math.exp(-0.5)), 1.0)
@@ -176,10 +176,10 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
     # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
-    # test's): best-kitti EPE 5.267 / 5.179 px, bad-2 40.78 / 40.61 %; best-kitti+fast-kitti, the
-    # pick filtered (--filter median) 4.514 / 4.468 px, 31.66 / 31.00 %; both maps filtered
-    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.499 / 4.461 px,
-    # 30.67 / 30.16 % (unweighted, seed 3: 4.445 px, 29.37 %). Best gives 41 % of the pick's
+    # test's): best-kitti EPE 5.195 / 5.095 px, bad-2 40.46 / 40.34 %; best-kitti+fast-kitti, the
+    # pick filtered (--filter median) 4.443 / 4.414 px, 30.70 / 30.66 %; both maps filtered
+    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.424 / 4.395 px,
+    # 29.66 / 29.70 % (unweighted, seed 3: 4.382 px, 28.98 %). Best gives 41 % of the pick's
     # pixels; the joint map differs from the pick's on 94 %.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
