@@ -57,14 +57,23 @@ def _sha256(path: Path) -> str:
 SAVE_EVERY = 25  # pairs between the saves that let a killed run go on from where it stopped
 
 
-def _save(cache: Path, sha: str, version: int, spec: str, ds: list, us: list) -> Path:
-    """Write the maps of the first ``len(ds)`` pairs atomically (a killed run leaves no half-written file)."""
+def _cached(cache: Path, sha: str, version: int) -> dict[Path, int]:
+    """The cache files of one model file and set version, each with its pair count."""
+    found = {f: f.stem.rsplit("_n", 1)[1] for f in cache.glob(f"{sha[:16]}_v{version}_s{SEED}_n*.npz")}
+    return {f: int(n) for f, n in found.items() if n.isdigit()}
+
+
+def _save(cache: Path, sha: str, version: int, spec: str, ds: list, us: list) -> None:
+    """Write the maps of the first ``len(ds)`` pairs atomically (a killed run leaves no half-written
+    file), then drop the shorter files of the same model and set: they are prefixes of this one."""
     cache.mkdir(parents=True, exist_ok=True)
     path = cache / f"{sha[:16]}_v{version}_s{SEED}_n{len(ds)}.npz"
     tmp = path.with_suffix(".tmp.npz")
     np.savez(tmp, d=np.stack(ds), u=np.stack(us), spec=spec, sha256=sha)
     tmp.replace(path)
-    return path
+    for shorter, n in _cached(cache, sha, version).items():
+        if n < len(ds):
+            shorter.unlink()
 
 
 def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -73,17 +82,15 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
     sha = _sha256(_file_of(spec))
     # Pair i of a set does not depend on the set's count, so a cache of another count is a prefix
     # of this set or has it as a prefix: slice the longest one, or extend it.
-    counts = {f: f.stem.rsplit("_n", 1)[1] for f in cache.glob(f"{sha[:16]}_v{version}_s{SEED}_n*.npz")}
-    cached = sorted((f for f, n in counts.items() if n.isdigit()), key=lambda f: int(counts[f]))
+    counts = _cached(cache, sha, version)
     ds, us = [], []
-    if cached:
-        with np.load(cached[-1]) as z:
+    if counts:
+        with np.load(max(counts, key=counts.__getitem__)) as z:
             if len(z["d"]) >= len(samples):
                 return z["d"][: len(samples)], z["u"][: len(samples)]
             ds, us = list(z["d"]), list(z["u"])
     network = load_predictor(spec, precision="exact", filter="none")
     start = time.perf_counter()
-    partial: Path | None = None  # this run's last intermediate save, replaced by the next
     for i, sample in enumerate(samples):
         if i < len(ds):
             continue
@@ -93,14 +100,9 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
         print(f"  {spec} v{version}: pair {i + 1}/{len(samples)} ({time.perf_counter() - start:.0f} s)",
               end="\r", flush=True)
         if len(ds) % SAVE_EVERY == 0 and len(ds) < len(samples):
-            saved = _save(cache, sha, version, spec, ds, us)
-            if partial is not None:
-                partial.unlink()
-            partial = saved
+            _save(cache, sha, version, spec, ds, us)
     print()
     _save(cache, sha, version, spec, ds, us)
-    if partial is not None:  # always shorter than the set, so never the file just written
-        partial.unlink()
     return np.stack(ds), np.stack(us)
 
 
