@@ -18,6 +18,9 @@ Usage (the shipped pair against two candidates; labels are free)::
     python benchmarks/validate_candidates.py --version 1 --cache /tmp/val \\
         --best shipped=best-kitti new=runs/best_mean.pt \\
         --fast shipped=fast-kitti new=runs/fast_mean.pt --json out.json
+
+``--maps-only`` fills the cache and scores nothing, for any files named (one network is enough):
+several such processes, one per file and set, use the cores in parallel before one scoring run.
 """
 
 from __future__ import annotations
@@ -132,14 +135,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--version", type=int, required=True, choices=(1, 2), help="generator version")
     parser.add_argument("--count", type=int, default=100)
-    parser.add_argument("--best", nargs="+", required=True, metavar="LABEL=SPEC", help="Best files or presets")
-    parser.add_argument("--fast", nargs="+", required=True, metavar="LABEL=SPEC", help="Fast files or presets")
+    parser.add_argument("--best", nargs="+", default=[], metavar="LABEL=SPEC", help="Best files or presets")
+    parser.add_argument("--fast", nargs="+", default=[], metavar="LABEL=SPEC", help="Fast files or presets")
+    parser.add_argument("--maps-only", action="store_true",
+                        help="only run the named files into --cache (none has to be a pair); no scores")
     parser.add_argument("--joint-weights", type=float, nargs="*", default=[0.25, 0.5, 0.75], metavar="W",
                         help="joint filter with Best's candidates weighted exp(-W), for every pairing")
     parser.add_argument("--cache", type=Path, required=True, help="folder for the networks' cached maps")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
+    if not args.maps_only and not (args.best and args.fast):
+        parser.error("--best and --fast each need a file or preset (or pass --maps-only)")
     if args.threads:
         torch.set_num_threads(args.threads)
     data = open_dataset("synthetic", None, None, count=args.count, size=SIZE, version=args.version, seed=SEED)
@@ -147,6 +154,8 @@ def main() -> None:
     truths = [(s.disparity, s.valid) for s in samples]
     best = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in _labelled(args.best)}
     fast = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in _labelled(args.fast)}
+    if args.maps_only:
+        return
     config = MedianFilterConfig()
     results = []
     scored: list[tuple[str, dict[str, np.ndarray]]] = []
