@@ -176,8 +176,8 @@ deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 
 #    pairing of the shipped and the new files, filtered as predict filters, for generator
 #    versions 1 (100 pairs) and 2 (300 pairs: its scenes vary more; since the session of
 #    2026-12-18 16:22 UTC), judged by the per-pair differences from the shipped pair it prints
-#    (benchmarks/validate_candidates.py caches each file's maps in --cache):
-#    (with --maps-only, one process per file and set fills the cache on its own core first)
+#    (benchmarks/validate_candidates.py caches each file's maps in --cache; with --maps-only, one
+#    process per file and set can fill that cache on its own core before the scoring run):
 for v in 1 2; do
   echo "python benchmarks/validate_candidates.py --version $v --count $((v == 1 ? 100 : 300)) --cache $run/valcache --best shipped=best-kitti new=$run/best_mean.pt --fast shipped=fast-kitti new=$run/fast_mean.pt"
 done
