@@ -11,7 +11,7 @@
 # it continues where its checkpoint stopped.  Environment knobs: THREADS (default 1: on two
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
 # P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, P10_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS,
-# F6_STEPS.
+# F6_STEPS, F7A_STEPS, F7B_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -28,7 +28,9 @@ pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
 pf5=${F5_STEPS:-1600}   # F5's weights averaged over steps 100-1600 start F6
-pf6=${F6_STEPS:-450}    # the shipped Fast: the mean of F5's steps 100-1600 and F6's 25-450
+pf6=${F6_STEPS:-450}    # F5's steps 100-1600 and F6's 25-450 averaged start F7 (shipped until 2026-12-20)
+pf7a=${F7A_STEPS:-275} # the shipped Fast: that mean's 79 files + F7a's steps 25-275 + F7b's 25-125
+pf7b=${F7B_STEPS:-125}
 mkdir -p "$run"
 # bfloat16 autocast where the CPU has it (deeppruner train refuses --bf16 elsewhere).
 if python -c "import sys, torch; sys.exit(0 if torch.ops.mkldnn._is_mkldnn_bf16_supported() else 1)"; then
@@ -161,14 +163,28 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast5" --max-steps "$pf5" --init "
   --synthetic-seed 14 --checkpoint-every 25 --snapshot-every 25
 deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
   -o "$run/fast5_mean.pt"
-# 8e. Fast phase F6: the same recipe from that mean (fresh pairs, seed 18).  The shipped Fast is one
-#     mean over both phases' snapshots, F5's 61 and F6's steps 25-450 (18).  (Here F6 started from
-#     the embedded float16 copy of the F5 mean, which, listed 61 times, also stood in for F5's lost
-#     snapshots.)
+# 8e. Fast phase F6: the same recipe from that mean (fresh pairs, seed 18); one mean over both
+#     phases' snapshots, F5's 61 and F6's steps 25-450 (18), was shipped until 2026-12-20.  (Here F6
+#     started from the embedded float16 copy of the F5 mean, which, listed 61 times, also stood in
+#     for F5's lost snapshots.)
 deeppruner train "${fast_mix[@]}" --out "$run/fast6" --max-steps "$pf6" --init "$run/fast5_mean.pt" \
   --synthetic-seed 18 --checkpoint-every 25 --snapshot-every 25
 deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
-  $(for s in $(seq 25 25 "$pf6"); do echo "$run/fast6/snapshots/step_$s.pt"; done) -o "$run/fast_mean.pt"
+  $(for s in $(seq 25 25 "$pf6"); do echo "$run/fast6/snapshots/step_$s.pt"; done) -o "$run/fast6_mean.pt"
+# 8f. Fast phase F7: two runs of the same recipe from that mean (here side by side, one per core; fresh
+#     pairs, seeds 19 and 20).  The shipped Fast is one mean over every phase's snapshots: F5's 61,
+#     F6's 18, F7a's steps 25-275 (11) and F7b's 25-125 (5).  (Here both started from the embedded
+#     float16 copy of the F6 mean, which, listed 79 times, also stood in for F5's and F6's lost
+#     snapshots; the mean was stored in float16, `save_weights(..., half=True)`.)
+for r in a:19:"$pf7a" b:20:"$pf7b"; do
+  IFS=: read -r name seed steps <<< "$r"
+  deeppruner train "${fast_mix[@]}" --out "$run/fast7$name" --max-steps "$steps" --init "$run/fast6_mean.pt" \
+    --synthetic-seed "$seed" --checkpoint-every 25 --snapshot-every 25
+done
+deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
+  $(for s in $(seq 25 25 "$pf6"); do echo "$run/fast6/snapshots/step_$s.pt"; done) \
+  $(for s in $(seq 25 25 "$pf7a"); do echo "$run/fast7a/snapshots/step_$s.pt"; done) \
+  $(for s in $(seq 25 25 "$pf7b"); do echo "$run/fast7b/snapshots/step_$s.pt"; done) -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 
