@@ -32,6 +32,8 @@ pf6=${F6_STEPS:-450}    # F5's steps 100-1600 and F6's 25-450 averaged start F7 
 pf7a=${F7A_STEPS:-275} # the shipped Fast: that mean's 79 files + F7a's steps 25-275 + F7b's 25-125
 pf7b=${F7B_STEPS:-125}
 mkdir -p "$run"
+# The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
+snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
 # bfloat16 autocast where the CPU has it (deeppruner train refuses --bf16 elsewhere).
 if python -c "import sys, torch; sys.exit(0 if torch.ops.mkldnn._is_mkldnn_bf16_supported() else 1)"; then
   bf16=(--bf16)
@@ -101,7 +103,7 @@ deeppruner train "${late[@]}" --out "$run/phase6" --max-steps "$p6" --lr 5e-5 --
 deeppruner train "${late[@]}" --out "$run/phase7m" --max-steps "$p7" --lr 5e-5 --accumulate 4 \
   --init "$run/phase6/model.pt" --synthetic-count 8000 --synthetic-seed 10 --checkpoint-every 25 \
   --synthetic-version 1 2 --snapshot-every 25
-deeppruner average $(for s in $(seq 275 25 "$p7"); do echo "$run/phase7m/snapshots/step_$s.pt"; done) \
+deeppruner average $(snapshots phase7m 275 25 "$p7") \
   -o "$run/phase7m_mean.pt"
 # 6d. Phase 9 (Fast phase F5's recipe for Best): from that mean, 2 batches of 2 accumulated,
 #     lr 1e-4, the v1 + v2 mix (8000 fresh pairs, seed 15), weights kept every 25 steps,
@@ -110,7 +112,7 @@ deeppruner average $(for s in $(seq 275 25 "$p7"); do echo "$run/phase7m/snapsho
 deeppruner train "${late[@]}" --out "$run/phase9" --max-steps "$p9" --lr 1e-4 --accumulate 2 \
   --init "$run/phase7m_mean.pt" --synthetic-count 8000 --synthetic-seed 15 --checkpoint-every 25 \
   --synthetic-version 1 2 --snapshot-every 25
-deeppruner average $(for s in $(seq 25 25 "$p9"); do echo "$run/phase9/snapshots/step_$s.pt"; done) \
+deeppruner average $(snapshots phase9 25 25 "$p9") \
   -o "$run/phase9_mean.pt"
 # 6e. Phase 10: phase 9's recipe again from its mean (fresh pairs, seed 17).  The shipped Best is
 #     one mean over both phases' snapshots, phase 9's 18 and phase 10's steps 25-300 (12; chosen on
@@ -120,8 +122,8 @@ deeppruner average $(for s in $(seq 25 25 "$p9"); do echo "$run/phase9/snapshots
 deeppruner train "${late[@]}" --out "$run/phase10" --max-steps "$p10" --lr 1e-4 --accumulate 2 \
   --init "$run/phase9_mean.pt" --synthetic-count 8000 --synthetic-seed 17 --checkpoint-every 25 \
   --synthetic-version 1 2 --snapshot-every 25
-deeppruner average $(for s in $(seq 25 25 "$p9"); do echo "$run/phase9/snapshots/step_$s.pt"; done) \
-  $(for s in $(seq 25 25 "$p10"); do echo "$run/phase10/snapshots/step_$s.pt"; done) -o "$run/best_mean.pt"
+deeppruner average $(snapshots phase9 25 25 "$p9") \
+  $(snapshots phase10 25 25 "$p10") -o "$run/best_mean.pt"
 
 # 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's), the
 #    network alone (--filter none), as benchmarks/NOTES_train.md compares trained files; drop it
@@ -144,7 +146,7 @@ deeppruner train --config fast-kitti --dataset synthetic --batch-size 2 --schedu
   --threads "$threads" --num-workers 1 --checkpoint-every 50 --log-every 5 --quiet --resume \
   --out "$run/fast3" --max-steps "$pf3" --lr 1e-4 --init "$run/fast/model.pt" \
   --freeze-feature-bn "${textures[@]}" --synthetic-count 4000 --synthetic-seed 7 --snapshot-every 50
-deeppruner average $(for s in $(seq 2300 50 "$pf3"); do echo "$run/fast3/snapshots/step_$s.pt"; done) \
+deeppruner average $(snapshots fast3 2300 50 "$pf3") \
   -o "$run/fast3_mean.pt"
 # 8c. Fast phase F4: from that mean, batch 2 x 2 accumulated, lr 1e-4, an equal mix of generator
 #     versions 1 and 2 (8000 fresh pairs, seed 11); shipped: the mean of steps 800-1100.  (Here F4
@@ -154,14 +156,14 @@ fast_mix=(--config fast-kitti --dataset synthetic --batch-size 2 --accumulate 2 
           --freeze-feature-bn "${textures[@]}" --synthetic-count 8000 --synthetic-version 1 2)
 deeppruner train "${fast_mix[@]}" --out "$run/fast4" --max-steps "$pf4" --init "$run/fast3_mean.pt" \
   --synthetic-seed 11 --checkpoint-every 50 --snapshot-every 50
-deeppruner average $(for s in $(seq 800 50 "$pf4"); do echo "$run/fast4/snapshots/step_$s.pt"; done) \
+deeppruner average $(snapshots fast4 800 50 "$pf4") \
   -o "$run/fast4_mean.pt"
 # 8d. Fast phase F5: the same recipe from that mean with fresh pairs (seed 14), weights kept every
 #     25 steps, averaged over steps 100-1600 (61 files; shipped until 2026-12-18 15:30 UTC).
 #     (Here F5 started from the embedded float16 copy of the F4 mean.)
 deeppruner train "${fast_mix[@]}" --out "$run/fast5" --max-steps "$pf5" --init "$run/fast4_mean.pt" \
   --synthetic-seed 14 --checkpoint-every 25 --snapshot-every 25
-deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
+deeppruner average $(snapshots fast5 100 25 "$pf5") \
   -o "$run/fast5_mean.pt"
 # 8e. Fast phase F6: the same recipe from that mean (fresh pairs, seed 18); one mean over both
 #     phases' snapshots, F5's 61 and F6's steps 25-450 (18), was shipped until 2026-12-20.  (Here F6
@@ -169,8 +171,8 @@ deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshot
 #     for F5's lost snapshots.)
 deeppruner train "${fast_mix[@]}" --out "$run/fast6" --max-steps "$pf6" --init "$run/fast5_mean.pt" \
   --synthetic-seed 18 --checkpoint-every 25 --snapshot-every 25
-deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
-  $(for s in $(seq 25 25 "$pf6"); do echo "$run/fast6/snapshots/step_$s.pt"; done) -o "$run/fast6_mean.pt"
+deeppruner average $(snapshots fast5 100 25 "$pf5") \
+  $(snapshots fast6 25 25 "$pf6") -o "$run/fast6_mean.pt"
 # 8f. Fast phase F7: two runs of the same recipe from that mean (here side by side, one per core; fresh
 #     pairs, seeds 19 and 20).  The shipped Fast is one mean over every phase's snapshots: F5's 61,
 #     F6's 18, F7a's steps 25-275 (11) and F7b's 25-125 (5).  (Here both started from the embedded
@@ -181,10 +183,10 @@ for r in a:19:"$pf7a" b:20:"$pf7b"; do
   deeppruner train "${fast_mix[@]}" --out "$run/fast7$name" --max-steps "$steps" --init "$run/fast6_mean.pt" \
     --synthetic-seed "$seed" --checkpoint-every 25 --snapshot-every 25
 done
-deeppruner average $(for s in $(seq 100 25 "$pf5"); do echo "$run/fast5/snapshots/step_$s.pt"; done) \
-  $(for s in $(seq 25 25 "$pf6"); do echo "$run/fast6/snapshots/step_$s.pt"; done) \
-  $(for s in $(seq 25 25 "$pf7a"); do echo "$run/fast7a/snapshots/step_$s.pt"; done) \
-  $(for s in $(seq 25 25 "$pf7b"); do echo "$run/fast7b/snapshots/step_$s.pt"; done) -o "$run/fast_mean.pt"
+deeppruner average $(snapshots fast5 100 25 "$pf5") \
+  $(snapshots fast6 25 25 "$pf6") \
+  $(snapshots fast7a 25 25 "$pf7a") \
+  $(snapshots fast7b 25 25 "$pf7b") -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 
