@@ -29,8 +29,8 @@ pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
 pf5=${F5_STEPS:-1600}   # F5's weights averaged over steps 100-1600 start F6
 pf6=${F6_STEPS:-450}    # F5's steps 100-1600 and F6's 25-450 averaged start F7 (shipped until 2026-12-20)
-pf7a=${F7A_STEPS:-450} # the shipped Fast: that mean's 79 files + F7a's steps 25-450 + F7b's 25-275
-pf7b=${F7B_STEPS:-275}
+pf7a=${F7A_STEPS:-600} # the shipped Fast: that mean's 79 files + F7a's steps 25-600 + F7b's 25-400
+pf7b=${F7B_STEPS:-400}
 mkdir -p "$run"
 # The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
 snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
@@ -175,10 +175,11 @@ deeppruner average $(snapshots fast5 100 25 "$pf5") \
   $(snapshots fast6 25 25 "$pf6") -o "$run/fast6_mean.pt"
 # 8f. Fast phase F7: two runs of the same recipe from that mean (here side by side, one per core; fresh
 #     pairs, seeds 19 and 20).  The shipped Fast is one mean over every phase's snapshots: F5's 61,
-#     F6's 18, F7a's steps 25-450 (18) and F7b's 25-275 (11).  (Here both started from the embedded
+#     F6's 18, F7a's steps 25-600 (24) and F7b's 25-400 (16).  (Here both started from the embedded
 #     float16 copy of the F6 mean, which, listed 79 times, also stood in for F5's and F6's lost
-#     snapshots; the mean was built in two steps, the float16 mean of 95 shipped on 2026-12-20
-#     00:00 UTC listed 95 times + F7a's 300-450 + F7b's 150-275, and stored in float16,
+#     snapshots; the mean was built in steps, each the float16 mean shipped before listed as many
+#     times as it holds files + the new snapshots: 95 (2026-12-20 00:00 UTC) + F7a's 300-450 + F7b's
+#     150-275 = 108, then 108 + F7a's 475-600 + F7b's 300-400 = 119, each stored in float16,
 #     `save_weights(..., half=True)`.)
 for r in a:19:"$pf7a" b:20:"$pf7b"; do
   IFS=: read -r name seed steps <<< "$r"
