@@ -18,9 +18,10 @@ from either network wherever the neighbourhood agrees on it.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -111,7 +112,7 @@ class CombinedPredictor(Predictor):
     @property
     def model(self) -> Any:
         """The first part's network (what a single-model caller inspects)."""
-        return getattr(self.parts[0], "model")
+        return self.parts[0].model
 
     def max_image_size(self) -> tuple[int, int] | None:
         """The parts' limits, the smallest height and width of them (None when none has one)."""
