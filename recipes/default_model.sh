@@ -29,8 +29,8 @@ pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
 pf5=${F5_STEPS:-1600}   # F5's weights averaged over steps 100-1600 start F6
 pf6=${F6_STEPS:-450}    # F5's steps 100-1600 and F6's 25-450 averaged start F7 (shipped until 2026-12-20)
-pf7a=${F7A_STEPS:-600} # the shipped Fast: that mean's 79 files + F7a's steps 25-600 + F7b's 25-400
-pf7b=${F7B_STEPS:-400}
+pf7a=${F7A_STEPS:-725} # the shipped Fast: that mean's 79 files + F7a's steps 25-600 + F7b's 25-400,
+pf7b=${F7B_STEPS:-500} # with F7a's later steps (to pf7a) and F7b's (to pf7b) weighted more (8f)
 mkdir -p "$run"
 # The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
 snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
@@ -174,13 +174,16 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast6" --max-steps "$pf6" --init "
 deeppruner average $(snapshots fast5 100 25 "$pf5") \
   $(snapshots fast6 25 25 "$pf6") -o "$run/fast6_mean.pt"
 # 8f. Fast phase F7: two runs of the same recipe from that mean (here side by side, one per core; fresh
-#     pairs, seeds 19 and 20).  The shipped Fast is one mean over every phase's snapshots: F5's 61,
-#     F6's 18, F7a's steps 25-600 (24) and F7b's 25-400 (16).  (Here both started from the embedded
-#     float16 copy of the F6 mean, which, listed 79 times, also stood in for F5's and F6's lost
-#     snapshots; the mean was built in steps, each the float16 mean shipped before listed as many
-#     times as it holds files + the new snapshots: 95 (2026-12-20 00:00 UTC) + F7a's 300-450 + F7b's
-#     150-275 = 108, then 108 + F7a's 475-600 + F7b's 300-400 = 119, each stored in float16,
-#     `save_weights(..., half=True)`.)
+#     pairs, seeds 19 and 20).  The shipped Fast is a weighted mean over every phase's snapshots: one
+#     mean of F5's 61, F6's 18, F7a's steps 25-600 (24) and F7b's 25-400 (16), 119 files, listed 40
+#     times, + F7a's steps 625-725 (5) and F7b's 425-500 (4): each newer snapshot weighs 119/40 (about 3)
+#     times an older one (on the validation sets this beat listing the 119-file mean 119 times, the
+#     uniform mean: benchmarks/NOTES_train.md, session of 2026-12-20 06:14 UTC).  (Here both runs
+#     started from the embedded float16 copy of the F6 mean, which, listed 79 times, also stood in
+#     for F5's and F6's lost snapshots; the 119-file mean was built in steps, each the float16 mean
+#     shipped before listed as many times as it holds files + the new snapshots: 95 (2026-12-20
+#     00:00 UTC) + F7a's 300-450 + F7b's 150-275 = 108, then 108 + F7a's 475-600 + F7b's 300-400 =
+#     119, each stored in float16, `save_weights(..., half=True)`.)
 for r in a:19:"$pf7a" b:20:"$pf7b"; do
   IFS=: read -r name seed steps <<< "$r"
   deeppruner train "${fast_mix[@]}" --out "$run/fast7$name" --max-steps "$steps" --init "$run/fast6_mean.pt" \
@@ -188,8 +191,11 @@ for r in a:19:"$pf7a" b:20:"$pf7b"; do
 done
 deeppruner average $(snapshots fast5 100 25 "$pf5") \
   $(snapshots fast6 25 25 "$pf6") \
-  $(snapshots fast7a 25 25 "$pf7a") \
-  $(snapshots fast7b 25 25 "$pf7b") -o "$run/fast_mean.pt"
+  $(snapshots fast7a 25 25 600) \
+  $(snapshots fast7b 25 25 400) -o "$run/fast7_mean119.pt"
+deeppruner average $(for _ in $(seq 40); do echo "$run/fast7_mean119.pt"; done) \
+  $(snapshots fast7a 625 25 "$pf7a") \
+  $(snapshots fast7b 425 25 "$pf7b") -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 
