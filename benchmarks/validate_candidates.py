@@ -21,6 +21,13 @@ Usage (the shipped pair against two candidates; labels are free)::
 
 ``--maps-only`` fills the cache and scores nothing, for any files named (one network is enough):
 several such processes, one per file and set, use the cores in parallel before one scoring run.
+
+The per-pair differences are taken from the first pairing's ``median`` row unless ``--reference``
+names another row; ``--from-json`` prints the rows of a JSON this script wrote against any of its
+rows, with no network run (e.g. the joint filter minus the default, as the README quotes it)::
+
+    python benchmarks/validate_candidates.py --from-json out.json \
+        --reference "Best shipped + Fast shipped, median"
 """
 
 from __future__ import annotations
@@ -122,6 +129,40 @@ def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(diff.mean()), se
 
 
+def difference_rows(scored: list[tuple[str, dict[str, np.ndarray]]], reference: str | None = None) -> list[dict]:
+    """Print one line per scored row and return the rows (means, per-pair scores and each measure's
+    paired difference from the row named ``reference``; by default the first ``median`` row, the
+    shipped pair by the usage's convention).  Raises ``ValueError`` when no row has that name."""
+    names = [name for name, _ in scored]
+    if reference is None:
+        reference = next((n for n in names if n.endswith(", median")), names[0] if names else None)
+    if reference not in names:
+        raise ValueError(f"no row named {reference!r}; the rows are: " + "; ".join(names))
+    # Differences are paired over the same pairs, so the scene-to-scene spread cancels out of them.
+    ref = dict(scored)[reference]
+    rows = []
+    for name, per_pair in scored:
+        row = {"name": name, **{k: float(np.mean(v)) for k, v in per_pair.items()}}
+        diffs = {k: paired_difference(per_pair[k], ref[k]) for k in per_pair}
+        row["minus_reference"] = {k: {"mean": m, "se": e} for k, (m, e) in diffs.items()}
+        row["per_pair"] = {k: np.asarray(v).tolist() for k, v in per_pair.items()}
+        rows.append(row)
+        print(f"{name:48s} {row['epe']:.3f} / {row['d1']:.2f} / {row['bad2']:.2f}   "
+              + ("(reference)" if name == reference else
+                 ", ".join(f"{m:+.3f} +- {e:.3f}" for m, e in diffs.values())), flush=True)
+    return rows
+
+
+def rows_of_json(path: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
+    """The scored rows (name, per-pair EPE / D1 / bad-2) of a JSON written by ``--json``."""
+    try:
+        data = json.loads(path.read_text())
+        return [(row["name"], {k: np.asarray(v, np.float64) for k, v in row["per_pair"].items()})
+                for row in data["rows"]]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"{path}: not a validation JSON with per-pair rows ({error})") from None
+
+
 def _labelled(items: list[str]) -> list[tuple[str, str]]:
     out = []
     for item in items:
@@ -133,7 +174,7 @@ def _labelled(items: list[str]) -> list[tuple[str, str]]:
 def main() -> None:
     """Print and optionally write one row per pairing and filter."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--version", type=int, required=True, choices=(1, 2), help="generator version")
+    parser.add_argument("--version", type=int, default=None, choices=(1, 2), help="generator version")
     parser.add_argument("--count", type=int, default=100)
     parser.add_argument("--best", nargs="+", default=[], metavar="LABEL=SPEC", help="Best files or presets")
     parser.add_argument("--fast", nargs="+", default=[], metavar="LABEL=SPEC", help="Fast files or presets")
@@ -141,10 +182,22 @@ def main() -> None:
                         help="only run the named files into --cache (none has to be a pair); no scores")
     parser.add_argument("--joint-weights", type=float, nargs="*", default=[0.25, 0.5, 0.75], metavar="W",
                         help="joint filter with Best's candidates weighted exp(-W), for every pairing")
-    parser.add_argument("--cache", type=Path, required=True, help="folder for the networks' cached maps")
+    parser.add_argument("--cache", type=Path, default=None, help="folder for the networks' cached maps")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--reference", default=None, metavar="ROW",
+                        help="the row the per-pair differences are taken from (default: the first median row)")
+    parser.add_argument("--from-json", type=Path, default=None, metavar="FILE",
+                        help="print a JSON written by --json against --reference; runs no network")
     args = parser.parse_args()
+    if args.from_json is not None:
+        try:
+            difference_rows(rows_of_json(args.from_json), args.reference)
+        except ValueError as error:
+            parser.exit(2, f"error: {error}\n")
+        return
+    if args.version is None or args.cache is None:
+        parser.error("--version and --cache are required (or pass --from-json)")
     if not args.maps_only and not (args.best and args.fast):
         parser.error("--best and --fast each need a file or preset (or pass --maps-only)")
     if args.threads:
@@ -157,7 +210,6 @@ def main() -> None:
     if args.maps_only:
         return
     config = MedianFilterConfig()
-    results = []
     scored: list[tuple[str, dict[str, np.ndarray]]] = []
 
     def report(name: str, maps: list[np.ndarray]) -> None:
@@ -178,22 +230,14 @@ def main() -> None:
             report(f"{pair}, joint exp(-{w:g})",
                    [filter_disparity(np.stack([bd[i], fd[i]]), s.left, np.stack([bu[i], fu[i]]), config,
                                      map_weights=(math.exp(-w), 1.0)) for i, s in enumerate(samples)])
-    # Differences are paired over the same pairs, so the scene-to-scene spread cancels out of them;
-    # the reference is the first pairing's median row (the shipped pair, by the usage's convention).
-    reference = next(p for n, p in scored if n.endswith(", median"))
-    for name, per_pair in scored:
-        row = {"name": name, **{k: float(v.mean()) for k, v in per_pair.items()}}
-        diffs = {k: paired_difference(per_pair[k], reference[k]) for k in per_pair}
-        row["minus_reference"] = {k: {"mean": m, "se": e} for k, (m, e) in diffs.items()}
-        row["per_pair"] = {k: v.tolist() for k, v in per_pair.items()}
-        results.append(row)
-        print(f"{name:48s} {row['epe']:.3f} / {row['d1']:.2f} / {row['bad2']:.2f}   "
-              + ("(reference)" if per_pair is reference else
-                 ", ".join(f"{m:+.3f} +- {e:.3f}" for m, e in diffs.values())), flush=True)
+    try:
+        rows = difference_rows(scored, args.reference)
+    except ValueError as error:
+        parser.exit(2, f"error: {error}\n")
     if args.json is not None:
         args.json.write_text(json.dumps({"version": args.version, "count": args.count, "seed": SEED,
                                          "best": dict(_labelled(args.best)), "fast": dict(_labelled(args.fast)),
-                                         "rows": results}, indent=1) + "\n")
+                                         "rows": rows}, indent=1) + "\n")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,62 @@
+"""The row differences of ``benchmarks/validate_candidates.py`` (no network runs here)."""
+
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "validate_candidates.py"
+_spec = importlib.util.spec_from_file_location("validate_candidates", _PATH)
+validate_candidates = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(validate_candidates)
+
+
+def _scored() -> list:
+    a = {"epe": np.array([1.0, 2.0, 3.0]), "d1": np.array([10.0, 20.0, 30.0]), "bad2": np.array([5.0, 5.0, 5.0])}
+    b = {"epe": np.array([0.5, 2.0, 2.5]), "d1": np.array([10.0, 19.0, 30.0]), "bad2": np.array([6.0, 4.0, 5.0])}
+    return [("A alone, none", a), ("A + B, median", b), ("A + B, joint exp(-0.5)", a)]
+
+
+def test_the_default_reference_is_the_first_median_row(capsys):
+    rows = validate_candidates.difference_rows(_scored())
+    assert [r["minus_reference"]["epe"]["mean"] for r in rows] == pytest.approx([1 / 3, 0.0, 1 / 3])
+    # per-pair differences 0.5, 0, 0.5: standard error std(ddof=1) / sqrt(3)
+    assert rows[0]["minus_reference"]["epe"]["se"] == pytest.approx(np.std([0.5, 0, 0.5], ddof=1) / math.sqrt(3))
+    assert "(reference)" in capsys.readouterr().out.splitlines()[1]
+
+
+def test_a_named_reference_changes_every_difference():
+    rows = validate_candidates.difference_rows(_scored(), "A + B, joint exp(-0.5)")
+    assert rows[1]["minus_reference"]["epe"]["mean"] == pytest.approx(-1 / 3)
+    assert rows[1]["minus_reference"]["bad2"]["mean"] == pytest.approx(0.0)
+    assert rows[0]["minus_reference"]["d1"] == {"mean": 0.0, "se": 0.0}
+    assert rows[1]["epe"] == pytest.approx(5 / 3) and rows[1]["per_pair"]["d1"] == [10.0, 19.0, 30.0]
+
+
+def test_an_unknown_reference_names_the_rows():
+    with pytest.raises(ValueError, match="no row named 'nope'.*A \\+ B, median"):
+        validate_candidates.difference_rows(_scored(), "nope")
+
+
+def test_from_json_reads_back_what_json_wrote(tmp_path, capsys):
+    rows = validate_candidates.difference_rows(_scored())
+    path = tmp_path / "v.json"
+    path.write_text(json.dumps({"version": 1, "rows": rows}))
+    back = validate_candidates.rows_of_json(path)
+    assert [n for n, _ in back] == [n for n, _ in _scored()]
+    again = validate_candidates.difference_rows(back, "A alone, none")
+    assert again[1]["minus_reference"]["epe"]["mean"] == pytest.approx(-1 / 3)
+
+
+def test_the_cli_rejects_a_file_that_is_not_a_validation_json(tmp_path):
+    bad = tmp_path / "notes.json"
+    bad.write_text('{"rows": [{"name": "x"}]}')
+    done = subprocess.run([sys.executable, str(_PATH), "--from-json", str(bad)],
+                          check=False, capture_output=True, text=True)
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and str(bad) in done.stderr and "per-pair" in done.stderr
