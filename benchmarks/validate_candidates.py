@@ -163,6 +163,15 @@ def rows_of_json(path: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
         raise ValueError(f"{path}: not a validation JSON with per-pair rows ({error})") from None
 
 
+def row_names(best: list[str], fast: list[str], joint_weights: list[float]) -> list[str]:
+    """The rows ``main`` scores, in order, for the given Best and Fast labels and joint weights."""
+    names = [f"Best {label} alone, none" for label in best] + [f"Fast {label} alone, none" for label in fast]
+    for bl, fl in itertools.product(best, fast):
+        pair = f"Best {bl} + Fast {fl}"
+        names += [f"{pair}, none", f"{pair}, median"] + [f"{pair}, joint exp(-{w:g})" for w in joint_weights]
+    return names
+
+
 def _labelled(items: list[str]) -> list[tuple[str, str]]:
     out = []
     for item in items:
@@ -200,6 +209,11 @@ def main() -> None:
         parser.error("--version and --cache are required (or pass --from-json)")
     if not args.maps_only and not (args.best and args.fast):
         parser.error("--best and --fast each need a file or preset (or pass --maps-only)")
+    names = row_names([label for label, _ in _labelled(args.best)], [label for label, _ in _labelled(args.fast)],
+                      args.joint_weights)
+    if not args.maps_only and args.reference is not None and args.reference not in names:
+        # checked before any network runs: a typo should not cost the whole scoring pass
+        parser.exit(2, f"error: no row named {args.reference!r}; the rows will be: " + "; ".join(names) + "\n")
     if args.threads:
         torch.set_num_threads(args.threads)
     data = open_dataset("synthetic", None, None, count=args.count, size=SIZE, version=args.version, seed=SEED)
@@ -210,26 +224,19 @@ def main() -> None:
     if args.maps_only:
         return
     config = MedianFilterConfig()
-    scored: list[tuple[str, dict[str, np.ndarray]]] = []
-
-    def report(name: str, maps: list[np.ndarray]) -> None:
-        scored.append((name, score(maps, truths)))
-
+    # scored as they are made, so that only one row's maps are held at a time
+    scores = [score(list(d), truths) for models in (best, fast) for d, _ in models.values()]
+    for (bd, bu), (fd, fu) in itertools.product(best.values(), fast.values()):
+        picks = [combine_by_uncertainty([bd[i], fd[i]], [bu[i], fu[i]]) for i in range(len(samples))]
+        scores.append(score([p[0] for p in picks], truths))
+        scores.append(score([filter_disparity(p[0], s.left, p[1], config) for p, s in zip(picks, samples)], truths))
+        for w in args.joint_weights:
+            joint = [filter_disparity(np.stack([bd[i], fd[i]]), s.left, np.stack([bu[i], fu[i]]), config,
+                                      map_weights=(math.exp(-w), 1.0)) for i, s in enumerate(samples)]
+            scores.append(score(joint, truths))
     print(f"v{args.version}, {args.count} pairs, seed {SEED}: EPE px / D1 % / bad-2 %, then each minus the"
           " reference's, mean +- standard error over the pairs")
-    for kind, models in (("Best", best), ("Fast", fast)):
-        for label, (d, _) in models.items():
-            report(f"{kind} {label} alone, none", list(d))
-    for (bl, (bd, bu)), (fl, (fd, fu)) in itertools.product(best.items(), fast.items()):
-        picks = [combine_by_uncertainty([bd[i], fd[i]], [bu[i], fu[i]]) for i in range(len(samples))]
-        pair = f"Best {bl} + Fast {fl}"
-        report(f"{pair}, none", [p[0] for p in picks])
-        report(f"{pair}, median", [filter_disparity(p[0], s.left, p[1], config)
-                                          for p, s in zip(picks, samples)])
-        for w in args.joint_weights:
-            report(f"{pair}, joint exp(-{w:g})",
-                   [filter_disparity(np.stack([bd[i], fd[i]]), s.left, np.stack([bu[i], fu[i]]), config,
-                                     map_weights=(math.exp(-w), 1.0)) for i, s in enumerate(samples)])
+    scored = list(zip(names, scores, strict=True))
     try:
         rows = difference_rows(scored, args.reference)
     except ValueError as error:

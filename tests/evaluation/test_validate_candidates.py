@@ -60,3 +60,24 @@ def test_the_cli_rejects_a_file_that_is_not_a_validation_json(tmp_path):
                           check=False, capture_output=True, text=True)
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and str(bad) in done.stderr and "per-pair" in done.stderr
+
+
+@pytest.mark.parametrize(("name", "weights"), [("validation_s19_v1_100_joint_weights.json", [0.25, 0.5, 0.75]),
+                                               ("validation_s22_v1_100_fast_candidate.json", [0.5]),
+                                               ("validation_s24_v1_100_fast_f8a_restart.json", [])])
+def test_row_names_are_the_rows_earlier_runs_wrote(name, weights):
+    data = json.loads((_PATH.parent / "results" / name).read_text())
+    expected = [row["name"] for row in data["rows"]]
+    assert validate_candidates.row_names(list(data["best"]), list(data["fast"]), weights) == expected
+
+
+def test_the_cli_rejects_an_unknown_reference_before_running_any_network(tmp_path):
+    # the files do not exist: reaching them would fail differently, so this proves the early check
+    done = subprocess.run([sys.executable, str(_PATH), "--version", "1", "--cache", str(tmp_path),
+                           "--best", f"b={tmp_path / 'b.pt'}", "--fast", f"f={tmp_path / 'f.pt'}",
+                           "--joint-weights", "0.5", "--reference", "Best b + Fast f, joint exp(-0.25)"],
+                          check=False, capture_output=True, text=True)
+    assert done.returncode == 2
+    assert "no row named 'Best b + Fast f, joint exp(-0.25)'" in done.stderr
+    assert "Best b + Fast f, joint exp(-0.5)" in done.stderr and "Traceback" not in done.stderr
+    assert not list(tmp_path.iterdir())
