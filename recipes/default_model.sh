@@ -11,7 +11,7 @@
 # it continues where its checkpoint stopped.  Environment knobs: THREADS (default 1: on two
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
 # P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, P10_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS,
-# F6_STEPS, F7A_STEPS, F7B_STEPS.
+# F6_STEPS, F7A_STEPS, F7B_STEPS, F8A_STEPS, F9_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -29,8 +29,10 @@ pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
 pf5=${F5_STEPS:-1600}   # F5's weights averaged over steps 100-1600 start F6
 pf6=${F6_STEPS:-450}    # F5's steps 100-1600 and F6's 25-450 averaged start F7 (shipped until 2026-12-20)
-pf7a=${F7A_STEPS:-725} # the shipped Fast: that mean's 79 files + F7a's steps 25-600 + F7b's 25-400,
-pf7b=${F7B_STEPS:-500} # with F7a's later steps (to pf7a) and F7b's (to pf7b) weighted more (8f)
+pf7a=${F7A_STEPS:-725} # that mean's 79 files + F7a's steps 25-600 + F7b's 25-400, with F7a's later
+pf7b=${F7B_STEPS:-500} # steps (to pf7a) and F7b's (to pf7b) weighted more start F8 (8f; shipped until 2026-12-21)
+pf8a=${F8A_STEPS:-450} # the shipped Fast: F8a's steps 300-pf8a (lr 1e-4) and F9's 25-pf9 (lr 3e-5),
+pf9=${F9_STEPS:-175}   # both runs from the 8f mean, averaged (8g)
 mkdir -p "$run"
 # The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
 snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
@@ -174,7 +176,7 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast6" --max-steps "$pf6" --init "
 deeppruner average $(snapshots fast5 100 25 "$pf5") \
   $(snapshots fast6 25 25 "$pf6") -o "$run/fast6_mean.pt"
 # 8f. Fast phase F7: two runs of the same recipe from that mean (here side by side, one per core; fresh
-#     pairs, seeds 19 and 20).  The shipped Fast is a weighted mean over every phase's snapshots: one
+#     pairs, seeds 19 and 20).  The Fast shipped until 2026-12-21 was a weighted mean over every phase's snapshots: one
 #     mean of F5's 61, F6's 18, F7a's steps 25-600 (24) and F7b's 25-400 (16), 119 files, listed 40
 #     times, + F7a's steps 625-725 (5) and F7b's 425-500 (4): each newer snapshot weighs 119/40 (about 3)
 #     times an older one (on the validation sets this beat listing the 119-file mean 119 times, the
@@ -195,7 +197,20 @@ deeppruner average $(snapshots fast5 100 25 "$pf5") \
   $(snapshots fast7b 25 25 400) -o "$run/fast7_mean119.pt"
 deeppruner average $(for _ in $(seq 40); do echo "$run/fast7_mean119.pt"; done) \
   $(snapshots fast7a 625 25 "$pf7a") \
-  $(snapshots fast7b 425 25 "$pf7b") -o "$run/fast_mean.pt"
+  $(snapshots fast7b 425 25 "$pf7b") -o "$run/fast7_mean.pt"
+# 8g. Fast phases F8a and F9: two runs from that weighted mean (side by side, one per core), F8a at
+#     the same lr 1e-4 (seed 21), F9 at lr 3e-5 (seed 22).  A run restarted from a long mean is worse
+#     than the mean for its first 250 steps or so (fresh Adam moments; benchmarks/NOTES_train.md,
+#     session of 2026-12-21 17:20 UTC), so F8a's window starts at step 300; F9's smaller steps stay
+#     near the mean and its window starts at 25.  The shipped Fast is the plain mean of those 14
+#     snapshots (F8a 300-450, F9 25-175), stored in float16.  (Here both runs started from the embedded
+#     float16 copy of the 8f mean, sha256 21650b8b...)
+deeppruner train "${fast_mix[@]}" --out "$run/fast8a" --max-steps "$pf8a" --init "$run/fast7_mean.pt" \
+  --synthetic-seed 21 --checkpoint-every 25 --snapshot-every 25
+deeppruner train "${fast_mix[@]}" --lr 3e-5 --out "$run/fast9" --max-steps "$pf9" --init "$run/fast7_mean.pt" \
+  --synthetic-seed 22 --checkpoint-every 25 --snapshot-every 25
+deeppruner average $(snapshots fast8a 300 25 "$pf8a") \
+  $(snapshots fast9 25 25 "$pf9") -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 

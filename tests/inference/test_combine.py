@@ -177,9 +177,9 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
     # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
     # test's): best-kitti EPE 5.195 / 5.095 px, bad-2 40.46 / 40.34 %; best-kitti+fast-kitti, the
-    # pick filtered (--filter median) 4.488 / 4.436 px, 32.01 / 31.46 %; both maps filtered
-    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.478 / 4.417 px,
-    # 30.77 / 30.21 % (unweighted, seed 3: 4.401 px, 29.45 %). Best gives 40 % of the pick's
+    # pick filtered (--filter median) 4.513 / 4.446 px, 30.82 / 30.32 %; both maps filtered
+    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.532 / 4.484 px,
+    # 30.26 / 29.85 % (unweighted, seed 3: 4.445 px, 29.17 %). Best gives 37.5 % of the pick's
     # pixels; the joint map differs from the pick's on 94 %.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
