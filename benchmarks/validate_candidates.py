@@ -129,15 +129,21 @@ def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(diff.mean()), se
 
 
-def difference_rows(scored: list[tuple[str, dict[str, np.ndarray]]], reference: str | None = None) -> list[dict]:
-    """Print one line per scored row and return the rows (means, per-pair scores and each measure's
-    paired difference from the row named ``reference``; by default the first ``median`` row, the
-    shipped pair by the usage's convention).  Raises ``ValueError`` when no row has that name."""
-    names = [name for name, _ in scored]
+def reference_row(names: list[str], reference: str | None = None) -> str:
+    """The row the differences are taken from: ``reference``, or by default the first ``median``
+    row (the shipped pair by the usage's convention).  Raises ``ValueError`` when no row has it."""
     if reference is None:
         reference = next((n for n in names if n.endswith(", median")), names[0] if names else None)
     if reference not in names:
         raise ValueError(f"no row named {reference!r}; the rows are: " + "; ".join(names))
+    return reference
+
+
+def difference_rows(scored: list[tuple[str, dict[str, np.ndarray]]], reference: str | None = None) -> list[dict]:
+    """Print one line per scored row and return the rows (means, per-pair scores and each measure's
+    paired difference from the row named ``reference``; by default the first ``median`` row, the
+    shipped pair by the usage's convention).  Raises ``ValueError`` when no row has that name."""
+    reference = reference_row([name for name, _ in scored], reference)
     # Differences are paired over the same pairs, so the scene-to-scene spread cancels out of them.
     ref = dict(scored)[reference]
     rows = []
@@ -209,18 +215,20 @@ def main() -> None:
         parser.error("--version and --cache are required (or pass --from-json)")
     if not args.maps_only and not (args.best and args.fast):
         parser.error("--best and --fast each need a file or preset (or pass --maps-only)")
-    names = row_names([label for label, _ in _labelled(args.best)], [label for label, _ in _labelled(args.fast)],
-                      args.joint_weights)
-    if not args.maps_only and args.reference is not None and args.reference not in names:
-        # checked before any network runs: a typo should not cost the whole scoring pass
-        parser.exit(2, f"error: no row named {args.reference!r}; the rows will be: " + "; ".join(names) + "\n")
+    best_specs, fast_specs = _labelled(args.best), _labelled(args.fast)
+    names = row_names([label for label, _ in best_specs], [label for label, _ in fast_specs], args.joint_weights)
+    if not args.maps_only:
+        try:  # before any network runs: a typo should not cost the whole scoring pass
+            reference = reference_row(names, args.reference)
+        except ValueError as error:
+            parser.exit(2, f"error: {error}\n")
     if args.threads:
         torch.set_num_threads(args.threads)
     data = open_dataset("synthetic", None, None, count=args.count, size=SIZE, version=args.version, seed=SEED)
     samples = [data[i] for i in range(len(data))]
     truths = [(s.disparity, s.valid) for s in samples]
-    best = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in _labelled(args.best)}
-    fast = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in _labelled(args.fast)}
+    best = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in best_specs}
+    fast = {label: network_maps(spec, samples, args.version, args.cache) for label, spec in fast_specs}
     if args.maps_only:
         return
     config = MedianFilterConfig()
@@ -237,13 +245,10 @@ def main() -> None:
     print(f"v{args.version}, {args.count} pairs, seed {SEED}: EPE px / D1 % / bad-2 %, then each minus the"
           " reference's, mean +- standard error over the pairs")
     scored = list(zip(names, scores, strict=True))
-    try:
-        rows = difference_rows(scored, args.reference)
-    except ValueError as error:
-        parser.exit(2, f"error: {error}\n")
+    rows = difference_rows(scored, reference)
     if args.json is not None:
         args.json.write_text(json.dumps({"version": args.version, "count": args.count, "seed": SEED,
-                                         "best": dict(_labelled(args.best)), "fast": dict(_labelled(args.fast)),
+                                         "best": dict(best_specs), "fast": dict(fast_specs),
                                          "rows": rows}, indent=1) + "\n")
 
 
