@@ -30,7 +30,10 @@ from deeppruner.inference.predictor import TorchPredictor
 # step-625 file 0.019 px / 0.66 points); the phase-5 step-400 file demo 0.3011 px, EPE 5.2786 /
 # 5.2808 px, D1 34.872 / 34.723 %.  Trained models' integer samples sit closer to their
 # rounding edges than the first Fast file's did.  Bounds are about 1.5-3x the largest measured
-# differences, per preset.
+# differences, per preset.  Re-measured 2026-12-21 on an AMD EPYC with AVX512-BF16 (no AMX) with
+# the files embedded then (Best sha256 bc9aa112..., Fast f87382b6...): Best demo 0.3172 px, EPE
+# 3.5531 / 3.5489 px, D1 21.387 / 21.365 %; Fast demo 0.2246 px, EPE 2.7757 / 2.7721 px, D1
+# 11.764 / 11.679 % (all inside the bounds).
 DEMO_MEAN_DIFF_BOUND_PX = 0.5
 EPE_DELTA_BOUND_PX = {"fast-kitti": 0.03, "best-kitti": 0.06}
 D1_DELTA_BOUND_POINTS = {"fast-kitti": 1.0, "best-kitti": 2.0}  # d1() is in percent
