@@ -11,7 +11,7 @@
 # it continues where its checkpoint stopped.  Environment knobs: THREADS (default 1: on two
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
 # P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, P10_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS,
-# F6_STEPS, F7A_STEPS, F7B_STEPS, F8A_STEPS, F9_STEPS.
+# F6_STEPS, F7A_STEPS, F7B_STEPS, F8A_STEPS, F9_STEPS, P11_STEPS, F10A_STEPS, F10B_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -23,7 +23,8 @@ p5=${P5_STEPS:-400}
 p6=${P6_STEPS:-300}
 p7=${P7_STEPS:-450}   # phase 7m's weights averaged over steps 275-450 start phase 9
 p9=${P9_STEPS:-450}   # phase 9's weights averaged over steps 25-450 start phase 10
-p10=${P10_STEPS:-300} # the shipped Best: the mean of phase 9's steps 25-450 and phase 10's 25-300
+p10=${P10_STEPS:-300} # phase 9's steps 25-450 and phase 10's 25-300 averaged start phase 11
+p11=${P11_STEPS:-200} # the shipped Best: that mean's 30 files + phase 11's steps 25-200 (6f)
 pf=${FAST_STEPS:-1200}
 pf3=${F3_STEPS:-2800}   # F3's weights averaged over steps 2300-2800 start F4
 pf4=${F4_STEPS:-1100}   # F4's weights averaged over steps 800-1100 start F5
@@ -31,8 +32,10 @@ pf5=${F5_STEPS:-1600}   # F5's weights averaged over steps 100-1600 start F6
 pf6=${F6_STEPS:-450}    # F5's steps 100-1600 and F6's 25-450 averaged start F7 (shipped until 2026-12-20)
 pf7a=${F7A_STEPS:-725} # that mean's 79 files + F7a's steps 25-600 + F7b's 25-400, with F7a's later
 pf7b=${F7B_STEPS:-500} # steps (to pf7a) and F7b's (to pf7b) weighted more start F8 (8f; shipped until 2026-12-21)
-pf8a=${F8A_STEPS:-450} # the shipped Fast: F8a's steps 300-pf8a (lr 1e-4) and F9's 25-pf9 (lr 3e-5),
-pf9=${F9_STEPS:-175}   # both runs from the 8f mean, averaged (8g)
+pf8a=${F8A_STEPS:-450} # F8a's steps 300-pf8a (lr 1e-4) and F9's 25-pf9 (lr 3e-5), both runs from the
+pf9=${F9_STEPS:-175}   # 8f mean, averaged (8g; shipped until 2026-12-22) start F10
+pf10a=${F10A_STEPS:-575} # the shipped Fast: F10a's steps 300-pf10a (lr 1e-4) and F10b's 25-pf10b
+pf10b=${F10B_STEPS:-575} # (lr 3e-5), both from the 8g mean, averaged (8h)
 mkdir -p "$run"
 # The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
 snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
@@ -125,7 +128,17 @@ deeppruner train "${late[@]}" --out "$run/phase10" --max-steps "$p10" --lr 1e-4 
   --init "$run/phase9_mean.pt" --synthetic-count 8000 --synthetic-seed 17 --checkpoint-every 25 \
   --synthetic-version 1 2 --snapshot-every 25
 deeppruner average $(snapshots phase9 25 25 "$p9") \
-  $(snapshots phase10 25 25 "$p10") -o "$run/best_mean.pt"
+  $(snapshots phase10 25 25 "$p10") -o "$run/phase10_mean.pt"
+# 6f. Phase 11: the same recipe from that mean (fresh pairs, seed 25; bf16 on an AVX512-BF16 EPYC,
+#     beside both Fast runs of 8h).  The shipped Best is the mean of that mean's 30 files and phase
+#     11's steps 25-200 (8), the running mean of all 38 snapshots.  (Here phases 9 and 10's
+#     snapshots were lost, so the embedded 30-file mean, sha256 bc9aa112..., listed 30 times, stood
+#     in for them.)
+deeppruner train "${late[@]}" --out "$run/phase11" --max-steps "$p11" --lr 1e-4 --accumulate 2 \
+  --init "$run/phase10_mean.pt" --synthetic-count 8000 --synthetic-seed 25 --checkpoint-every 25 \
+  --synthetic-version 1 2 --snapshot-every 25
+deeppruner average $(snapshots phase9 25 25 "$p9") \
+  $(snapshots phase10 25 25 "$p10") $(snapshots phase11 25 25 "$p11") -o "$run/best_mean.pt"
 
 # 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's), the
 #    network alone (--filter none), as benchmarks/NOTES_train.md compares trained files; drop it
@@ -210,7 +223,17 @@ deeppruner train "${fast_mix[@]}" --out "$run/fast8a" --max-steps "$pf8a" --init
 deeppruner train "${fast_mix[@]}" --lr 3e-5 --out "$run/fast9" --max-steps "$pf9" --init "$run/fast7_mean.pt" \
   --synthetic-seed 22 --checkpoint-every 25 --snapshot-every 25
 deeppruner average $(snapshots fast8a 300 25 "$pf8a") \
-  $(snapshots fast9 25 25 "$pf9") -o "$run/fast_mean.pt"
+  $(snapshots fast9 25 25 "$pf9") -o "$run/fast8_mean.pt"
+# 8h. Fast phases F10a and F10b: 8g's two runs again, from its mean (seeds 23 and 24; bf16 on an
+#     AVX512-BF16 EPYC, about 8 s a step each beside a Best run), averaged the same way over
+#     F10a's steps 300-575 and F10b's 25-575 (35 files, float16).  (Here both started from the
+#     embedded float16 copy of the 8g mean, sha256 f87382b6...)
+deeppruner train "${fast_mix[@]}" --out "$run/fast10a" --max-steps "$pf10a" --init "$run/fast8_mean.pt" \
+  --synthetic-seed 23 --checkpoint-every 25 --snapshot-every 25
+deeppruner train "${fast_mix[@]}" --lr 3e-5 --out "$run/fast10b" --max-steps "$pf10b" --init "$run/fast8_mean.pt" \
+  --synthetic-seed 24 --checkpoint-every 25 --snapshot-every 25
+deeppruner average $(snapshots fast10a 300 25 "$pf10a") \
+  $(snapshots fast10b 25 25 "$pf10b") -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 

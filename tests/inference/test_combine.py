@@ -139,7 +139,7 @@ def test_the_embedded_best_weighs_less_in_the_joint_filter_and_only_the_embedded
     # it measured again, and this checksum updated with it.
     path = default_weights_path("best-kitti")
     assert hashlib.sha256(path.read_bytes()).hexdigest() == \
-        "bc9aa112e77b71bcd3071788253c30e374d59478e88fcb8baa57f172d5a5585b"
+        "711e6ddd83ca25c39c6d89d2ef719008378323f33c6590b23bb8e2e63272942b"
     assert EMBEDDED_FILTER_WEIGHTS["best-kitti"] == pytest.approx(math.exp(-0.5))
     default = load_predictor(precision="exact", filter="joint")
     assert default.base.candidate_weights() == (pytest.approx(math.exp(-0.5)), 1.0)
@@ -175,11 +175,11 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 
 
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
-    # Measured on the AVX2 EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
-    # test's): best-kitti EPE 5.195 / 5.095 px, bad-2 40.46 / 40.34 %; best-kitti+fast-kitti, the
-    # pick filtered (--filter median) 4.513 / 4.446 px, 30.82 / 30.32 %; both maps filtered
-    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.532 / 4.484 px,
-    # 30.26 / 29.85 % (unweighted, seed 3: 4.445 px, 29.17 %). Best gives 37.5 % of the pick's
+    # Measured on an EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
+    # test's): best-kitti EPE 5.141 / 5.027 px, bad-2 40.77 / 40.36 %; best-kitti+fast-kitti, the
+    # pick filtered (--filter median) 4.394 / 4.339 px, 30.53 / 30.05 %; both maps filtered
+    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.394 / 4.361 px,
+    # 30.12 / 29.38 % (unweighted, seed 3: 4.335 px, 28.65 %). Best gives 38.2 % of the pick's
     # pixels; the joint map differs from the pick's on 94 %.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
