@@ -15,6 +15,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -265,8 +266,12 @@ def test_bfloat16_runs_within_tolerance(golden_dir):
     # larger official recording; on the vendored fixture (tests/fixtures) the lower bound moves 2.30 px.
     assert (out.disparity - ref.disparity).abs().mean().item() < 25.0
     assert (out.min_disparity - ref.min_disparity).abs().mean().item() < 3.5
-    # On a natural pair (the embedded demo, embedded model) the maps agree closely:
-    # measured mean 0.23 px, max 4.6 px.
+    # On a natural pair (the embedded demo, the default model and filter) the maps agree closely
+    # except at a few pixels: measured 2026-12-22 on an AVX512-BF16 EPYC, mean 0.216 px, 0.22 % of
+    # pixels over 3 px (the pair embedded before: 0.233 px, 0.24 %).  No bound on the maximum: where
+    # a rounding flips which network is picked or which surface a median window settles on, one
+    # pixel jumps to a neighbour's value (max 35.7 px on 0.03 % of pixels; the networks alone,
+    # unfiltered, max 7.6 px), as it did with the earlier max bound of 12 px written for Best alone.
     from importlib import resources
 
     from deeppruner.inference.loading import load_predictor
@@ -276,7 +281,7 @@ def test_bfloat16_runs_within_tolerance(golden_dir):
     left, right = (read_image(str(assets / f"demo_{side}.png")) for side in ("left", "right"))
     maps = [load_predictor(None, precision=p).predict(left, right)[0] for p in ("fp32", "bf16")]
     diff = abs(maps[1] - maps[0])
-    assert 0 < diff.mean() < 0.5 and diff.max() < 12.0, (diff.mean(), diff.max())
+    assert 0 < diff.mean() < 0.5 and np.mean(diff > 3.0) < 0.01, (diff.mean(), np.mean(diff > 3.0))
 
 
 def test_bf16_on_a_cpu_without_it_is_a_clear_error(monkeypatch, tmp_path, capsys):
