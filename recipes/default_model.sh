@@ -218,22 +218,21 @@ deeppruner average $(for _ in $(seq 40); do echo "$run/fast7_mean119.pt"; done) 
 #     near the mean and its window starts at 25.  The shipped Fast is the plain mean of those 14
 #     snapshots (F8a 300-450, F9 25-175), stored in float16.  (Here both runs started from the embedded
 #     float16 copy of the 8f mean, sha256 21650b8b...)
-deeppruner train "${fast_mix[@]}" --out "$run/fast8a" --max-steps "$pf8a" --init "$run/fast7_mean.pt" \
-  --synthetic-seed 21 --checkpoint-every 25 --snapshot-every 25
-deeppruner train "${fast_mix[@]}" --lr 3e-5 --out "$run/fast9" --max-steps "$pf9" --init "$run/fast7_mean.pt" \
-  --synthetic-seed 22 --checkpoint-every 25 --snapshot-every 25
-deeppruner average $(snapshots fast8a 300 25 "$pf8a") \
-  $(snapshots fast9 25 25 "$pf9") -o "$run/fast8_mean.pt"
+# Two runs from INIT: A at fast_mix's lr 1e-4, B at 3e-5; OUT is the mean of A's steps 300-STEPS_A
+# and B's 25-STEPS_B.  Arguments: A B SEED_A SEED_B STEPS_A STEPS_B INIT OUT.
+restarted_pair() {
+  deeppruner train "${fast_mix[@]}" --out "$run/$1" --max-steps "$5" --init "$7" \
+    --synthetic-seed "$3" --checkpoint-every 25 --snapshot-every 25
+  deeppruner train "${fast_mix[@]}" --lr 3e-5 --out "$run/$2" --max-steps "$6" --init "$7" \
+    --synthetic-seed "$4" --checkpoint-every 25 --snapshot-every 25
+  deeppruner average $(snapshots "$1" 300 25 "$5") $(snapshots "$2" 25 25 "$6") -o "$8"
+}
+restarted_pair fast8a fast9 21 22 "$pf8a" "$pf9" "$run/fast7_mean.pt" "$run/fast8_mean.pt"
 # 8h. Fast phases F10a and F10b: 8g's two runs again, from its mean (seeds 23 and 24; bf16 on an
 #     AVX512-BF16 EPYC, about 8 s a step each beside a Best run), averaged the same way over
 #     F10a's steps 300-575 and F10b's 25-575 (35 files, float16).  (Here both started from the
 #     embedded float16 copy of the 8g mean, sha256 f87382b6...)
-deeppruner train "${fast_mix[@]}" --out "$run/fast10a" --max-steps "$pf10a" --init "$run/fast8_mean.pt" \
-  --synthetic-seed 23 --checkpoint-every 25 --snapshot-every 25
-deeppruner train "${fast_mix[@]}" --lr 3e-5 --out "$run/fast10b" --max-steps "$pf10b" --init "$run/fast8_mean.pt" \
-  --synthetic-seed 24 --checkpoint-every 25 --snapshot-every 25
-deeppruner average $(snapshots fast10a 300 25 "$pf10a") \
-  $(snapshots fast10b 25 25 "$pf10b") -o "$run/fast_mean.pt"
+restarted_pair fast10a fast10b 23 24 "$pf10a" "$pf10b" "$run/fast8_mean.pt" "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 
