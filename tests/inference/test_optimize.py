@@ -271,7 +271,8 @@ def test_bfloat16_runs_within_tolerance(golden_dir):
     # pixels over 3 px (the pair embedded before: 0.233 px, 0.24 %).  No bound on the maximum: where
     # a rounding flips which network is picked or which surface a median window settles on, one
     # pixel jumps to a neighbour's value (max 35.7 px on 0.03 % of pixels; the networks alone,
-    # unfiltered, max 7.6 px), as it did with the earlier max bound of 12 px written for Best alone.
+    # unfiltered, max 7.6 px): the earlier 12 px maximum, written for Best alone, now applies to each
+    # network unfiltered, below.
     from importlib import resources
 
     from deeppruner.inference.loading import load_predictor
@@ -282,6 +283,10 @@ def test_bfloat16_runs_within_tolerance(golden_dir):
     maps = [load_predictor(None, precision=p).predict(left, right)[0] for p in ("fp32", "bf16")]
     diff = abs(maps[1] - maps[0])
     assert 0 < diff.mean() < 0.5 and np.mean(diff > 3.0) < 0.01, (diff.mean(), np.mean(diff > 3.0))
+    # The 12 px maximum still holds for each network's own map (measured max: Best 7.58, Fast 7.96 px).
+    for preset in ("best-kitti", "fast-kitti"):
+        maps = [load_predictor(preset, precision=p, filter="none").predict(left, right)[0] for p in ("fp32", "bf16")]
+        assert abs(maps[1] - maps[0]).max() < 12.0, (preset, abs(maps[1] - maps[0]).max())
 
 
 def test_bf16_on_a_cpu_without_it_is_a_clear_error(monkeypatch, tmp_path, capsys):
