@@ -11,7 +11,8 @@
 # it continues where its checkpoint stopped.  Environment knobs: THREADS (default 1: on two
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
 # P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, P10_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS,
-# F6_STEPS, F7A_STEPS, F7B_STEPS, F8A_STEPS, F9_STEPS, P11_STEPS, F10A_STEPS, F10B_STEPS.
+# F6_STEPS, F7A_STEPS, F7B_STEPS, F8A_STEPS, F9_STEPS, P11_STEPS, F10A_STEPS, F10B_STEPS,
+# F11A_STEPS, F11B_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -34,8 +35,10 @@ pf7a=${F7A_STEPS:-725} # that mean's 79 files + F7a's steps 25-600 + F7b's 25-40
 pf7b=${F7B_STEPS:-500} # steps (to pf7a) and F7b's (to pf7b) weighted more start F8 (8f; shipped until 2026-12-21)
 pf8a=${F8A_STEPS:-450} # F8a's steps 300-pf8a (lr 1e-4) and F9's 25-pf9 (lr 3e-5), both runs from the
 pf9=${F9_STEPS:-175}   # 8f mean, averaged (8g; shipped until 2026-12-22) start F10
-pf10a=${F10A_STEPS:-575} # the shipped Fast: F10a's steps 300-pf10a (lr 1e-4) and F10b's 25-pf10b
-pf10b=${F10B_STEPS:-575} # (lr 3e-5), both from the 8g mean, averaged (8h)
+pf10a=${F10A_STEPS:-575} # 8h: F10a's steps 300-pf10a (lr 1e-4) and F10b's 25-pf10b
+pf10b=${F10B_STEPS:-575} # (lr 3e-5), both from the 8g mean, averaged (8h; shipped until 2026-12-22 04:30 UTC)
+pf11a=${F11A_STEPS:-150} # the shipped Fast: F11a's and F11b's steps 25-150 (both lr 3e-5, from the
+pf11b=${F11B_STEPS:-150} # 8h mean), averaged (8i)
 mkdir -p "$run"
 # The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
 snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
@@ -232,7 +235,17 @@ restarted_pair fast8a fast9 21 22 "$pf8a" "$pf9" "$run/fast7_mean.pt" "$run/fast
 #     AVX512-BF16 EPYC, about 8 s a step each beside a Best run), averaged the same way over
 #     F10a's steps 300-575 and F10b's 25-575 (35 files, float16).  (Here both started from the
 #     embedded float16 copy of the 8g mean, sha256 f87382b6...)
-restarted_pair fast10a fast10b 23 24 "$pf10a" "$pf10b" "$run/fast8_mean.pt" "$run/fast_mean.pt"
+restarted_pair fast10a fast10b 23 24 "$pf10a" "$pf10b" "$run/fast8_mean.pt" "$run/fast10_mean.pt"
+# 8i. Fast phases F11a and F11b: two runs at lr 3e-5 from 8h's mean (seeds 26 and 27; float32 on a
+#     2-core AVX2 EPYC, about 30 s a step each beside a map process), averaged over both runs'
+#     steps 25-150 (12 files, float16).  (Here both started from the embedded float16 copy of the
+#     8h mean, sha256 70ba7127...)
+for r in a:26:"$pf11a" b:27:"$pf11b"; do
+  IFS=: read -r name seed steps <<< "$r"
+  deeppruner train "${fast_mix[@]}" --lr 3e-5 --out "$run/fast11$name" --max-steps "$steps" \
+    --init "$run/fast10_mean.pt" --synthetic-seed "$seed" --checkpoint-every 25 --snapshot-every 25
+done
+deeppruner average $(snapshots fast11a 25 25 "$pf11a") $(snapshots fast11b 25 25 "$pf11b") -o "$run/fast_mean.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 

@@ -177,9 +177,9 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
     # Measured on an EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
     # test's): best-kitti EPE 5.141 / 5.027 px, bad-2 40.77 / 40.36 %; best-kitti+fast-kitti, the
-    # pick filtered (--filter median) 4.394 / 4.339 px, 30.53 / 30.05 %; both maps filtered
-    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.394 / 4.361 px,
-    # 30.12 / 29.38 % (unweighted, seed 3: 4.335 px, 28.65 %). Best gives 38.2 % of the pick's
+    # pick filtered (--filter median) 4.401 / 4.350 px, 30.14 / 29.62 %; both maps filtered
+    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.418 / 4.400 px,
+    # 29.45 / 28.93 % (unweighted, seed 3: 4.367 px, 28.22 %). Best gives 37.0 % of the pick's
     # pixels; the joint map differs from the pick's on 94 %.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
