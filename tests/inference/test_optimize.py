@@ -285,7 +285,8 @@ def test_bfloat16_runs_within_tolerance(golden_dir):
     assert 0 < diff.mean() < 0.5 and np.mean(diff > 3.0) < 0.01, (diff.mean(), np.mean(diff > 3.0))
     # The 12 px maximum still holds for each network's own map (measured max: Best 7.58, Fast 7.96 px).
     for preset in ("best-kitti", "fast-kitti"):
-        maps = [load_predictor(preset, precision=p, filter="none").predict(left, right)[0] for p in ("fp32", "bf16")]
+        maps = [load_predictor(preset, precision=p, filter="none").predict(left, right)[0]
+                for p in ("fp32", "bf16")]
         assert abs(maps[1] - maps[0]).max() < 12.0, (preset, abs(maps[1] - maps[0]).max())
 
 
