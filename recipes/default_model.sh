@@ -37,8 +37,8 @@ pf8a=${F8A_STEPS:-450} # F8a's steps 300-pf8a (lr 1e-4) and F9's 25-pf9 (lr 3e-5
 pf9=${F9_STEPS:-175}   # 8f mean, averaged (8g; shipped until 2026-12-22) start F10
 pf10a=${F10A_STEPS:-575} # 8h: F10a's steps 300-pf10a (lr 1e-4) and F10b's 25-pf10b
 pf10b=${F10B_STEPS:-575} # (lr 3e-5), both from the 8g mean, averaged (8h; shipped until 2026-12-22 04:30 UTC)
-pf11a=${F11A_STEPS:-150} # the shipped Fast: F11a's and F11b's steps 25-150 (both lr 3e-5, from the
-pf11b=${F11B_STEPS:-150} # 8h mean), averaged (8i)
+pf11a=${F11A_STEPS:-400} # the shipped Fast: F11a's and F11b's steps 25-400 (both lr 3e-5, from the
+pf11b=${F11B_STEPS:-400} # 8h mean), averaged (8i; steps 25-150 were shipped until 2026-12-22 07:30 UTC)
 mkdir -p "$run"
 # The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
 snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
@@ -237,9 +237,9 @@ restarted_pair fast8a fast9 21 22 "$pf8a" "$pf9" "$run/fast7_mean.pt" "$run/fast
 #     embedded float16 copy of the 8g mean, sha256 f87382b6...)
 restarted_pair fast10a fast10b 23 24 "$pf10a" "$pf10b" "$run/fast8_mean.pt" "$run/fast10_mean.pt"
 # 8i. Fast phases F11a and F11b: two runs at lr 3e-5 from 8h's mean (seeds 26 and 27; float32 on a
-#     2-core AVX2 EPYC, about 30 s a step each beside a map process), averaged over both runs'
-#     steps 25-150 (12 files, float16).  (Here both started from the embedded float16 copy of the
-#     8h mean, sha256 70ba7127...)
+#     2-core AVX2 EPYC, about 25-30 s a step each side by side, over two sessions), averaged over
+#     both runs' steps 25-400 (32 files, float16).  (Here both started from the embedded
+#     float16 copy of the 8h mean, sha256 70ba7127...)
 for r in a:26:"$pf11a" b:27:"$pf11b"; do
   IFS=: read -r name seed steps <<< "$r"
   deeppruner train "${fast_mix[@]}" --lr 3e-5 --out "$run/fast11$name" --max-steps "$steps" \

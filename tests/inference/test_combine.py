@@ -177,9 +177,9 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
     # Measured on an EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
     # test's): best-kitti EPE 5.141 / 5.027 px, bad-2 40.77 / 40.36 %; best-kitti+fast-kitti, the
-    # pick filtered (--filter median) 4.401 / 4.350 px, 30.14 / 29.62 %; both maps filtered
-    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.418 / 4.400 px,
-    # 29.45 / 28.93 % (unweighted, seed 3: 4.367 px, 28.22 %). Best gives 37.0 % of the pick's
+    # pick filtered (--filter median) 4.426 / 4.369 px, 30.72 / 30.36 %; both maps filtered
+    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.423 / 4.406 px,
+    # 29.67 / 29.30 % (unweighted, seed 3: 4.369 px, 28.42 %). Best gives 37.5 % of the pick's
     # pixels; the joint map differs from the pick's on 94 %.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])

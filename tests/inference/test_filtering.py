@@ -259,8 +259,8 @@ def test_load_predictor_filters_by_default_and_not_when_asked():
 
 
 def test_the_filter_improves_the_default_model_on_the_demo_pair():
-    # Measured on an EPYC (exact precision, the default best-kitti+fast-kitti): EPE 5.172 ->
-    # 4.401 px, bad-2 38.12 -> 30.14 % (best-kitti alone: 6.267 -> 5.141, 47.33 -> 40.77 %); a
+    # Measured on an EPYC (exact precision, the default best-kitti+fast-kitti): EPE 5.185 ->
+    # 4.426 px, bad-2 38.11 -> 30.72 % (best-kitti alone: 6.267 -> 5.141, 47.33 -> 40.77 %); a
     # filter that stops helping (or stops being applied) fails.
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
