@@ -10,10 +10,13 @@ from __future__ import annotations
 import argparse
 
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
+from deeppruner.inference.combine import split_model_spec
 from deeppruner.inference.demo import demo_asset_paths
+from deeppruner.inference.fusing import fusion_applies
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.predictor import FilteredPredictor
 from deeppruner.io import read_kitti_disparity, read_pair
+from deeppruner.network.fusion import load_fusion
 
 
 def main() -> None:
@@ -28,13 +31,16 @@ def main() -> None:
     left, right = read_pair(paths["left"], paths["right"])
     truth, valid = read_kitti_disparity(paths["gt"])
     for spec in args.specs:
-        # One network run per spec, filtered the ways --filter median / joint would filter it.
+        # One network run per spec, filtered the ways --filter median / joint / fusion would filter it.
         network = load_predictor(spec, precision=args.precision, filter="none")
         maps, uncertainties = network.predict_candidates(left, right, seed=args.seed)
         rows = [("median", FilteredPredictor(network).filter_candidates(left, maps, uncertainties)[0])]
         if len(maps) > 1:
             joint = FilteredPredictor(network, joint=True)
             rows.append(("joint", joint.filter_candidates(left, maps, uncertainties)[0]))
+        if fusion_applies(split_model_spec(spec)):
+            fused = FilteredPredictor(network, fusion=load_fusion())
+            rows.append(("fusion", fused.filter_candidates(left, maps, uncertainties, right_rgb=right)[0]))
         raw = network.pick_candidate(maps, uncertainties)[0]
         for filter_name, disparity in rows + [("none", raw)]:
             print(f"{spec} --filter {filter_name}: EPE {epe(disparity, truth, valid):.3f} px, "

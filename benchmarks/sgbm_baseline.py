@@ -10,12 +10,13 @@ surfaces and behaviour at discontinuities can be told apart.  Usage::
 
     pip install opencv-python-headless
     python benchmarks/sgbm_baseline.py [--count 20] [--versions 1 2] [--models best-kitti fast-kitti]
-        [--num-disp 128 192] [--filters none median joint] [--json OUT.json]
+        [--num-disp 128 192] [--filters none median joint fusion] [--json OUT.json]
 
 ``--filters`` runs every method as it comes (``none``) and followed by the product's weighted
 median (``median``, :func:`deeppruner.inference.filtering.weighted_median_filter`; for SGBM,
 which has no uncertainty, colour weights only), so the filter's gain is seen on SGBM too;
-``joint`` is ``--filter joint`` (models only: a combined model's maps filtered together).
+``joint`` is ``--filter joint`` (models only: a combined model's maps filtered together) and
+``fusion`` is ``--filter fusion`` (the embedded ``best-kitti+fast-kitti`` only).
 
 Accuracy only: the script prints no timings (runs on a busy machine must not be quoted).
 """
@@ -94,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="our presets or weight files (default: the two embedded defaults)")
     parser.add_argument("--num-disp", type=int, nargs="+", default=[128, 192],
                         help="SGBM disparity ranges, multiples of 16 (default 128 192)")
-    parser.add_argument("--filters", nargs="+", default=["none", "median"], choices=["none", "median", "joint"],
+    parser.add_argument("--filters", nargs="+", default=["none", "median"], choices=["none", "median", "joint", "fusion"],
                         help="each method without and/or with the weighted median (default both)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--json", default=None, help="also write the table as JSON here")
@@ -115,7 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     from deeppruner.errors import DeepPrunerInputError
     from deeppruner.evaluation.evaluate import write_report
     from deeppruner.evaluation.metrics import aggregate, compute_metrics
+    from deeppruner.inference.combine import split_model_spec
     from deeppruner.inference.filtering import filter_disparity
+    from deeppruner.inference.fusing import check_fusion_parts
     from deeppruner.inference.loading import load_predictor
     from deeppruner.inference.predictor import with_filter
 
@@ -140,8 +143,11 @@ def main(argv: list[str] | None = None) -> int:
         for spec in args.models:
             # The product's own --filter (with_filter, as predict applies it) on one loaded model.
             network = load_predictor(spec, precision="exact", filter="none")
-            for filter_name, suffix in (("none", ""), ("median", " + median"), ("joint", " + joint median")):
+            for filter_name, suffix in (("none", ""), ("median", " + median"), ("joint", " + joint median"),
+                                        ("fusion", " + median + fusion")):
                 if filter_name in args.filters:
+                    if filter_name == "fusion":
+                        check_fusion_parts(split_model_spec(spec))
                     predictor = with_filter(network, filter_name)
                     methods[f"deeppruner {spec}{suffix}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)
     except DeepPrunerInputError as exc:

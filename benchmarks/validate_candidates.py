@@ -7,7 +7,8 @@ maps and runs only the new pairs, and a killed run goes on from its last save, e
 and every Best x Fast pairing is then scored the ways ``predict`` would filter it: the default
 ``median`` (:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
 :func:`~deeppruner.inference.filtering.filter_disparity`) and the joint filter with Best's
-candidates weighted ``exp(-w)`` for each ``--joint-weights`` w.  The sets are the ones
+candidates weighted ``exp(-w)`` for each ``--joint-weights`` w, and ``--fusion`` files after the
+``median`` row (:func:`~deeppruner.inference.fusing.fuse_maps`, as ``--filter fusion`` runs them).  The sets are the ones
 ``deeppruner evaluate --dataset synthetic --synthetic-version V --synthetic-seed 1001 --count N
 --size 256 512 --precision exact`` reads (never the held-out seed 0; N = 100 by default, 300 for
 v2 since the session of 2026-12-18 16:20 UTC), and the scores are its per-pair means, so a row
@@ -47,7 +48,9 @@ from deeppruner.data import open_dataset
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.combine import combine_by_uncertainty
 from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
+from deeppruner.inference.fusing import fuse_maps
 from deeppruner.inference.loading import load_predictor
+from deeppruner.network.fusion import load_fusion
 from deeppruner.network.model import default_weights_path
 
 SIZE = (256, 512)
@@ -169,12 +172,14 @@ def rows_of_json(path: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
         raise ValueError(f"{path}: not a validation JSON with per-pair rows ({error})") from None
 
 
-def row_names(best: list[str], fast: list[str], joint_weights: list[float]) -> list[str]:
-    """The rows ``main`` scores, in order, for the given Best and Fast labels and joint weights."""
+def row_names(best: list[str], fast: list[str], joint_weights: list[float], fusions: list[str] = ()) -> list[str]:
+    """The rows ``main`` scores, in order, for the given Best and Fast labels, joint weights and
+    fusion labels."""
     names = [f"Best {label} alone, none" for label in best] + [f"Fast {label} alone, none" for label in fast]
     for bl, fl in itertools.product(best, fast):
         pair = f"Best {bl} + Fast {fl}"
         names += [f"{pair}, none", f"{pair}, median"] + [f"{pair}, joint exp(-{w:g})" for w in joint_weights]
+        names += [f"{pair}, fusion {label}" for label in fusions]
     return names
 
 
@@ -197,6 +202,9 @@ def main() -> None:
                         help="only run the named files into --cache (none has to be a pair); no scores")
     parser.add_argument("--joint-weights", type=float, nargs="*", default=[0.25, 0.5, 0.75], metavar="W",
                         help="joint filter with Best's candidates weighted exp(-W), for every pairing")
+    parser.add_argument("--fusion", nargs="*", default=[], metavar="LABEL=FILE",
+                        help="learned fusions (deeppruner.network.fusion files, or 'embedded') run on "
+                             "every pairing's median row, as --filter fusion does")
     parser.add_argument("--cache", type=Path, default=None, help="folder for the networks' cached maps")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--json", type=Path, default=None)
@@ -216,7 +224,9 @@ def main() -> None:
     if not args.maps_only and not (args.best and args.fast):
         parser.error("--best and --fast each need a file or preset (or pass --maps-only)")
     best_specs, fast_specs = _labelled(args.best), _labelled(args.fast)
-    names = row_names([label for label, _ in best_specs], [label for label, _ in fast_specs], args.joint_weights)
+    fusion_specs = _labelled(args.fusion)
+    names = row_names([label for label, _ in best_specs], [label for label, _ in fast_specs], args.joint_weights,
+                      [label for label, _ in fusion_specs])
     if not args.maps_only:
         try:  # before any network runs: a typo should not cost the whole scoring pass
             reference = reference_row(names, args.reference)
@@ -232,16 +242,22 @@ def main() -> None:
     if args.maps_only:
         return
     config = MedianFilterConfig()
+    fusions = [load_fusion(None if spec == "embedded" else spec) for _, spec in fusion_specs]
     # scored as they are made, so that only one row's maps are held at a time
     scores = [score(list(d), truths) for models in (best, fast) for d, _ in models.values()]
     for (bd, bu), (fd, fu) in itertools.product(best.values(), fast.values()):
         picks = [combine_by_uncertainty([bd[i], fd[i]], [bu[i], fu[i]]) for i in range(len(samples))]
         scores.append(score([p[0] for p in picks], truths))
-        scores.append(score([filter_disparity(p[0], s.left, p[1], config) for p, s in zip(picks, samples)], truths))
+        medians = [filter_disparity(p[0], s.left, p[1], config) for p, s in zip(picks, samples)]
+        scores.append(score(medians, truths))
         for w in args.joint_weights:
             joint = [filter_disparity(np.stack([bd[i], fd[i]]), s.left, np.stack([bu[i], fu[i]]), config,
                                       map_weights=(math.exp(-w), 1.0)) for i, s in enumerate(samples)]
             scores.append(score(joint, truths))
+        for net in fusions:  # what --filter fusion returns, from the same median maps
+            fused = [fuse_maps(net, s.left, s.right, np.stack([medians[i], bd[i], fd[i]]),
+                               np.stack([picks[i][1], bu[i], fu[i]])) for i, s in enumerate(samples)]
+            scores.append(score(fused, truths))
     print(f"v{args.version}, {args.count} pairs, seed {SEED}: EPE px / D1 % / bad-2 %, then each minus the"
           " reference's, mean +- standard error over the pairs")
     scored = list(zip(names, scores, strict=True))
@@ -249,6 +265,7 @@ def main() -> None:
     if args.json is not None:
         args.json.write_text(json.dumps({"version": args.version, "count": args.count, "seed": SEED,
                                          "best": dict(best_specs), "fast": dict(fast_specs),
+                                         "fusion": dict(fusion_specs),
                                          "rows": rows}, indent=1) + "\n")
 
 

@@ -266,3 +266,17 @@ echo "python -c \"from deeppruner.network.model import DeepPruner; from deepprun
 #     from the network with the narrower confidence range, then the weighted median filter
 #     (deeppruner.network.config.DEFAULT_MODEL). Once both are embedded, score it on the held-out set:
 echo "deeppruner evaluate --dataset synthetic --count 20 --size 256 512 --precision exact --model best-kitti+fast-kitti   # the default"
+
+# 11. The learned fusion after the filter (--filter fusion; what --filter auto, the default, runs
+#     for the embedded pair): the embedded pair's maps on 400 fresh version-1 pairs (seed 7001)
+#     and 400 version-2 pairs (seed 7002, with the wallpapers), two processes side by side (about
+#     5 s a pair each here), then 2000 steps of recipes/train_fusion.py (about 1 hour on 2 AVX2
+#     cores); chosen on the validation sets of step 9 (benchmarks/NOTES_train.md), embedded as
+#     src/deeppruner/assets/fusion_best_fast.pt.  It belongs to the two embedded files: after
+#     embedding a new Best or Fast, run this step again.
+python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out "$run/fusion_data" &
+python recipes/train_fusion.py maps --version 2 --seed 7002 --count 400 --out "$run/fusion_data" \
+  --texture-dir /usr/share/backgrounds &
+wait
+python recipes/train_fusion.py train --data "$run/fusion_data" --steps 2000 --out "$run/fusion"
+echo "cp $run/fusion/fusion.pt src/deeppruner/assets/fusion_best_fast.pt   # to embed it"

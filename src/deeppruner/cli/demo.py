@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     h, w = report.size
     if report.trained:
         print(f"model: {args.model}, weights {report.weights_source}, precision {report.precision}, "
-              f"filter {args.filter}")
+              f"filter {report.filter}")
     else:
         print(f"model: {split_model_spec(args.model)[0]} with UNTRAINED (randomly initialised) weights - no trained default "
               "ships with this installation, so the disparity below is meaningless; pass trained "

@@ -32,11 +32,16 @@ def add_filter_option(parser: Any) -> None:
     from ..inference.predictor import DEFAULT_FILTER, FILTERS
 
     parser.add_argument("--filter", default=DEFAULT_FILTER, choices=FILTERS,
-                        help="median (default): edge-aware weighted median of the disparity, guided "
+                        help="auto (default): fusion for the default model (the embedded "
+                             "best-kitti+fast-kitti), median for any other; "
+                             "median: edge-aware weighted median of the disparity, guided "
                              "by the left image and the uncertainty (deeppruner.inference.filtering; sharper "
                              "depth edges, fewer outliers; 1.2-1.7 s at 384x1248 on 2 CPU cores); "
                              "joint: for a '+'-combined model, the same filter over every network's map "
                              "at once instead of the per-pixel pick, the embedded Best's values weighted "
                              "exp(-0.5) (better on synthetic outdoor-like scenes, mixed on indoor-like "
                              "ones; about 1.3x the filter's time); "
+                             "fusion: median, then a small network trained on synthetic pairs that "
+                             "chooses per pixel among the filtered map and each network's own "
+                             "(deeppruner.inference.fusing; the embedded pair only); "
                              "none: the network's own map (as the official code gives it)")

@@ -61,7 +61,8 @@ def run(args: argparse.Namespace) -> int:
     predictor = load_predictor(args.model, args.preset, args.device, "torch", None, args.precision,
                                filter=args.filter)
     precision = getattr(predictor, "precision", args.precision)  # auto resolved: bf16 or fp32
-    settings = ServeSettings(model_name=model_label(args.model, args.preset), precision=precision, filter=args.filter,
+    settings = ServeSettings(model_name=model_label(args.model, args.preset), precision=precision,
+                             filter=getattr(predictor, "filter_name", "none"),
                              device=args.device, max_queue=args.max_queue, max_pixels=args.max_pixels,
                              max_body_bytes=int(args.max_body_mb * 2 ** 20), seed=args.seed)
     app = create_app(predictor, settings)

@@ -71,6 +71,7 @@ class DemoReport:
     size: tuple[int, int] = DEMO_SIZE
     notes: list[str] = field(default_factory=list)
     precision: str = "exact"
+    filter: str = "none"
 
 
 def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
@@ -80,8 +81,8 @@ def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
 
     ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS` (``auto``:
     :func:`~deeppruner.inference.precision.resolve_precision`; the report says which ran).
-    ``filter`` is ``"median"`` (:class:`~deeppruner.inference.predictor.FilteredPredictor`,
-    as ``predict`` does by default), ``"joint"`` or ``"none"``.  A preset without shipped weights runs with
+    ``filter`` is one of :data:`~deeppruner.inference.predictor.FILTERS` (``auto``, the default as
+    for ``predict``: :func:`~deeppruner.inference.loading.resolve_filter`; the report says which ran).  A preset without shipped weights runs with
     seeded random ones (``DemoReport.trained`` is then False).
 
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,
@@ -119,5 +120,6 @@ def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
     source = predictor.weights_source
     return DemoReport(timings, paths, source, trained=source != "random initialisation",
                       disparity=disparity, ground_truth=assets["gt"] if assets["gt"].is_file() else None,
-                      size=left.shape[:2], precision=predictor.precision)
+                      size=left.shape[:2], precision=predictor.precision,
+                      filter=getattr(predictor, "filter_name", "none"))
 

@@ -101,6 +101,24 @@ def resolve_backend(model: str | None, backend: str | None,
     return backend, onnx_path
 
 
+def resolve_filter(name: str, model: str | None = None, preset: str | None = None, random_weights: bool = False,
+                   backend: str | None = None, onnx_path: PathLike | None = None) -> str:
+    """The concrete ``--filter`` for these model options: ``auto`` is ``fusion`` for the embedded
+    ``best-kitti+fast-kitti`` (the default model) and ``median`` for anything else; ``fusion``
+    for another model is refused (one line).  Other names are checked and returned as given."""
+    from .fusing import check_fusion_parts, fusion_applies
+
+    check_filter(name)
+    if name not in ("auto", "fusion"):
+        return name
+    spec = default_model_spec(model, preset, random_weights, backend, onnx_path)
+    parts = split_model_spec(spec) if preset is None and onnx_path is None else [spec or preset]
+    if name == "fusion":
+        check_fusion_parts(parts, random_weights, backend)
+        return name
+    return "fusion" if fusion_applies(parts, random_weights, backend) else "median"
+
+
 def load_predictor(model: str | None = None, preset: str | None = None, device: str = "cpu",
                    backend: str | None = None, onnx_path: PathLike | None = None,
                    precision: str = "auto", random_weights: bool = False,
@@ -112,14 +130,15 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     :class:`~deeppruner.inference.combine.CombinedPredictor` that keeps each pixel from the least
     uncertain model.  With no model, preset or ONNX file it is ``DEFAULT_MODEL`` (:func:`default_model_spec`).
     ``precision`` (torch backend only) is one of :data:`PRECISIONS`; see :func:`apply_precision`.
-    ``filter`` is one of :data:`~deeppruner.inference.predictor.FILTERS`: ``"median"`` (the
-    default) wraps the predictor in :class:`FilteredPredictor`, ``"joint"`` too, filtering a
-    combined model's maps together; ``"none"`` gives the network's own map.
+    ``filter`` is one of :data:`~deeppruner.inference.predictor.FILTERS` (see :func:`resolve_filter`
+    for ``"auto"``, the default): ``"median"`` wraps the predictor in :class:`FilteredPredictor`,
+    ``"joint"`` too, filtering a combined model's maps together, and ``"fusion"`` (the embedded
+    ``best-kitti+fast-kitti`` only) adds the learned fusion; ``"none"`` gives the network's own map.
     """
     from ..network.devices import check_device
 
     check_device(device)
-    check_filter(filter)  # before the (slow) model load
+    filter = resolve_filter(filter, model, preset, random_weights, backend, onnx_path)  # before the (slow) load
     model = default_model_spec(model, preset, random_weights, backend, onnx_path)
     parts = split_model_spec(model)
     if len(parts) == 1:

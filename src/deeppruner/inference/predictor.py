@@ -83,12 +83,14 @@ class TorchPredictor(Predictor):
         return self.model.predict(left_rgb, right_rgb, seed=seed)
 
 
-FILTERS = ("median", "joint", "none")
-"""``--filter`` choices: ``median`` (:func:`deeppruner.inference.filtering.weighted_median_filter`
+FILTERS = ("auto", "median", "joint", "fusion", "none")
+"""``--filter`` choices: ``auto`` (``fusion`` for the embedded ``best-kitti+fast-kitti``, ``median``
+for any other model: :func:`deeppruner.inference.loading.resolve_filter`), ``median`` (:func:`deeppruner.inference.filtering.weighted_median_filter`
 on the predictor's map), ``joint`` (the same filter over every map of a combined model at once;
-``median`` for one network) or ``none``."""
+``median`` for one network), ``fusion`` (``median``, then the learned fusion of
+:mod:`deeppruner.inference.fusing`; the embedded Best + Fast pair only) or ``none``."""
 
-DEFAULT_FILTER = "median"
+DEFAULT_FILTER = "auto"
 """What ``predict``, ``evaluate``, ``demo`` and ``serve`` apply by default (and :func:`load_predictor`)."""
 
 
@@ -102,11 +104,20 @@ def check_filter(name: str) -> None:
 
 def with_filter(predictor: Predictor, name: str, device: str = "cpu") -> Predictor:
     """``predictor`` as ``--filter name`` asks: in a :class:`FilteredPredictor` (on ``device``)
-    for ``median`` and ``joint``, unchanged for ``none`` (:func:`check_filter` refuses anything else)."""
+    for ``median``, ``joint`` and ``fusion`` (with the embedded fusion weights; the caller checks
+    that ``predictor`` is the pair they were trained for), unchanged for ``none``
+    (:func:`check_filter` refuses anything else)."""
     check_filter(name)
+    if name == "auto":
+        raise ValueError("with_filter: resolve 'auto' first (deeppruner.inference.loading.resolve_filter)")
     if name == "none":
         return predictor
-    return FilteredPredictor(predictor, device=device, joint=name == "joint")
+    fusion = None
+    if name == "fusion":
+        from ..network.fusion import load_fusion
+
+        fusion = load_fusion(device=device)
+    return FilteredPredictor(predictor, device=device, joint=name == "joint", fusion=fusion)
 
 
 class FilteredPredictor(Predictor):
@@ -123,12 +134,14 @@ class FilteredPredictor(Predictor):
     wrapped predictor's.
     """
 
-    def __init__(self, base: Predictor, config: Any = None, device: str = "cpu", joint: bool = False) -> None:
+    def __init__(self, base: Predictor, config: Any = None, device: str = "cpu", joint: bool = False,
+                 fusion: Any = None) -> None:
         from .filtering import MedianFilterConfig
 
         self.base = base
         self.device = device
         self.joint = joint
+        self.fusion = fusion
         self.filter_config = config if config is not None else MedianFilterConfig()
         self.config = base.config
         self.weights_source = base.weights_source
@@ -138,6 +151,11 @@ class FilteredPredictor(Predictor):
     def precision(self) -> str:
         """The wrapped predictor's precision (``exact`` where it has none, e.g. ONNX)."""
         return str(getattr(self.base, "precision", "exact"))
+
+    @property
+    def filter_name(self) -> str:
+        """The ``--filter`` this applies: ``joint``, ``fusion`` or ``median``."""
+        return "joint" if self.joint else "fusion" if self.fusion is not None else "median"
 
     @property
     def model(self) -> Any:
@@ -155,18 +173,27 @@ class FilteredPredictor(Predictor):
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The wrapped prediction (all its maps with ``joint``) median-filtered, guided by the left image."""
-        return self.filter_candidates(left_rgb, *self.base.predict_candidates(left_rgb, right_rgb, seed=seed))
+        return self.filter_candidates(left_rgb, *self.base.predict_candidates(left_rgb, right_rgb, seed=seed),
+                                      right_rgb=right_rgb)
 
     def filter_candidates(self, left_rgb: np.ndarray, disparities: np.ndarray,
-                          uncertainties: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                          uncertainties: np.ndarray, right_rgb: np.ndarray | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
         """What :meth:`predict` returns, from the wrapped predictor's
         :meth:`~Predictor.predict_candidates` maps (M, H, W) of ``left_rgb``: lets one network run
-        be filtered several ways (``benchmarks/demo_pair_scores.py``)."""
+        be filtered several ways (``benchmarks/demo_pair_scores.py``).  ``right_rgb`` is needed
+        with a fusion (``--filter fusion``) and unused otherwise."""
         from .filtering import filter_disparity
+        from .fusing import fuse_maps
 
         if not self.joint:
             disparity, uncertainty = self.base.pick_candidate(disparities, uncertainties)
             filtered = filter_disparity(disparity, left_rgb, uncertainty, self.filter_config, self.device)
+            if self.fusion is not None:
+                if right_rgb is None:
+                    raise ValueError("FilteredPredictor.filter_candidates: the fusion needs right_rgb")
+                filtered = fuse_maps(self.fusion, left_rgb, right_rgb, np.concatenate([filtered[None], disparities]),
+                                     np.concatenate([uncertainty[None], uncertainties]), self.device)
             return filtered, uncertainty
         filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device,
                                     map_weights=self.base.candidate_weights())

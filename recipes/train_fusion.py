@@ -1,0 +1,178 @@
+"""Train the learned fusion of the embedded Best + Fast pair (``deeppruner.network.fusion``).
+
+Two steps, each resumable (re-run the same command after an interruption)::
+
+    python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out runs/fusion_data
+    python recipes/train_fusion.py maps --version 2 --seed 7002 --count 400 --out runs/fusion_data \\
+        --texture-dir /usr/share/backgrounds
+    python recipes/train_fusion.py train --data runs/fusion_data --steps 2000 --out runs/fusion
+
+``maps`` runs the embedded networks (``--precision auto``, PatchMatch seed 0, no filter) on fresh
+synthetic pairs — never the validation seed 1001 or the held-out seed 0 — and stores, per pair,
+the images, the truth, both networks' maps and the default's filtered pick (one ``.npz`` each;
+several processes with different ``--version``/``--seed`` can fill one folder side by side).
+``train`` fits :class:`~deeppruner.network.fusion.FusionNet` to those maps (smooth-L1 on valid
+pixels, random 128x256 crops, batch 4, AdamW with a one-cycle learning rate) and writes
+``fusion.pt`` (config and weights, read by :func:`~deeppruner.network.fusion.load_fusion`) and ``log.jsonl``; ``last.pt``
+lets it resume.  The numbers it gave are in ``benchmarks/NOTES_train.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from deeppruner.data import open_dataset
+from deeppruner.inference.combine import combine_by_uncertainty
+from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
+from deeppruner.inference.loading import load_predictor
+from deeppruner.network.fusion import FusionConfig, FusionNet, save_fusion
+
+SIZE = (256, 512)
+CROP = (128, 256)
+MAPS = ("dm", "db", "df", "um", "ub", "uf")  # filtered pick, Best, Fast; then their range widths
+
+
+def make_maps(version: int, seed: int, count: int, out: Path, texture_dirs: list[str]) -> None:
+    """One ``.npz`` per synthetic pair with everything ``train`` needs (skips those already there)."""
+    out.mkdir(parents=True, exist_ok=True)
+    extra = {"texture_dirs": tuple(texture_dirs)} if texture_dirs else {}
+    data = open_dataset("synthetic", None, None, count=count, size=SIZE, version=version, seed=seed, **extra)
+    best = load_predictor("best-kitti", precision="auto", filter="none")
+    fast = load_predictor("fast-kitti", precision="auto", filter="none")
+    start = time.perf_counter()
+    for i in range(count):
+        path = out / f"v{version}_s{seed}_{i:05d}.npz"
+        if path.exists():
+            continue
+        sample = data[i]
+        db, ub = best.predict(sample.left, sample.right, seed=0)
+        df, uf = fast.predict(sample.left, sample.right, seed=0)
+        pick, um = combine_by_uncertainty([db, df], [ub, uf])
+        dm = filter_disparity(pick, sample.left, um, MedianFilterConfig())
+        tmp = path.with_suffix(".tmp.npz")  # a killed run leaves no half-written pair
+        np.savez(tmp, left=sample.left, right=sample.right, gt=sample.disparity.astype(np.float32),
+                 valid=sample.valid, db=db, ub=ub, df=df, uf=uf, dm=dm, um=um)
+        tmp.replace(path)
+        print(f"{path.name}: {i + 1}/{count}, {time.perf_counter() - start:.0f} s", flush=True)
+
+
+def _load(path: Path) -> dict[str, torch.Tensor]:
+    with np.load(path) as z:
+        pair = {k: torch.from_numpy(z[k].astype(np.float32)) for k in MAPS + ("gt",)}
+        pair["valid"] = torch.from_numpy(z["valid"].astype(bool))
+        for k in ("left", "right"):
+            pair[k] = torch.from_numpy(np.ascontiguousarray(z[k].transpose(2, 0, 1)))  # uint8 (3, H, W)
+    return pair
+
+
+def _batch(pairs: list[dict[str, torch.Tensor]], rng: np.random.Generator) -> dict[str, torch.Tensor]:
+    """Random CROP windows of ``pairs``, stacked: images (B, 3, h, w), maps (B, 1, h, w)."""
+    out: dict[str, list[torch.Tensor]] = {}
+    for pair in pairs:
+        h, w = pair["gt"].shape
+        y, x = int(rng.integers(0, h - CROP[0] + 1)), int(rng.integers(0, w - CROP[1] + 1))
+        for k, v in pair.items():
+            window = v[..., y:y + CROP[0], x:x + CROP[1]]
+            out.setdefault(k, []).append(window if v.dim() == 3 else window[None])
+    return {k: torch.stack(v) for k, v in out.items()}
+
+
+def fuse_batch(model: FusionNet, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    """The model's (B, 1, h, w) disparity for a batch of stored maps."""
+    return model(batch["left"], batch["right"], torch.cat([batch[k] for k in MAPS[:3]], 1),
+                 torch.cat([batch[k] for k in MAPS[3:]], 1))
+
+
+def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads: int, seed: int) -> None:
+    """Fit a fresh :class:`FusionNet` to the maps in ``data``; resumes from ``out/last.pt``."""
+    torch.set_num_threads(threads)
+    files = sorted(data.glob("*.npz"))
+    if not files:
+        raise SystemExit(f"error: {data}: no .npz maps (run the maps step first)")
+    out.mkdir(parents=True, exist_ok=True)
+    pairs = [_load(f) for f in files]
+    torch.manual_seed(seed)
+    model = FusionNet(FusionConfig())
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.05)
+    rng = np.random.default_rng(seed)
+    step = 0
+    last = out / "last.pt"
+    if last.exists():
+        state = torch.load(last, weights_only=True)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        sched.load_state_dict(state["sched"])
+        rng.bit_generator.state = json.loads(state["rng"])
+        step = int(state["step"])
+        print(f"resumed at step {step}", flush=True)
+    print(f"{len(pairs)} pairs, steps {step}-{steps}", flush=True)
+    start, window = time.perf_counter(), []
+    with (out / "log.jsonl").open("a") as log:
+        while step < steps:
+            batch = _batch([pairs[i] for i in rng.integers(0, len(pairs), batch_size)], rng)
+            valid = batch["valid"]
+            pred = fuse_batch(model, batch)
+            loss = F.smooth_l1_loss(pred[valid], batch["gt"][valid])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            step += 1
+            window.append((loss.item(), (pred[valid] - batch["gt"][valid]).abs().mean().item(),
+                           (batch["dm"][valid] - batch["gt"][valid]).abs().mean().item()))
+            if step % 50 == 0 or step == steps:
+                mean = np.mean(window, 0)
+                window = []
+                row = {"step": step, "loss": mean[0], "epe": mean[1], "epe_filtered": mean[2],
+                       "lr": sched.get_last_lr()[0], "seconds": time.perf_counter() - start}
+                log.write(json.dumps(row) + "\n")
+                log.flush()
+                print(json.dumps(row), flush=True)
+            if step % 250 == 0 or step == steps:
+                tmp = out / "last.tmp.pt"
+                torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+                            "rng": json.dumps(rng.bit_generator.state), "step": step}, tmp)
+                tmp.replace(last)
+    save_fusion(model, out / "fusion.pt")
+    print(f"wrote {out / 'fusion.pt'}", flush=True)
+
+
+def main() -> None:
+    """Command line: ``maps`` or ``train``."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    m = sub.add_parser("maps", help="run the embedded pair on fresh synthetic pairs")
+    m.add_argument("--version", type=int, choices=(1, 2), required=True)
+    m.add_argument("--seed", type=int, required=True)
+    m.add_argument("--count", type=int, default=400)
+    m.add_argument("--out", type=Path, required=True)
+    m.add_argument("--texture-dir", action="append", default=[])
+    m.add_argument("--threads", type=int, default=1)
+    t = sub.add_parser("train", help="fit the fusion network to the stored maps")
+    t.add_argument("--data", type=Path, required=True)
+    t.add_argument("--out", type=Path, required=True)
+    t.add_argument("--steps", type=int, default=2000)
+    t.add_argument("--batch-size", type=int, default=4)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    if args.command == "maps":
+        if args.seed in (0, 1001):
+            parser.error("--seed 0 is the held-out set and 1001 the validation set; use another")
+        torch.set_num_threads(args.threads)
+        make_maps(args.version, args.seed, args.count, args.out, args.texture_dir)
+    else:
+        train(args.data, args.steps, args.out, args.batch_size, args.lr, args.threads, args.seed)
+
+
+if __name__ == "__main__":
+    main()

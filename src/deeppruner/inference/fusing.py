@@ -1,0 +1,61 @@
+"""Running the learned fusion (:mod:`deeppruner.network.fusion`) on numpy maps.
+
+``--filter fusion`` median-filters the default pair's per-pixel pick as ``--filter median`` does,
+then lets :class:`~deeppruner.network.fusion.FusionNet` choose per pixel among that filtered map
+and each network's own map.  Its weights were trained on the embedded Best and Fast files' maps
+only, so :func:`check_fusion_parts` refuses any other model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "check_fusion_parts", "fuse_maps", "fusion_applies"]
+
+FUSION_PARTS = ("best-kitti", "fast-kitti")
+"""The ``--model`` parts the embedded fusion was trained for (their embedded weights), in order."""
+
+FUSION_TRAINED_ON = {
+    "best-kitti": "711e6ddd83ca25c39c6d89d2ef719008378323f33c6590b23bb8e2e63272942b",
+    "fast-kitti": "ff48661d2b7f83955ae86e8124f591a35c20a2d0d28f9861fd70d52912e64aab",
+}
+"""sha256 of the embedded weights files whose maps trained the embedded fusion: a new Best or Fast
+file needs a new fusion (``recipes/default_model.sh`` step 11; ``tests/inference/test_fusing.py``
+checks that the installed files are these)."""
+
+
+def fusion_applies(parts: Sequence[str | None], random_weights: bool = False, backend: str | None = None) -> bool:
+    """Whether the embedded fusion was trained for this model: the embedded ``best-kitti`` and
+    ``fast-kitti`` weights, in that order, on the torch backend."""
+    return tuple(parts) == FUSION_PARTS and not random_weights and backend in (None, "torch")
+
+
+def check_fusion_parts(parts: Sequence[str | None], random_weights: bool = False, backend: str | None = None) -> None:
+    """Refuse ``--filter fusion`` for anything but the embedded ``best-kitti+fast-kitti`` (one line)."""
+    from ..errors import DeepPrunerInputError
+
+    if not fusion_applies(parts, random_weights, backend):
+        model = "+".join(str(p) for p in parts)
+        raise DeepPrunerInputError(
+            f"--filter fusion: its weights were trained on the maps of the embedded {'+'.join(FUSION_PARTS)} "
+            f"(torch backend) only, not --model {model}{' --random-weights' if random_weights else ''}; "
+            "use --filter median")
+
+
+def fuse_maps(model: Any, left_rgb: np.ndarray, right_rgb: np.ndarray, disparities: np.ndarray,
+              uncertainties: np.ndarray, device: str = "cpu") -> np.ndarray:
+    """``model``'s fused HxW float32 disparity from (M, H, W) candidate maps (the filtered map
+    first, then each network's) and their uncertainties, for the HxWx3 uint8 pair."""
+    def image(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.array(a)).permute(2, 0, 1)[None].to(device)  # a copy: Pillow arrays are read-only
+
+    def maps(a: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))[None].to(device)
+
+    with torch.inference_mode():
+        out = model(image(left_rgb), image(right_rgb), maps(disparities), maps(uncertainties))
+    return out[0, 0].float().cpu().numpy()

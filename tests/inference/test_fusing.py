@@ -1,0 +1,110 @@
+"""``--filter fusion``: the learned fusion after the median filter (deeppruner.inference.fusing)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deeppruner import DeepPrunerInputError
+from deeppruner.cli import main
+from deeppruner.evaluation.metrics import bad_pixel, epe
+from deeppruner.inference.combine import CombinedPredictor
+from deeppruner.inference.demo import demo_asset_paths
+from deeppruner.inference.filtering import filter_disparity
+from deeppruner.inference.fusing import check_fusion_parts, fuse_maps
+from deeppruner.inference.loading import load_predictor
+from deeppruner.inference.pairs import read_pair
+from deeppruner.inference.predictor import FilteredPredictor
+from deeppruner.io import read_kitti_disparity
+from deeppruner.network.fusion import FusionConfig, FusionNet, embedded_fusion_path, load_fusion, save_fusion
+
+
+def test_fusion_is_refused_for_every_model_but_the_embedded_pair(tmp_path, capsys):
+    check_fusion_parts(["best-kitti", "fast-kitti"])
+    for parts in (["best-kitti"], ["fast-kitti", "best-kitti"], ["best-kitti", "mine.pt"]):
+        with pytest.raises(DeepPrunerInputError, match="--filter fusion: its weights were trained"):
+            check_fusion_parts(parts)
+    with pytest.raises(DeepPrunerInputError, match="--random-weights"):
+        check_fusion_parts(["best-kitti", "fast-kitti"], random_weights=True)
+    with pytest.raises(DeepPrunerInputError, match="--filter fusion"):
+        load_predictor("best-kitti", filter="fusion")
+    out = tmp_path / "d"
+    assert main(["demo", "--model", "fast-kitti", "--filter", "fusion", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--filter fusion" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_fusion_files_round_trip_and_bad_files_get_one_line(tmp_path):
+    net = FusionNet(FusionConfig(channels=4, dilations=(1, 2)))
+    path = tmp_path / "f.pt"
+    save_fusion(net, path)
+    back = load_fusion(path)
+    assert back.config == net.config and not back.training
+    for a, b in zip(net.state_dict().values(), back.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(DeepPrunerInputError, match="no such fusion weights file"):
+        load_fusion(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(DeepPrunerInputError, match="junk.pt: not a fusion weights file"):
+        load_fusion(junk)
+    torch.save({"state_dict": net.state_dict()}, junk)  # no config
+    with pytest.raises(DeepPrunerInputError, match="not a fusion weights file"):
+        load_fusion(junk)
+
+
+def test_the_embedded_fusion_loads_and_fuse_maps_matches_the_module():
+    assert embedded_fusion_path().is_file()
+    net = load_fusion()
+    assert net.config == FusionConfig()
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 256, (64, 96, 3), dtype=np.uint8)
+    right = np.roll(left, -4, axis=1)
+    d = np.stack([np.full((64, 96), v, np.float32) for v in (4.0, 5.0, 3.0)])
+    u = np.ones_like(d)
+    got = fuse_maps(net, left, right, d, u)
+    with torch.no_grad():
+        want = net(torch.from_numpy(left).permute(2, 0, 1)[None], torch.from_numpy(right).permute(2, 0, 1)[None],
+                   torch.from_numpy(d)[None], torch.from_numpy(u)[None])[0, 0].numpy()
+    assert got.shape == (64, 96) and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
+    assert np.all(got >= 3.0 - 2.0) and np.all(got <= 5.0 + 2.0)  # within the candidates and the bound
+
+
+def test_fusion_runs_after_the_median_of_the_pick_and_improves_the_demo_pair():
+    assets = demo_asset_paths()
+    left, right = read_pair(assets["left"], assets["right"])
+    gt, valid = read_kitti_disparity(assets["gt"])
+    fused = load_predictor(precision="exact", filter="fusion")
+    assert isinstance(fused, FilteredPredictor) and isinstance(fused.base, CombinedPredictor)
+    assert fused.fusion is not None
+    maps, unc = fused.base.predict_candidates(left, right, seed=3)
+    pick, pick_u = fused.base.pick_candidate(maps, unc)
+    median = filter_disparity(pick, left, pick_u)
+    d, u = fused.filter_candidates(left, maps, unc, right_rgb=right)
+    np.testing.assert_array_equal(u, pick_u)  # the uncertainty stays the networks' own
+    want = fuse_maps(fused.fusion, left, right, np.concatenate([median[None], maps]),
+                     np.concatenate([pick_u[None], unc]))
+    np.testing.assert_array_equal(d, want)
+    with pytest.raises(ValueError, match="needs right_rgb"):
+        fused.filter_candidates(left, maps, unc)
+    # Measured on a 2-core AVX2 EPYC (exact kernels, benchmarks/demo_pair_scores.py), seed 0 / seed 3
+    # (this test's): --filter median 4.426 / 4.369 px, bad-2 30.72 / 30.36 %; --filter fusion
+    # 4.347 / 4.325 px, 29.20 / 28.56 %.
+    assert epe(d, gt, valid) < epe(median, gt, valid) - 0.02
+    assert bad_pixel(d, gt, valid, 2.0) < bad_pixel(median, gt, valid, 2.0) - 0.5
+
+
+def test_the_embedded_networks_are_the_files_the_fusion_was_trained_on():
+    import hashlib
+
+    from deeppruner.inference.fusing import FUSION_PARTS, FUSION_TRAINED_ON
+    from deeppruner.network.model import default_weights_path
+
+    for preset in FUSION_PARTS:
+        path = default_weights_path(preset)
+        assert path is not None, preset
+        assert hashlib.sha256(path.read_bytes()).hexdigest() == FUSION_TRAINED_ON[preset], (
+            f"{path} changed: train the fusion again on the new pair (recipes/default_model.sh step 11)")
