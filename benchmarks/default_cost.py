@@ -7,7 +7,10 @@ ratio against the first spec (by default Best alone, filtered: the default befor
 combination).  Usage::
 
     python benchmarks/default_cost.py [--size 384 1248] [--threads 2] [--repeats 3]
-        [--precision fp32] [--filter median] [--models best-kitti fast-kitti best-kitti+fast-kitti]
+        [--precision fp32] [--filters median] [--models best-kitti fast-kitti best-kitti+fast-kitti]
+
+Every model runs with every ``--filters`` entry (``median fusion`` times the default pair with
+and without the learned fusion in one run; a filter a model does not take is skipped).
 
 Timings are only meaningful on an otherwise idle machine (stop any training run first).
 """
@@ -24,6 +27,8 @@ import torch
 def main() -> None:
     """Print the timings and ratios."""
     from deeppruner.data import SyntheticStereo
+    from deeppruner.inference.combine import split_model_spec
+    from deeppruner.inference.fusing import fusion_applies
     from deeppruner.inference.loading import load_predictor
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -31,17 +36,19 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--precision", default="fp32")
-    parser.add_argument("--filter", default="median")
+    parser.add_argument("--filters", nargs="+", default=["median"])
     parser.add_argument("--models", nargs="+", default=["best-kitti", "fast-kitti", "best-kitti+fast-kitti"])
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
     h, w = args.size
-    print(f"{h}x{w}, {args.threads} threads, {args.precision}, --filter {args.filter}, "
+    print(f"{h}x{w}, {args.threads} threads, {args.precision}, "
           f"median of {args.repeats} (after one warm-up)")
     base = None
-    for spec in args.models:
-        predictor = load_predictor(spec, precision=args.precision, filter=args.filter)
+    runs = [(spec, f) for spec in args.models for f in args.filters
+            if f != "fusion" or fusion_applies(split_model_spec(spec))]
+    for spec, filter_name in runs:
+        predictor = load_predictor(spec, precision=args.precision, filter=filter_name)
         predictor.predict(sample.left, sample.right)  # warm-up
         times = []
         for _ in range(args.repeats):
@@ -50,7 +57,8 @@ def main() -> None:
             times.append(time.perf_counter() - start)
         t = statistics.median(times)
         base = base or t
-        print(f"{spec:28s} {t:7.3f} s   {t / base:.2f}x {args.models[0]}")
+        label = f"{spec} --filter {filter_name}"
+        print(f"{label:44s} {t:7.3f} s   {t / base:.2f}x {runs[0][0]} --filter {runs[0][1]}")
 
 
 if __name__ == "__main__":

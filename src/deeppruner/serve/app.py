@@ -151,7 +151,9 @@ class Service:
     def health(self) -> dict[str, Any]:
         """What ``GET /healthz`` answers."""
         s = self.settings
-        return {"status": "ok", "model": s.model_name, "precision": s.precision, "filter": s.filter,
+        # the filter the predictor applies (what --filter auto resolved to), else the settings' name
+        filter_name = getattr(self.predictor, "filter_name", None) or s.filter
+        return {"status": "ok", "model": s.model_name, "precision": s.precision, "filter": filter_name,
                 "device": s.device, "queue_length": self.queue.waiting, "busy": self.queue.running,
                 "max_queue": s.max_queue, "max_pixels": s.max_pixels,
                 "max_body_bytes": s.max_body_bytes, "served": self.served}
