@@ -127,7 +127,9 @@ class FilteredPredictor(Predictor):
     (:meth:`Predictor.predict_candidates`: every part's of a combined model; one network has one),
     each map's candidates weighted by :meth:`Predictor.candidate_weights`, else the map
     :meth:`Predictor.predict` returns (:meth:`Predictor.pick_candidate` of those maps: a combined
-    model's per-pixel pick).  The uncertainty is
+    model's per-pixel pick).  With ``fusion`` (a :class:`~deeppruner.network.fusion.FusionNet`,
+    ``--filter fusion``), that filtered map and every part's own are then fused
+    (:func:`~deeppruner.inference.fusing.fuse_maps`).  The uncertainty is
     the networks' unfiltered one (for ``joint`` the smallest of the maps', which is the pick's).
     The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
