@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -90,8 +91,10 @@ def fuse_batch(model: FusionNet, batch: dict[str, torch.Tensor]) -> torch.Tensor
                  torch.cat([batch[k] for k in MAPS[3:]], 1))
 
 
-def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads: int, seed: int) -> None:
-    """Fit a fresh :class:`FusionNet` to the maps in ``data``; resumes from ``out/last.pt``."""
+def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads: int, seed: int,
+          config: FusionConfig) -> None:
+    """Fit a fresh :class:`FusionNet` of shape ``config`` to the maps in ``data``; resumes from
+    ``out/last.pt``."""
     torch.set_num_threads(threads)
     files = sorted(data.glob("*.npz"))
     if not files:
@@ -99,7 +102,7 @@ def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads
     out.mkdir(parents=True, exist_ok=True)
     pairs = [_load(f) for f in files]
     torch.manual_seed(seed)
-    model = FusionNet(FusionConfig())
+    model = FusionNet(config)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=steps, pct_start=0.05)
     rng = np.random.default_rng(seed)
@@ -107,6 +110,10 @@ def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads
     last = out / "last.pt"
     if last.exists():
         state = torch.load(last, weights_only=True)
+        saved = state.get("fusion_config", asdict(FusionConfig()))  # runs before --scale had the default shape
+        if FusionConfig(**saved) != config:
+            raise SystemExit(f"error: {last}: trained with {FusionConfig(**saved)}, not {config}; "
+                             "resume with the same shape or use another --out")
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
         sched.load_state_dict(state["sched"])
@@ -139,7 +146,8 @@ def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads
             if step % 250 == 0 or step == steps:
                 tmp = out / "last.tmp.pt"
                 torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-                            "rng": json.dumps(rng.bit_generator.state), "step": step}, tmp)
+                            "rng": json.dumps(rng.bit_generator.state), "step": step,
+                            "fusion_config": asdict(config)}, tmp)
                 tmp.replace(last)
     save_fusion(model, out / "fusion.pt")
     print(f"wrote {out / 'fusion.pt'}", flush=True)
@@ -164,6 +172,8 @@ def main() -> None:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--scale", type=int, default=1, help="resolution divisor of the residual blocks (FusionConfig.scale)")
+    t.add_argument("--channels", type=int, default=32)
     args = parser.parse_args()
     if args.command == "maps":
         if args.seed in (0, 1001):
@@ -171,7 +181,8 @@ def main() -> None:
         torch.set_num_threads(args.threads)
         make_maps(args.version, args.seed, args.count, args.out, args.texture_dir)
     else:
-        train(args.data, args.steps, args.out, args.batch_size, args.lr, args.threads, args.seed)
+        config = FusionConfig(channels=args.channels, scale=args.scale)
+        train(args.data, args.steps, args.out, args.batch_size, args.lr, args.threads, args.seed, config)
 
 
 if __name__ == "__main__":

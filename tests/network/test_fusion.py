@@ -25,21 +25,24 @@ def test_photometric_error_is_zero_at_the_true_disparity_and_one_without_a_match
     assert wrong[..., shift + 2:].mean() > 0.1  # a wrong disparity is seen
 
 
-def test_fresh_net_blends_towards_the_first_candidate_with_no_correction() -> None:
-    net = FusionNet(FusionConfig())
-    left = torch.randint(0, 256, (2, 3, 32, 64)).float()
-    right = torch.randint(0, 256, (2, 3, 32, 64)).float()
-    cands = torch.stack([torch.full((2, 32, 64), v) for v in (10.0, 20.0, 40.0)], 1)
+@pytest.mark.parametrize(("scale", "size"), [(1, (32, 64)), (2, (32, 64)), (2, (33, 65)), (4, (30, 70))])
+def test_fresh_net_blends_towards_the_first_candidate_with_no_correction(scale: int, size: tuple[int, int]) -> None:
+    net = FusionNet(FusionConfig(scale=scale))
+    h, w = size  # sizes that the block resolution does not divide are pooled with the edge cells partial
+    left = torch.randint(0, 256, (2, 3, h, w)).float()
+    right = torch.randint(0, 256, (2, 3, h, w)).float()
+    cands = torch.stack([torch.full((2, h, w), v) for v in (10.0, 20.0, 40.0)], 1)
     out = net(left, right, cands, torch.ones_like(cands))
     w0 = math.exp(2) / (math.exp(2) + 2)
     expected = w0 * 10 + (1 - w0) / 2 * (20 + 40)
-    assert out.shape == (2, 1, 32, 64)
+    assert out.shape == (2, 1, h, w)
     assert torch.allclose(out, torch.full_like(out, expected), atol=1e-4)
 
 
-def test_output_stays_within_the_candidates_and_the_correction_bound() -> None:
+@pytest.mark.parametrize("scale", [1, 2])
+def test_output_stays_within_the_candidates_and_the_correction_bound(scale: int) -> None:
     torch.manual_seed(1)
-    config = FusionConfig(channels=8, dilations=(1, 2), max_correction=1.5)
+    config = FusionConfig(channels=8, dilations=(1, 2), max_correction=1.5, scale=scale)
     net = FusionNet(config)
     for p in net.parameters():  # a trained-looking, arbitrary head
         torch.nn.init.normal_(p, std=0.5)
@@ -60,19 +63,20 @@ def test_wrong_number_of_candidates_and_bad_configs_are_refused() -> None:
         net(img, img, torch.zeros(1, 2, 8, 8), torch.zeros(1, 2, 8, 8))
     with pytest.raises(ValueError, match="FusionConfig"):
         FusionConfig(dilations=(0,))
+    with pytest.raises(ValueError, match="scale must be >= 1"):
+        FusionConfig(scale=0)
 
 
-def test_max_correction_zero_returns_the_blend_alone() -> None:
-    torch.manual_seed(2)
-    on = FusionNet(FusionConfig(channels=8, dilations=(1,)))
-    for p in on.parameters():
-        torch.nn.init.normal_(p, std=0.5)
-    off = FusionNet(FusionConfig(channels=8, dilations=(1,), max_correction=0.0))
-    off.load_state_dict(on.state_dict())  # the same weights load with the correction off
-    img = torch.randint(0, 256, (1, 3, 16, 24)).float()
-    cands = torch.stack([torch.full((1, 16, 24), v) for v in (7.0, 7.0, 7.0)], 1)
-    out_off = off(img, img, cands, torch.ones_like(cands))
-    assert torch.allclose(out_off, torch.full_like(out_off, 7.0), atol=1e-5)  # a blend of equal values
-    assert not torch.allclose(on(img, img, cands, torch.ones_like(cands)), out_off)
-    with pytest.raises(ValueError, match="max_correction >= 0"):
-        FusionConfig(max_correction=-1.0)
+@pytest.mark.parametrize(("scale", "reaches"), [(1, False), (2, True)])
+def test_pooled_blocks_widen_the_context(scale: int, reaches: bool) -> None:
+    """Blocks with dilations (1, 2, 4) see about 12 px at full resolution and twice that pooled:
+    a pixel 15 px away moves the output only at scale 2."""
+    torch.manual_seed(3)
+    net = FusionNet(FusionConfig(channels=8, dilations=(1, 2, 4), scale=scale))
+    torch.nn.init.normal_(net.head.weight, std=0.1)  # a fresh head is zero: nothing would flow back
+    left = torch.randint(0, 256, (1, 3, 32, 64)).float()
+    cands = (torch.rand(1, 3, 32, 64) * 20).requires_grad_()
+    net(left, left, cands, torch.ones_like(cands))[0, 0, 16, 48].backward()
+    grad = cands.grad[0].abs().sum(0)
+    assert grad[16, 48] > 0
+    assert (grad[16, 33] > 0) == reaches

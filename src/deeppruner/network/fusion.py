@@ -6,7 +6,7 @@ places, and the pick by range width keeps the better value far less often than a
 would (``benchmarks/NOTES_train.md``).  :class:`FusionNet` looks at every candidate at once —
 the filtered map and each network's own map, their range widths and how well the right image
 matches the left at each of them — and predicts per pixel a soft choice among the candidates
-plus a small bounded correction.  It is trained on synthetic pairs only (``recipes/fusion.py``).
+plus a small bounded correction.  It is trained on synthetic pairs only (``recipes/train_fusion.py``).
 
 Layout: images (B, 3, H, W) with 8-bit values (0-255); ``disparities`` and ``uncertainties``
 (B, M, H, W) in input pixels, candidate 0 being the filtered map; output (B, 1, H, W) pixels.
@@ -40,17 +40,21 @@ class FusionConfig:
     * ``max_correction``: bound (px) of the additive correction (``tanh``-limited), so the output
       stays within a few pixels of the candidates' blend; 0 switches it off (the head keeps its
       unused correction channel, so weights trained with a correction load either way).
+    * ``scale``: the residual blocks run at 1/``scale`` of the input resolution (average-pooled),
+      their output upsampled and refined by one more block at full resolution; 1 runs them all at
+      full resolution.  At 2 the blocks cost a quarter and see twice the context.
     """
 
     candidates: int = 3
     channels: int = 32
     dilations: tuple[int, ...] = (1, 2, 4, 8, 16, 1)
     max_correction: float = 2.0
+    scale: int = 1
 
     def __post_init__(self) -> None:
         if (self.candidates < 1 or self.channels < 1 or not self.dilations or min(self.dilations) < 1
-                or self.max_correction < 0):
-            raise ValueError(f"FusionConfig: candidates, channels and dilations must be >= 1 and "
+                or self.max_correction < 0 or self.scale < 1):
+            raise ValueError(f"FusionConfig: candidates, channels, dilations and scale must be >= 1 and "
                              f"max_correction >= 0, got {self}")
         object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
 
@@ -102,6 +106,10 @@ class FusionNet(nn.Module):
         # candidates relative to it, every candidate's range width
         self.stem = nn.Conv2d(3 + m + 1 + (m - 1) + m, c, 3, padding=1)
         self.blocks = nn.Sequential(*[_Block(c, d) for d in self.config.dilations])
+        if self.config.scale > 1:
+            # the pooled path loses pixel-exact edges; a full-resolution block on the sum of the
+            # stem's features and the upsampled blocks' puts them back
+            self.refine = _Block(c, 1)
         self.head = nn.Conv2d(c, m + 1, 3, padding=1)
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
@@ -124,7 +132,15 @@ class FusionNet(nn.Module):
         # range, disparities tens of pixels, range widths up to tens of pixels
         relative = ((disparities[:, 1:] - first) / 4.0).clamp(-3.0, 3.0)
         x = torch.cat([left - 0.5, errors * 4.0, first / 64.0, relative, uncertainties / 10.0], 1)
-        y = self.head(self.blocks(F.leaky_relu(self.stem(x), 0.1)))
+        features = F.leaky_relu(self.stem(x), 0.1)
+        s = self.config.scale
+        if s > 1:
+            coarse = self.blocks(F.avg_pool2d(features, s, ceil_mode=True))
+            up = F.interpolate(coarse, size=features.shape[-2:], mode="bilinear", align_corners=False)
+            features = self.refine(features + up)
+        else:
+            features = self.blocks(features)
+        y = self.head(features)
         blend = (torch.softmax(y[:, :m], 1) * disparities).sum(1, keepdim=True)
         bound = self.config.max_correction
         if bound == 0:

@@ -1,0 +1,66 @@
+"""Time the learned fusion network alone (``deeppruner.network.fusion``) for several weight files.
+
+The fusion runs after both networks and the median filter in ``--filter fusion``; this times only
+its forward pass at a user-sized input (inference mode, float32), the median of ``--repeats``,
+each file's ratio against the first (by default the embedded file).  The maps are those of one
+synthetic pair, though the cost does not depend on their values.  Usage::
+
+    python benchmarks/fusion_cost.py [--size 384 1248] [--threads 2] [--repeats 5]
+        [--fusion LABEL=FILE ...]
+
+Timings are only meaningful on an otherwise idle machine (stop any training run first).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+
+def main() -> None:
+    """Print each fusion file's time and ratio."""
+    from deeppruner.data import SyntheticStereo
+    from deeppruner.network.fusion import embedded_fusion_path, load_fusion
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", type=int, nargs=2, default=[384, 1248], metavar=("H", "W"))
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--fusion", action="append", default=[], metavar="LABEL=FILE",
+                        help="a fusion weights file to time (repeatable); the embedded one is always first")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    files = [("embedded", str(embedded_fusion_path()))]
+    for item in args.fusion:
+        label, sep, path = item.partition("=")
+        if not sep:
+            parser.error(f"--fusion {item}: expected LABEL=FILE")
+        files.append((label, path))
+    sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
+    left = torch.from_numpy(sample.left).permute(2, 0, 1)[None]
+    right = torch.from_numpy(sample.right).permute(2, 0, 1)[None]
+    truth = torch.from_numpy(sample.disparity.astype("float32"))[None, None]
+    disparities = torch.cat([truth, truth + 1.0, truth - 1.0], 1)
+    uncertainties = torch.ones_like(disparities)
+    h, w = args.size
+    print(f"fusion alone, {h}x{w}, {args.threads} threads, fp32, median of {args.repeats} (after one warm-up)")
+    base = None
+    for label, path in files:
+        model = load_fusion(path)
+        with torch.inference_mode():
+            model(left, right, disparities, uncertainties)
+            times = []
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                model(left, right, disparities, uncertainties)
+                times.append(time.perf_counter() - start)
+        t = statistics.median(times)
+        base = base or t
+        print(f"{label:12s} scale {model.config.scale}  {t:7.3f} s   {t / base:.2f}x embedded")
+
+
+if __name__ == "__main__":
+    main()
