@@ -30,8 +30,7 @@ import torch
 import torch.nn.functional as F
 
 from deeppruner.data import open_dataset
-from deeppruner.inference.combine import combine_by_uncertainty
-from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
+from deeppruner.inference.fusing import FUSION_PARTS
 from deeppruner.inference.loading import load_predictor
 from deeppruner.network.fusion import FusionConfig, FusionNet, save_fusion
 
@@ -45,18 +44,18 @@ def make_maps(version: int, seed: int, count: int, out: Path, texture_dirs: list
     out.mkdir(parents=True, exist_ok=True)
     extra = {"texture_dirs": tuple(texture_dirs)} if texture_dirs else {}
     data = open_dataset("synthetic", None, None, count=count, size=SIZE, version=version, seed=seed, **extra)
-    best = load_predictor("best-kitti", precision="auto", filter="none")
-    fast = load_predictor("fast-kitti", precision="auto", filter="none")
+    # the default pair as ``--filter median`` runs it (the fusion's candidate 0), and each
+    # network's own map from the same run
+    pair = load_predictor("+".join(FUSION_PARTS), precision="auto", filter="median")
     start = time.perf_counter()
     for i in range(count):
         path = out / f"v{version}_s{seed}_{i:05d}.npz"
         if path.exists():
             continue
         sample = data[i]
-        db, ub = best.predict(sample.left, sample.right, seed=0)
-        df, uf = fast.predict(sample.left, sample.right, seed=0)
-        pick, um = combine_by_uncertainty([db, df], [ub, uf])
-        dm = filter_disparity(pick, sample.left, um, MedianFilterConfig())
+        disparities, uncertainties = pair.base.predict_candidates(sample.left, sample.right, seed=0)
+        dm, um = pair.filter_candidates(sample.left, disparities, uncertainties)
+        (db, df), (ub, uf) = disparities, uncertainties
         tmp = path.with_suffix(".tmp.npz")  # a killed run leaves no half-written pair
         np.savez(tmp, left=sample.left, right=sample.right, gt=sample.disparity.astype(np.float32),
                  valid=sample.valid, db=db, ub=ub, df=df, uf=uf, dm=dm, um=um)
