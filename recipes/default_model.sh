@@ -268,15 +268,20 @@ echo "python -c \"from deeppruner.network.model import DeepPruner; from deepprun
 echo "deeppruner evaluate --dataset synthetic --count 20 --size 256 512 --precision exact --model best-kitti+fast-kitti   # the default"
 
 # 11. The learned fusion after the filter (--filter fusion; what --filter auto, the default, runs
-#     for the embedded pair): the embedded pair's maps on 400 fresh version-1 pairs (seed 7001)
-#     and 400 version-2 pairs (seed 7002, with the wallpapers), two processes side by side (about
-#     5 s a pair each here), then 2000 steps of recipes/train_fusion.py (about 1 hour on 2 AVX2
-#     cores); chosen on the validation sets of step 9 (benchmarks/NOTES_train.md), embedded as
+#     for the embedded pair): the embedded pair's maps on 600 fresh version-1 pairs (seeds 7001
+#     and 7003) and 600 version-2 pairs (seeds 7002 and 7004, with the wallpapers), two processes
+#     side by side (about 5 s a pair each here), then 4000 steps of recipes/train_fusion.py with
+#     its residual blocks at half resolution (--scale 2; about 40 minutes on 2 AVX2 cores); chosen
+#     on the validation sets of step 9 (benchmarks/NOTES_train.md), embedded as
 #     src/deeppruner/assets/fusion_best_fast.pt.  It belongs to the two embedded files: after
 #     embedding a new Best or Fast, run this step again.
 python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out "$run/fusion_data" &
 python recipes/train_fusion.py maps --version 2 --seed 7002 --count 400 --out "$run/fusion_data" \
   --texture-dir /usr/share/backgrounds &
 wait
-python recipes/train_fusion.py train --data "$run/fusion_data" --steps 2000 --out "$run/fusion"
+python recipes/train_fusion.py maps --version 1 --seed 7003 --count 200 --out "$run/fusion_data" &
+python recipes/train_fusion.py maps --version 2 --seed 7004 --count 200 --out "$run/fusion_data" \
+  --texture-dir /usr/share/backgrounds &
+wait
+python recipes/train_fusion.py train --data "$run/fusion_data" --steps 4000 --scale 2 --out "$run/fusion"
 echo "cp $run/fusion/fusion.pt src/deeppruner/assets/fusion_best_fast.pt   # to embed it"

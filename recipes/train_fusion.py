@@ -5,14 +5,18 @@ Two steps, each resumable (re-run the same command after an interruption)::
     python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out runs/fusion_data
     python recipes/train_fusion.py maps --version 2 --seed 7002 --count 400 --out runs/fusion_data \\
         --texture-dir /usr/share/backgrounds
-    python recipes/train_fusion.py train --data runs/fusion_data --steps 2000 --out runs/fusion
+    python recipes/train_fusion.py maps --version 1 --seed 7003 --count 200 --out runs/fusion_data
+    python recipes/train_fusion.py maps --version 2 --seed 7004 --count 200 --out runs/fusion_data \\
+        --texture-dir /usr/share/backgrounds
+    python recipes/train_fusion.py train --data runs/fusion_data --steps 4000 --scale 2 --out runs/fusion
 
 ``maps`` runs the embedded networks (``--precision auto``, PatchMatch seed 0, no filter) on fresh
 synthetic pairs — never the validation seed 1001 or the held-out seed 0 — and stores, per pair,
 the images, the truth, both networks' maps and the default's filtered pick (one ``.npz`` each;
 several processes with different ``--version``/``--seed`` can fill one folder side by side).
 ``train`` fits :class:`~deeppruner.network.fusion.FusionNet` to those maps (smooth-L1 on valid
-pixels, random 128x256 crops, batch 4, AdamW with a one-cycle learning rate) and writes
+pixels, random 128x256 crops, batch 4, AdamW with a one-cycle learning rate; by default the embedded
+file's shape, ``--scale 2``: residual blocks at half resolution) and writes
 ``fusion.pt`` (config and weights, read by :func:`~deeppruner.network.fusion.load_fusion`) and ``log.jsonl``; ``last.pt``
 lets it resume.  The numbers it gave are in ``benchmarks/NOTES_train.md``.
 """
@@ -166,12 +170,12 @@ def main() -> None:
     t = sub.add_parser("train", help="fit the fusion network to the stored maps")
     t.add_argument("--data", type=Path, required=True)
     t.add_argument("--out", type=Path, required=True)
-    t.add_argument("--steps", type=int, default=2000)
+    t.add_argument("--steps", type=int, default=4000)
     t.add_argument("--batch-size", type=int, default=4)
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--scale", type=int, default=1, help="resolution divisor of the residual blocks (FusionConfig.scale)")
+    t.add_argument("--scale", type=int, default=2, help="resolution divisor of the residual blocks (FusionConfig.scale)")
     t.add_argument("--channels", type=int, default=32)
     args = parser.parse_args()
     if args.command == "maps":
