@@ -8,11 +8,11 @@ import torch
 
 from deeppruner import DeepPrunerInputError
 from deeppruner.cli import main
-from deeppruner.evaluation.metrics import bad_pixel, epe
+from deeppruner.evaluation.metrics import bad_pixel, epe, sparsification
 from deeppruner.inference.combine import CombinedPredictor
 from deeppruner.inference.demo import demo_asset_paths
 from deeppruner.inference.filtering import filter_disparity
-from deeppruner.inference.fusing import check_fusion_parts, fuse_maps
+from deeppruner.inference.fusing import check_fusion_parts, fuse_maps, fused_uncertainty
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.pairs import read_pair
 from deeppruner.inference.predictor import FilteredPredictor
@@ -73,6 +73,21 @@ def test_the_embedded_fusion_loads_and_fuse_maps_matches_the_module():
     assert np.all(got >= 3.0 - 2.0) and np.all(got <= 5.0 + 2.0)  # within the candidates and the bound
 
 
+def test_fused_uncertainty_is_the_range_width_where_all_agree_and_grows_with_disagreement():
+    width = np.array([[1.0, 2.0, 3.0]], np.float32)
+    agree = np.full((3, 1, 3), 10.0, np.float32)
+    np.testing.assert_array_equal(fused_uncertainty(np.full((1, 3), 10.0, np.float32), agree, width), width)
+    apart = agree.copy()
+    apart[1] += np.array([[0.0, 4.0, 0.0]])  # one network 4 px off at the middle pixel only
+    apart[2] -= np.array([[0.0, 0.0, 4.0]])  # and another 4 px the other way at the last
+    u = fused_uncertainty(np.full((1, 3), 10.0, np.float32), apart, width)
+    np.testing.assert_allclose(u, [[1.0, np.hypot(2.0, 4.0), np.hypot(3.0, 4.0)]], rtol=1e-6)
+    assert u.dtype == np.float32
+    # the fused map's own distance from the candidates counts too
+    u_off = fused_uncertainty(np.full((1, 3), 13.0, np.float32), agree, width)
+    np.testing.assert_allclose(u_off, np.hypot(width, 3.0), rtol=1e-6)
+
+
 def test_fusion_runs_after_the_median_of_the_pick_and_improves_the_demo_pair():
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
@@ -84,10 +99,12 @@ def test_fusion_runs_after_the_median_of_the_pick_and_improves_the_demo_pair():
     pick, pick_u = fused.base.pick_candidate(maps, unc)
     median = filter_disparity(pick, left, pick_u)
     d, u = fused.filter_candidates(left, maps, unc, right_rgb=right)
-    np.testing.assert_array_equal(u, pick_u)  # the uncertainty stays the networks' own
     want = fuse_maps(fused.fusion, left, right, np.concatenate([median[None], maps]),
                      np.concatenate([pick_u[None], unc]))
     np.testing.assert_array_equal(d, want)
+    np.testing.assert_array_equal(u, fused_uncertainty(d, np.concatenate([median[None], maps]), pick_u))
+    # the disagreement makes the uncertainty rank the fused map's errors better than the range width
+    assert sparsification(d, gt, u, valid).ause < sparsification(d, gt, pick_u, valid).ause
     with pytest.raises(ValueError, match="needs right_rgb"):
         fused.filter_candidates(left, maps, unc)
     # Measured on a 2-core AVX2 EPYC (exact kernels, benchmarks/demo_pair_scores.py), seed 0 / seed 3

@@ -44,7 +44,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help="comma-separated disparity formats: png16 (KITTI), pfm, npy (default: png16)")
     p.add_argument("--color", action="store_true", help="also write <stem>_disp_color.png")
     p.add_argument("--uncertainty", action="store_true",
-                   help="also write the confidence-range width: <stem>_unc.<format> and _unc_color.png")
+                   help="also write the uncertainty (px; the confidence-range width, with --filter fusion combined with the "
+                        "candidates' disagreement): <stem>_unc.<format> and _unc_color.png")
     p.add_argument("--depth", action="store_true",
                    help="also write depth <stem>_depth.<format> (needs --focal/--baseline or --calib)")
     p.add_argument("--focal", type=float, default=None, help="focal length in pixels")

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "check_fusion_parts", "fuse_maps", "fusion_applies"]
+__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "check_fusion_parts", "fuse_maps", "fused_uncertainty", "fusion_applies"]
 
 FUSION_PARTS = ("best-kitti", "fast-kitti")
 """The ``--model`` parts the embedded fusion was trained for (their embedded weights), in order."""
@@ -59,3 +59,19 @@ def fuse_maps(model: Any, left_rgb: np.ndarray, right_rgb: np.ndarray, dispariti
     with torch.inference_mode():
         out = model(image(left_rgb), image(right_rgb), maps(disparities), maps(uncertainties))
     return out[0, 0].float().cpu().numpy()
+
+
+def fused_uncertainty(fused: np.ndarray, candidates: np.ndarray, uncertainty: np.ndarray) -> np.ndarray:
+    """The uncertainty (px) ``--filter fusion`` returns with the ``fused`` HxW map: the pick's
+    confidence-range width ``uncertainty`` combined, as independent errors (root of the sum of
+    squares), with the spread (max - min) of the fused map and the (M, H, W) ``candidates`` it
+    came from at each pixel.
+
+    Where the networks, the filter and the fusion agree it stays the range width; where they
+    disagree the pixel is less certain than any one network's range says.  On the validation sets
+    (``benchmarks/NOTES_train.md``, 2026-12-23) it lowers the fused map's AUSE against the range
+    width alone by about a quarter (EPE) to a third (D1).
+    """
+    stack = np.concatenate([np.asarray(fused, dtype=np.float32)[None], np.asarray(candidates, dtype=np.float32)])
+    spread = stack.max(0) - stack.min(0)
+    return np.hypot(np.asarray(uncertainty, dtype=np.float32), spread).astype(np.float32)

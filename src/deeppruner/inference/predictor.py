@@ -130,7 +130,9 @@ class FilteredPredictor(Predictor):
     model's per-pixel pick).  With ``fusion`` (a :class:`~deeppruner.network.fusion.FusionNet`,
     ``--filter fusion``), that filtered map and every part's own are then fused
     (:func:`~deeppruner.inference.fusing.fuse_maps`).  The uncertainty is
-    the networks' unfiltered one (for ``joint`` the smallest of the maps', which is the pick's).
+    the networks' unfiltered one (for ``joint`` the smallest of the maps', which is the pick's);
+    with ``fusion`` it is combined with how far the candidates and the fused map disagree
+    (:func:`~deeppruner.inference.fusing.fused_uncertainty`).
     The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
     wrapped predictor's.
@@ -186,7 +188,7 @@ class FilteredPredictor(Predictor):
         be filtered several ways (``benchmarks/demo_pair_scores.py``).  ``right_rgb`` is needed
         with a fusion (``--filter fusion``) and unused otherwise."""
         from .filtering import filter_disparity
-        from .fusing import fuse_maps
+        from .fusing import fuse_maps, fused_uncertainty
 
         if not self.joint:
             disparity, uncertainty = self.base.pick_candidate(disparities, uncertainties)
@@ -194,8 +196,10 @@ class FilteredPredictor(Predictor):
             if self.fusion is not None:
                 if right_rgb is None:
                     raise ValueError("FilteredPredictor.filter_candidates: the fusion needs right_rgb")
-                filtered = fuse_maps(self.fusion, left_rgb, right_rgb, np.concatenate([filtered[None], disparities]),
-                                     np.concatenate([uncertainty[None], uncertainties]), self.device)
+                candidates = np.concatenate([filtered[None], disparities])
+                fused = fuse_maps(self.fusion, left_rgb, right_rgb, candidates,
+                                  np.concatenate([uncertainty[None], uncertainties]), self.device)
+                return fused, fused_uncertainty(fused, candidates, uncertainty)
             return filtered, uncertainty
         filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device,
                                     map_weights=self.base.candidate_weights())

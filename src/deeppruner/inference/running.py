@@ -76,7 +76,7 @@ def save_prediction(stem: PathLike, result: PairResult, options: SaveOptions) ->
     ============================== ===========================================================
     ``<stem>_disp.png|.pfm|.npy``  disparity in ``options.formats`` (png16 = KITTI x256)
     ``<stem>_disp_color.png``      colour-mapped disparity, 0..max_disp (``color``)
-    ``<stem>_unc.png|.pfm|.npy``   confidence-range width, same formats (``uncertainty``)
+    ``<stem>_unc.png|.pfm|.npy``   uncertainty (px), same formats (``uncertainty``)
     ``<stem>_unc_color.png``       colour-mapped uncertainty, 0..max_disp/4 (``uncertainty``)
     ``<stem>_depth.png|.pfm|.npy`` depth in the baseline's unit (metres with a calibration
                                    file); png16: millimetres (value / 1000 = metres, at most
