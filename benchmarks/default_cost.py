@@ -17,11 +17,9 @@ Timings are only meaningful on an otherwise idle machine (stop any training run 
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
-
 import torch
+
+from _args import median_seconds, size_parser
 
 
 def main() -> None:
@@ -31,10 +29,7 @@ def main() -> None:
     from deeppruner.inference.fusing import fusion_applies
     from deeppruner.inference.loading import load_predictor
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--size", type=int, nargs=2, default=[384, 1248], metavar=("H", "W"))
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser = size_parser(__doc__.splitlines()[0], repeats=3)
     parser.add_argument("--precision", default="fp32")
     parser.add_argument("--filters", nargs="+", default=["median"])
     parser.add_argument("--models", nargs="+", default=["best-kitti", "fast-kitti", "best-kitti+fast-kitti"])
@@ -49,13 +44,7 @@ def main() -> None:
             if f != "fusion" or fusion_applies(split_model_spec(spec))]
     for spec, filter_name in runs:
         predictor = load_predictor(spec, precision=args.precision, filter=filter_name)
-        predictor.predict(sample.left, sample.right)  # warm-up
-        times = []
-        for _ in range(args.repeats):
-            start = time.perf_counter()
-            predictor.predict(sample.left, sample.right)
-            times.append(time.perf_counter() - start)
-        t = statistics.median(times)
+        t = median_seconds(lambda: predictor.predict(sample.left, sample.right), args.repeats)
         base = base or t
         label = f"{spec} --filter {filter_name}"
         print(f"{label:44s} {t:7.3f} s   {t / base:.2f}x {runs[0][0]} --filter {runs[0][1]}")

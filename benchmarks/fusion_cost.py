@@ -13,11 +13,9 @@ Timings are only meaningful on an otherwise idle machine (stop any training run 
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
-
 import torch
+
+from _args import median_seconds, size_parser
 
 
 def main() -> None:
@@ -25,10 +23,7 @@ def main() -> None:
     from deeppruner.data import SyntheticStereo
     from deeppruner.network.fusion import embedded_fusion_path, load_fusion
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--size", type=int, nargs=2, default=[384, 1248], metavar=("H", "W"))
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser = size_parser(__doc__.splitlines()[0], repeats=5)
     parser.add_argument("--fusion", action="append", default=[], metavar="LABEL=FILE",
                         help="a fusion weights file to time (repeatable); the embedded one is always first")
     args = parser.parse_args()
@@ -51,13 +46,7 @@ def main() -> None:
     for label, path in files:
         model = load_fusion(path)
         with torch.inference_mode():
-            model(left, right, disparities, uncertainties)
-            times = []
-            for _ in range(args.repeats):
-                start = time.perf_counter()
-                model(left, right, disparities, uncertainties)
-                times.append(time.perf_counter() - start)
-        t = statistics.median(times)
+            t = median_seconds(lambda: model(left, right, disparities, uncertainties), args.repeats)
         base = base or t
         print(f"{label:12s} scale {model.config.scale}  {t:7.3f} s   {t / base:.2f}x embedded")
 
