@@ -175,7 +175,8 @@ def main() -> None:
     t.add_argument("--lr", type=float, default=1e-3)
     t.add_argument("--threads", type=int, default=2)
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--scale", type=int, default=2, help="resolution divisor of the residual blocks (FusionConfig.scale)")
+    t.add_argument("--scale", type=int, default=2,
+                   help="resolution divisor of the residual blocks (FusionConfig.scale)")
     t.add_argument("--channels", type=int, default=32)
     args = parser.parse_args()
     if args.command == "maps":

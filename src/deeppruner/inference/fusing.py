@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "check_fusion_parts", "fuse_maps", "fused_uncertainty", "fusion_applies"]
+__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "check_fusion_parts", "fuse_maps", "fused_uncertainty",
+           "fusion_applies"]
 
 FUSION_PARTS = ("best-kitti", "fast-kitti")
 """The ``--model`` parts the embedded fusion was trained for (their embedded weights), in order."""
