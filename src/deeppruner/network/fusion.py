@@ -108,7 +108,7 @@ class FusionNet(nn.Module):
         self.blocks = nn.Sequential(*[_Block(c, d) for d in self.config.dilations])
         if self.config.scale > 1:
             # the pooled path loses pixel-exact edges; a full-resolution block on the sum of the
-X
+            # stem's features and the upsampled blocks' lets them through again
             self.refine = _Block(c, 1)
         self.head = nn.Conv2d(c, m + 1, 3, padding=1)
         nn.init.zeros_(self.head.weight)
