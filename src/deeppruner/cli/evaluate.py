@@ -106,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
                        "weights_source": getattr(predictor, "weights_source", "unknown"),
                        "random_weights": args.random_weights,
                        "precision": getattr(predictor, "precision", args.precision),
-                       "filter": getattr(predictor, "filter_name", "none")}
+                       "filter": predictor.filter_name}
     report["split"] = args.split
     if not args.quiet:
         print("\n".join(summary_lines(report)))

@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
                                filter=args.filter)
     precision = getattr(predictor, "precision", args.precision)  # auto resolved: bf16 or fp32
     settings = ServeSettings(model_name=model_label(args.model, args.preset), precision=precision,
-                             filter=getattr(predictor, "filter_name", "none"),
+                             filter=predictor.filter_name,
                              device=args.device, max_queue=args.max_queue, max_pixels=args.max_pixels,
                              max_body_bytes=int(args.max_body_mb * 2 ** 20), seed=args.seed)
     app = create_app(predictor, settings)

@@ -121,5 +121,5 @@ def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
     return DemoReport(timings, paths, source, trained=source != "random initialisation",
                       disparity=disparity, ground_truth=assets["gt"] if assets["gt"].is_file() else None,
                       size=left.shape[:2], precision=predictor.precision,
-                      filter=getattr(predictor, "filter_name", "none"))
+                      filter=predictor.filter_name)
 

@@ -24,6 +24,8 @@ class Predictor:
     config: Any
     weights_source: str = "unknown"
     name: str = "predictor"
+    filter_name: str = "none"
+    """The ``--filter`` applied after the network (``none`` for a bare one; :class:`FilteredPredictor` says which)."""
     filter_weight: float = 1.0
     """Prior weight of this predictor's map among the maps of a joint filter (relative to the
     others'; see :meth:`candidate_weights`)."""
