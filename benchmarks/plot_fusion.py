@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from plot_training import moving_average
+from plot_training import moving_average, save_figure
 
 
 def read_fusion_log(path: Path) -> list[dict]:
@@ -60,13 +60,7 @@ def main() -> None:
     ax_epe.set(title=f"EPE on the training crops (px){smooth}", xlabel="step")
     ax_gain.set(title=f"fused minus median-filtered EPE (px){smooth}", xlabel="step")
     ax_gain.axhline(0.0, color="black", linewidth=0.5)
-    for ax in (ax_loss, ax_epe, ax_gain):
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out}")
+    save_figure(fig, (ax_loss, ax_epe, ax_gain), args.out, legend_size=7)
 
 
 if __name__ == "__main__":

@@ -62,13 +62,18 @@ def main() -> None:
     ax_loss.set(title="training loss terms (px)" + (f", mean of {args.smooth} logs" if args.smooth > 1 else ""), xlabel="step", yscale="log")
     ax_epe.set(title="validation EPE (px)", xlabel="step")
     ax_d1.set(title="validation D1 (%)", xlabel="step")
-    for ax in (ax_loss, ax_epe, ax_d1):
+    save_figure(fig, (ax_loss, ax_epe, ax_d1), args.out, legend_size=6)
+
+
+def save_figure(fig, axes, out: Path, legend_size: int) -> None:
+    """Grid and legend on each of ``axes``, then ``fig`` written to ``out`` (folders made)."""
+    for ax in axes:
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, loc="upper right")
+        ax.legend(fontsize=legend_size, loc="upper right")
     fig.tight_layout()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":
