@@ -15,12 +15,10 @@ Timings are only meaningful on an otherwise idle machine (stop any training run 
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
-
 import numpy as np
 import torch
+
+from _args import median_seconds, size_parser
 
 
 def sorted_median(cands: torch.Tensor, weights: torch.Tensor, iterations: int) -> torch.Tensor:
@@ -34,26 +32,13 @@ def sorted_median(cands: torch.Tensor, weights: torch.Tensor, iterations: int) -
     return values.gather(0, k)[0]
 
 
-def _time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
-
-
 def main() -> None:
     """Print the timings and ratios."""
     from deeppruner.data import SyntheticStereo
     from deeppruner.inference.filtering import MedianFilterConfig, weighted_median_filter
     from deeppruner.inference.loading import load_predictor
 
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--size", type=int, nargs=2, default=[384, 1248], metavar=("H", "W"))
-    parser.add_argument("--threads", type=int, default=2)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser = size_parser(__doc__.splitlines()[0], repeats=3)
     parser.add_argument("--preset", default="best-kitti")
     parser.add_argument("--precision", default="fp32")
     args = parser.parse_args()
@@ -66,14 +51,14 @@ def main() -> None:
     img = torch.from_numpy(sample.left.astype(np.float32)).permute(2, 0, 1)[None]
     cfg = MedianFilterConfig()
     with torch.inference_mode():
-        t_net = _time(lambda: predictor.predict(sample.left, sample.right), args.repeats)
-        t_filter = _time(lambda: weighted_median_filter(d, img, u, cfg), args.repeats)
-        t_sort = _time(lambda: weighted_median_filter(d, img, u, cfg, median_of=sorted_median), args.repeats)
+        t_net = median_seconds(lambda: predictor.predict(sample.left, sample.right), args.repeats)
+        t_filter = median_seconds(lambda: weighted_median_filter(d, img, u, cfg), args.repeats)
+        t_sort = median_seconds(lambda: weighted_median_filter(d, img, u, cfg, median_of=sorted_median), args.repeats)
         # Two maps: timing only, so the second is the first moved by half a pixel.
         d2, u2 = torch.cat([d, d + 0.5], 1), torch.cat([u, u], 1)
-        t_two = _time(lambda: weighted_median_filter(d2, img, u2, cfg), args.repeats)
-        t_two_full = _time(lambda: weighted_median_filter(d2, img, u2, MedianFilterConfig(interleave=False)),
-                           args.repeats)
+        t_two = median_seconds(lambda: weighted_median_filter(d2, img, u2, cfg), args.repeats)
+        t_two_full = median_seconds(
+            lambda: weighted_median_filter(d2, img, u2, MedianFilterConfig(interleave=False)), args.repeats)
         diff = (weighted_median_filter(d, img, u, cfg)
                 - weighted_median_filter(d, img, u, cfg, median_of=sorted_median)).abs()
     h, w = args.size

@@ -33,7 +33,7 @@ def main() -> None:
     from deeppruner.evaluation.metrics import sparsification
     from deeppruner.inference.combine import combine_by_uncertainty
     from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
-    from deeppruner.inference.fusing import fuse_maps, fused_uncertainty
+    from deeppruner.inference.fusing import candidate_spread, fuse_maps, fused_uncertainty
     from deeppruner.network.fusion import load_fusion
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -55,8 +55,7 @@ def main() -> None:
         dm = filter_disparity(pick, s.left, um, MedianFilterConfig())
         candidates = np.stack([dm, bd[i], fd[i]])
         fused = fuse_maps(model, s.left, s.right, candidates, np.stack([um, bu[i], fu[i]]))
-        stack = np.concatenate([fused[None], candidates])
-        spread = stack.max(0) - stack.min(0)
+        spread = candidate_spread(fused, candidates)
         dev = np.abs(candidates - fused).mean(0)
         forms = {"um": um, "spread": spread, "dev": dev, "um+spread": um + spread, "um+dev": um + dev,
                  "hypot": fused_uncertainty(fused, candidates, um)}

@@ -12,7 +12,7 @@ from deeppruner.evaluation.metrics import bad_pixel, epe, sparsification
 from deeppruner.inference.combine import CombinedPredictor
 from deeppruner.inference.demo import demo_asset_paths
 from deeppruner.inference.filtering import filter_disparity
-from deeppruner.inference.fusing import check_fusion_parts, fuse_maps, fused_uncertainty
+from deeppruner.inference.fusing import candidate_spread, check_fusion_parts, fuse_maps, fused_uncertainty
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.pairs import read_pair
 from deeppruner.inference.predictor import FilteredPredictor
@@ -71,6 +71,13 @@ def test_the_embedded_fusion_loads_and_fuse_maps_matches_the_module():
     assert got.shape == (64, 96) and got.dtype == np.float32
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-5)
     assert np.all(got >= 3.0 - 2.0) and np.all(got <= 5.0 + 2.0)  # within the candidates and the bound
+
+
+def test_candidate_spread_is_max_minus_min_over_the_fused_map_and_the_candidates():
+    candidates = np.array([[[1.0, 5.0]], [[2.0, 5.0]]], np.float32)
+    spread = candidate_spread(np.array([[0.5, 9.0]], np.float32), candidates)
+    np.testing.assert_array_equal(spread, [[1.5, 4.0]])
+    assert spread.dtype == np.float32
 
 
 def test_fused_uncertainty_is_the_range_width_where_all_agree_and_grows_with_disagreement():

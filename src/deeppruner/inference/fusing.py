@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "check_fusion_parts", "fuse_maps", "fused_uncertainty",
-           "fusion_applies"]
+__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "candidate_spread", "check_fusion_parts", "fuse_maps",
+           "fused_uncertainty", "fusion_applies"]
 
 FUSION_PARTS = ("best-kitti", "fast-kitti")
 """The ``--model`` parts the embedded fusion was trained for (their embedded weights), in order."""
@@ -73,6 +73,12 @@ def fused_uncertainty(fused: np.ndarray, candidates: np.ndarray, uncertainty: np
     (``benchmarks/NOTES_train.md``, 2026-12-23) it lowers the fused map's AUSE against the range
     width alone by about a quarter (EPE) to a third (D1).
     """
-    stack = np.concatenate([np.asarray(fused, dtype=np.float32)[None], np.asarray(candidates, dtype=np.float32)])
-    spread = stack.max(0) - stack.min(0)
+    spread = candidate_spread(fused, candidates)
     return np.hypot(np.asarray(uncertainty, dtype=np.float32), spread).astype(np.float32)
+
+
+def candidate_spread(fused: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """Per pixel, max - min (px) over the ``fused`` HxW map and its (M, H, W) ``candidates``:
+    how far the fusion and the maps it chose among disagree (float32 HxW)."""
+    stack = np.concatenate([np.asarray(fused, dtype=np.float32)[None], np.asarray(candidates, dtype=np.float32)])
+    return stack.max(0) - stack.min(0)
