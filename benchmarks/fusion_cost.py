@@ -2,7 +2,8 @@
 
 The fusion runs after both networks and the median filter in ``--filter fusion``; this times only
 its forward pass at a user-sized input (inference mode, float32), the median of ``--repeats``,
-each file's ratio against the first (by default the embedded file).  The maps are those of one
+each file's ratio against the first (by default the embedded file).  A four-candidate fusion also
+needs the SGM map (:func:`~deeppruner.inference.fusing.sgm_candidate`), timed apart and added.  The maps are those of one
 synthetic pair, though the cost does not depend on their values.  Usage::
 
     python benchmarks/fusion_cost.py [--size 384 1248] [--threads 2] [--repeats 5]
@@ -21,6 +22,7 @@ from _args import median_seconds, size_parser
 def main() -> None:
     """Print each fusion file's time and ratio."""
     from deeppruner.data import SyntheticStereo
+    from deeppruner.inference.fusing import sgm_candidate
     from deeppruner.network.fusion import embedded_fusion_path, load_fusion
 
     parser = size_parser(__doc__.splitlines()[0], repeats=5)
@@ -38,17 +40,25 @@ def main() -> None:
     left = torch.from_numpy(sample.left).permute(2, 0, 1)[None]
     right = torch.from_numpy(sample.right).permute(2, 0, 1)[None]
     truth = torch.from_numpy(sample.disparity.astype("float32"))[None, None]
-    disparities = torch.cat([truth, truth + 1.0, truth - 1.0], 1)
-    uncertainties = torch.ones_like(disparities)
+    maps = [truth, truth + 1.0, truth - 1.0, truth + 0.5]
     h, w = args.size
     print(f"fusion alone, {h}x{w}, {args.threads} threads, fp32, median of {args.repeats} (after one warm-up)")
-    base = None
+    base, sgm_seconds = None, None
     for label, path in files:
         model = load_fusion(path)
+        m = model.config.candidates
+        disparities = torch.cat(maps[:m], 1)
+        uncertainties = torch.ones_like(disparities)
         with torch.inference_mode():
             t = median_seconds(lambda: model(left, right, disparities, uncertainties), args.repeats)
+        extra = ""
+        if m == 4:
+            if sgm_seconds is None:
+                sgm_seconds = median_seconds(lambda: sgm_candidate(sample.left, sample.right), args.repeats)
+            extra = f"  (network {t:.3f} s + SGM candidate {sgm_seconds:.3f} s)"
+            t += sgm_seconds
         base = base or t
-        print(f"{label:12s} scale {model.config.scale}  {t:7.3f} s   {t / base:.2f}x embedded")
+        print(f"{label:12s} scale {model.config.scale}  {m} candidates  {t:7.3f} s   {t / base:.2f}x embedded{extra}")
 
 
 if __name__ == "__main__":

@@ -48,7 +48,7 @@ from deeppruner.data import open_dataset
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.combine import combine_by_uncertainty
 from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
-from deeppruner.inference.fusing import fuse_maps
+from deeppruner.inference.fusing import SGM_CANDIDATE, fuse_maps, sgm_candidate, with_sgm_candidate
 from deeppruner.inference.loading import load_predictor
 from deeppruner.network.fusion import load_fusion
 from deeppruner.network.model import default_weights_path
@@ -117,6 +117,21 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
     print()
     _save(cache, sha, version, spec, ds, us)
     return np.stack(ds), np.stack(us)
+
+
+def sgm_maps(samples: list, version: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The SGM candidate's maps and uncertainties (N, H, W) of the validation set ``version``
+    (a four-candidate fusion's last candidate), cached under the SGM settings' hash."""
+    key = hashlib.sha256(repr(SGM_CANDIDATE).encode()).hexdigest()[:16]
+    path = cache / f"sgm{key}_v{version}_s{SEED}_n{len(samples)}.npz"
+    if path.is_file():
+        with np.load(path) as z:
+            return z["d"], z["u"]
+    maps = [sgm_candidate(s.left, s.right) for s in samples]
+    d, u = np.stack([m[0] for m in maps]), np.stack([m[1] for m in maps])
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez(path, d=d, u=u)
+    return d, u
 
 
 def score(maps: list[np.ndarray], truths: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, np.ndarray]:
@@ -243,6 +258,7 @@ def main() -> None:
         return
     config = MedianFilterConfig()
     fusions = [load_fusion(None if spec == "embedded" else spec) for _, spec in fusion_specs]
+    sgm = sgm_maps(samples, args.version, args.cache) if any(f.config.candidates == 4 for f in fusions) else None
     # scored as they are made, so that only one row's maps are held at a time
     scores = [score(list(d), truths) for models in (best, fast) for d, _ in models.values()]
     for (bd, bu), (fd, fu) in itertools.product(best.values(), fast.values()):
@@ -255,8 +271,9 @@ def main() -> None:
                                       map_weights=(math.exp(-w), 1.0)) for i, s in enumerate(samples)]
             scores.append(score(joint, truths))
         for net in fusions:  # what --filter fusion returns, from the same median maps
-            fused = [fuse_maps(net, s.left, s.right, np.stack([medians[i], bd[i], fd[i]]),
-                               np.stack([picks[i][1], bu[i], fu[i]])) for i, s in enumerate(samples)]
+            fused = [fuse_maps(net, s.left, s.right, *with_sgm_candidate(
+                net.config.candidates, np.stack([medians[i], bd[i], fd[i]]), np.stack([picks[i][1], bu[i], fu[i]]),
+                s.left, s.right, None if sgm is None else (sgm[0][i], sgm[1][i]))) for i, s in enumerate(samples)]
             scores.append(score(fused, truths))
     print(f"v{args.version}, {args.count} pairs, seed {SEED}: EPE px / D1 % / bad-2 %, then each minus the"
           " reference's, mean +- standard error over the pairs")

@@ -34,13 +34,14 @@ import torch
 import torch.nn.functional as F
 
 from deeppruner.data import open_dataset
-from deeppruner.inference.fusing import FUSION_PARTS
+from deeppruner.inference.fusing import FUSION_PARTS, sgm_candidate
 from deeppruner.inference.loading import load_predictor
 from deeppruner.network.fusion import FusionConfig, FusionNet, save_fusion
 
 SIZE = (256, 512)
 CROP = (128, 256)
 MAPS = ("dm", "db", "df", "um", "ub", "uf")  # filtered pick, Best, Fast; then their range widths
+SGM_MAPS = ("dsg", "usg")  # the SGM candidate and its left-right difference (--candidates 4)
 
 
 def make_maps(version: int, seed: int, count: int, out: Path, texture_dirs: list[str]) -> None:
@@ -60,16 +61,37 @@ def make_maps(version: int, seed: int, count: int, out: Path, texture_dirs: list
         disparities, uncertainties = pair.base.predict_candidates(sample.left, sample.right, seed=0)
         dm, um = pair.filter_candidates(sample.left, disparities, uncertainties)
         (db, df), (ub, uf) = disparities, uncertainties
+        dsg, usg = sgm_candidate(sample.left, sample.right)
         tmp = path.with_suffix(".tmp.npz")  # a killed run leaves no half-written pair
         np.savez(tmp, left=sample.left, right=sample.right, gt=sample.disparity.astype(np.float32),
-                 valid=sample.valid, db=db, ub=ub, df=df, uf=uf, dm=dm, um=um)
+                 valid=sample.valid, db=db, ub=ub, df=df, uf=uf, dm=dm, um=um, dsg=dsg, usg=usg)
         tmp.replace(path)
         print(f"{path.name}: {i + 1}/{count}, {time.perf_counter() - start:.0f} s", flush=True)
 
 
-def _load(path: Path) -> dict[str, torch.Tensor]:
+def add_sgm(data: Path, part: int = 0, parts: int = 1) -> None:
+    """Add the SGM candidate to the ``.npz`` pairs in ``data`` made before ``maps`` stored it
+    (every ``parts``-th file from ``part``, so several processes can share a folder)."""
+    files = sorted(f for f in data.glob("*.npz") if not f.name.endswith(".tmp.npz"))[part::parts]
+    start = time.perf_counter()
+    for i, path in enumerate(files):
+        with np.load(path) as z:
+            if all(k in z.files for k in SGM_MAPS):
+                continue
+            arrays = {k: z[k] for k in z.files}
+        arrays["dsg"], arrays["usg"] = sgm_candidate(arrays["left"], arrays["right"])
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, **arrays)
+        tmp.replace(path.resolve())  # a linked pair is rewritten where it lies
+        print(f"{path.name}: {i + 1}/{len(files)}, {time.perf_counter() - start:.0f} s", flush=True)
+
+
+def _load(path: Path, keys: tuple[str, ...] = MAPS) -> dict[str, torch.Tensor]:
     with np.load(path) as z:
-        pair = {k: torch.from_numpy(z[k].astype(np.float32)) for k in MAPS + ("gt",)}
+        missing = [k for k in keys if k not in z.files]
+        if missing:
+            raise SystemExit(f"error: {path}: no {', '.join(missing)} maps (run add-sgm on its folder)")
+        pair = {k: torch.from_numpy(z[k].astype(np.float32)) for k in keys + ("gt",)}
         pair["valid"] = torch.from_numpy(z["valid"].astype(bool))
         for k in ("left", "right"):
             pair[k] = torch.from_numpy(np.ascontiguousarray(z[k].transpose(2, 0, 1)))  # uint8 (3, H, W)
@@ -88,10 +110,20 @@ def _batch(pairs: list[dict[str, torch.Tensor]], rng: np.random.Generator) -> di
     return {k: torch.stack(v) for k, v in out.items()}
 
 
+def _map_keys(config: FusionConfig) -> tuple[str, ...]:
+    """The stored maps a fusion of ``config``'s shape reads: candidates, then uncertainties."""
+    if config.candidates == 3:
+        return MAPS
+    if config.candidates == 4:
+        return MAPS[:3] + SGM_MAPS[:1] + MAPS[3:] + SGM_MAPS[1:]
+    raise SystemExit(f"error: --candidates {config.candidates}: 3 (filtered, Best, Fast) or 4 (and SGM)")
+
+
 def fuse_batch(model: FusionNet, batch: dict[str, torch.Tensor]) -> torch.Tensor:
     """The model's (B, 1, h, w) disparity for a batch of stored maps."""
-    return model(batch["left"], batch["right"], torch.cat([batch[k] for k in MAPS[:3]], 1),
-                 torch.cat([batch[k] for k in MAPS[3:]], 1))
+    keys, m = _map_keys(model.config), model.config.candidates
+    return model(batch["left"], batch["right"], torch.cat([batch[k] for k in keys[:m]], 1),
+                 torch.cat([batch[k] for k in keys[m:]], 1))
 
 
 def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads: int, seed: int,
@@ -103,7 +135,7 @@ def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads
     if not files:
         raise SystemExit(f"error: {data}: no .npz maps (run the maps step first)")
     out.mkdir(parents=True, exist_ok=True)
-    pairs = [_load(f) for f in files]
+    pairs = [_load(f, _map_keys(config)) for f in files]
     torch.manual_seed(seed)
     model = FusionNet(config)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
@@ -167,6 +199,11 @@ def main() -> None:
     m.add_argument("--out", type=Path, required=True)
     m.add_argument("--texture-dir", action="append", default=[])
     m.add_argument("--threads", type=int, default=1)
+    a = sub.add_parser("add-sgm", help="add the SGM candidate to pairs stored without it")
+    a.add_argument("--data", type=Path, required=True)
+    a.add_argument("--part", type=int, default=0)
+    a.add_argument("--parts", type=int, default=1)
+    a.add_argument("--threads", type=int, default=1)
     t = sub.add_parser("train", help="fit the fusion network to the stored maps")
     t.add_argument("--data", type=Path, required=True)
     t.add_argument("--out", type=Path, required=True)
@@ -178,14 +215,19 @@ def main() -> None:
     t.add_argument("--scale", type=int, default=2,
                    help="resolution divisor of the residual blocks (FusionConfig.scale)")
     t.add_argument("--channels", type=int, default=32)
+    t.add_argument("--candidates", type=int, default=3, choices=(3, 4),
+                   help="3: the filtered map, Best's and Fast's; 4: and the SGM map")
     args = parser.parse_args()
     if args.command == "maps":
         if args.seed in (0, 1001):
             parser.error("--seed 0 is the held-out set and 1001 the validation set; use another")
         torch.set_num_threads(args.threads)
         make_maps(args.version, args.seed, args.count, args.out, args.texture_dir)
+    elif args.command == "add-sgm":
+        torch.set_num_threads(args.threads)
+        add_sgm(args.data, args.part, args.parts)
     else:
-        config = FusionConfig(channels=args.channels, scale=args.scale)
+        config = FusionConfig(candidates=args.candidates, channels=args.channels, scale=args.scale)
         train(args.data, args.steps, args.out, args.batch_size, args.lr, args.threads, args.seed, config)
 
 

@@ -5,6 +5,7 @@ Dependencies point one way::
 
     cli -> training -> evaluation -> inference -> network / data / io -> errors
     cli -> nnf -> network
+    inference -> classical (semi-global matching, the fusion's fourth candidate) -> errors
 
 ``network`` imports nothing of ours but ``io`` (atomic writes, normalisation) and ``errors``;
 ``data`` and ``io`` never import the
@@ -30,11 +31,13 @@ ALLOWED: dict[str, set[str]] = {
     "network": {"io", "errors"},
     "data": {"io", "errors"},
     "nnf": {"network", "io", "errors"},
-    "inference": {"network", "data", "io", "errors"},
-    "evaluation": {"inference", "network", "data", "io", "errors"},
-    "training": {"evaluation", "inference", "network", "data", "io", "errors"},
-    "serve": {"inference", "network", "data", "io", "errors"},
-    "cli": {"serve", "training", "evaluation", "inference", "nnf", "network", "data", "io", "errors"},
+    "classical": {"errors"},
+    "inference": {"classical", "network", "data", "io", "errors"},
+    "evaluation": {"inference", "classical", "network", "data", "io", "errors"},
+    "training": {"evaluation", "inference", "classical", "network", "data", "io", "errors"},
+    "serve": {"inference", "classical", "network", "data", "io", "errors"},
+    "cli": {"serve", "training", "evaluation", "inference", "classical", "nnf", "network", "data", "io",
+            "errors"},
     "deeppruner": {"network", "errors"},
     "__main__": {"cli"},
 }

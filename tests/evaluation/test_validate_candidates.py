@@ -81,3 +81,26 @@ def test_the_cli_rejects_an_unknown_reference_before_running_any_network(tmp_pat
     assert "no row named 'Best b + Fast f, joint exp(-0.25)'" in done.stderr
     assert "Best b + Fast f, joint exp(-0.5)" in done.stderr and "Traceback" not in done.stderr
     assert not list(tmp_path.iterdir())
+
+
+def test_the_sgm_candidates_maps_are_made_once_and_cached(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(0)
+    samples = [SimpleNamespace(left=rng.integers(0, 256, (16, 40, 3), dtype=np.uint8),
+                               right=rng.integers(0, 256, (16, 40, 3), dtype=np.uint8)) for _ in range(2)]
+    d, u = validate_candidates.sgm_maps(samples, 1, tmp_path)
+    assert d.shape == u.shape == (2, 16, 40)
+    [cached] = list(tmp_path.glob("sgm*_v1_s1001_n2.npz"))
+    from deeppruner.inference.fusing import sgm_candidate
+
+    np.testing.assert_array_equal(d[1], sgm_candidate(samples[1].left, samples[1].right)[0])
+
+    def refuse(*_):
+        raise AssertionError("recomputed instead of read from the cache")
+
+    monkeypatch.setattr(validate_candidates, "sgm_candidate", refuse)
+    d2, u2 = validate_candidates.sgm_maps(samples, 1, tmp_path)
+    np.testing.assert_array_equal(d2, d)
+    np.testing.assert_array_equal(u2, u)
+    assert cached.is_file()

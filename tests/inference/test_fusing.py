@@ -132,3 +132,42 @@ def test_the_embedded_networks_are_the_files_the_fusion_was_trained_on():
         assert path is not None, preset
         assert hashlib.sha256(path.read_bytes()).hexdigest() == FUSION_TRAINED_ON[preset], (
             f"{path} changed: train the fusion again on the new pair (recipes/default_model.sh step 11)")
+
+
+def test_a_four_candidate_fusion_gets_the_sgm_map_as_its_last_candidate():
+    from deeppruner.inference.fusing import sgm_candidate
+    from deeppruner.inference.predictor import Predictor
+
+    class TwoMaps(Predictor):
+        """Two fixed maps of the left view, as a combined model's parts would give."""
+
+        config = None
+
+        def predict_candidates(self, left_rgb, right_rgb, seed=0):
+            h, w = left_rgb.shape[:2]
+            return (np.stack([np.full((h, w), 5.0, np.float32), np.full((h, w), 7.0, np.float32)]),
+                    np.stack([np.ones((h, w), np.float32), np.full((h, w), 2.0, np.float32)]))
+
+        def pick_candidate(self, disparities, uncertainties):
+            return disparities[0], uncertainties[0]
+
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 256, (32, 64, 3), dtype=np.uint8)
+    right = np.roll(left, -5, axis=1)
+    torch.manual_seed(0)
+    net = FusionNet(FusionConfig(candidates=4, channels=4, dilations=(1,))).eval()
+    with torch.no_grad():
+        net.head.weight.normal_(0, 0.1)  # not the near-identity start: every input matters
+    base = TwoMaps()
+    filtered = FilteredPredictor(base, fusion=net)
+    d, u = filtered.predict(left, right)
+    maps, widths = base.predict_candidates(left, right)
+    median = filter_disparity(maps[0], left, widths[0])
+    sgm_d, sgm_u = sgm_candidate(left, right)
+    want = fuse_maps(net, left, right, np.stack([median, maps[0], maps[1], sgm_d]),
+                     np.stack([widths[0], widths[0], widths[1], sgm_u]))
+    np.testing.assert_array_equal(d, want)
+    # the reported uncertainty counts the networks' disagreement only, not SGM's outliers
+    np.testing.assert_array_equal(u, fused_uncertainty(d, np.stack([median, maps[0], maps[1]]), widths[0]))
+    three = FusionNet(FusionConfig(candidates=3, channels=4, dilations=(1,))).eval()
+    assert not np.array_equal(FilteredPredictor(base, fusion=three).predict(left, right)[0], d)

@@ -14,8 +14,11 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "candidate_spread", "check_fusion_parts", "fuse_maps",
-           "fused_uncertainty", "fusion_applies"]
+from ..classical.sgm import SGMConfig, semi_global_matching
+
+__all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "SGM_CANDIDATE", "SGM_MAX_WIDTH", "candidate_spread",
+           "check_fusion_parts", "fuse_maps", "fused_uncertainty", "fusion_applies", "sgm_candidate",
+           "with_sgm_candidate"]
 
 FUSION_PARTS = ("best-kitti", "fast-kitti")
 """The ``--model`` parts the embedded fusion was trained for (their embedded weights), in order."""
@@ -27,6 +30,38 @@ FUSION_TRAINED_ON = {
 """sha256 of the embedded weights files whose maps trained the embedded fusion: a new Best or Fast
 file needs a new fusion (``recipes/default_model.sh`` step 11; ``tests/inference/test_fusing.py``
 checks that the installed files are these)."""
+
+
+SGM_CANDIDATE = SGMConfig(max_disparity=192)
+"""The semi-global matching a four-candidate fusion takes as its last candidate (the networks'
+disparity range)."""
+
+SGM_MAX_WIDTH = 32.0
+"""Cap (px) of the SGM candidate's uncertainty, its left-right difference (unbounded where the
+check leaves the image)."""
+
+
+def sgm_candidate(left_rgb: np.ndarray, right_rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The SGM map of an HxWx3 uint8 pair and its uncertainty (the left-right difference, capped
+    at :data:`SGM_MAX_WIDTH`), both HxW float32 px: a fusion's candidate beside the networks'."""
+    disparity, difference = semi_global_matching(left_rgb, right_rgb, SGM_CANDIDATE)
+    return disparity, np.minimum(difference, SGM_MAX_WIDTH)
+
+
+def with_sgm_candidate(count: int, disparities: np.ndarray, uncertainties: np.ndarray, left_rgb: np.ndarray,
+                       right_rgb: np.ndarray, sgm: tuple[np.ndarray, np.ndarray] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """The (``count``, H, W) candidates and uncertainties a fusion of ``count`` candidates takes:
+    the (M, H, W) ``disparities`` and ``uncertainties`` (the filtered map, then each network's),
+    followed by :func:`sgm_candidate` of the pair (or ``sgm``, its maps made before) when
+    ``count`` is M + 1."""
+    m = len(disparities)
+    if count == m:
+        return disparities, uncertainties
+    if count != m + 1:
+        raise ValueError(f"with_sgm_candidate: a fusion of {count} candidates cannot take {m} maps")
+    d, u = sgm if sgm is not None else sgm_candidate(left_rgb, right_rgb)
+    return np.concatenate([disparities, d[None]]), np.concatenate([uncertainties, u[None]])
 
 
 def fusion_applies(parts: Sequence[str | None], random_weights: bool = False, backend: str | None = None) -> bool:

@@ -190,7 +190,7 @@ class FilteredPredictor(Predictor):
         be filtered several ways (``benchmarks/demo_pair_scores.py``).  ``right_rgb`` is needed
         with a fusion (``--filter fusion``) and unused otherwise."""
         from .filtering import filter_disparity
-        from .fusing import fuse_maps, fused_uncertainty
+        from .fusing import fuse_maps, fused_uncertainty, with_sgm_candidate
 
         if not self.joint:
             disparity, uncertainty = self.base.pick_candidate(disparities, uncertainties)
@@ -199,8 +199,9 @@ class FilteredPredictor(Predictor):
                 if right_rgb is None:
                     raise ValueError("FilteredPredictor.filter_candidates: the fusion needs right_rgb")
                 candidates = np.concatenate([filtered[None], disparities])
-                fused = fuse_maps(self.fusion, left_rgb, right_rgb, candidates,
-                                  np.concatenate([uncertainty[None], uncertainties]), self.device)
+                widths = np.concatenate([uncertainty[None], uncertainties])
+                fused = fuse_maps(self.fusion, left_rgb, right_rgb, *with_sgm_candidate(
+                    self.fusion.config.candidates, candidates, widths, left_rgb, right_rgb), device=self.device)
                 return fused, fused_uncertainty(fused, candidates, uncertainty)
             return filtered, uncertainty
         filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device,

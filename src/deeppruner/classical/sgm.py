@@ -1,0 +1,270 @@
+"""Semi-global matching (Hirschmüller, CVPR 2005 / TPAMI 2008) with a census cost, in torch.
+
+The networks here are trained on synthetic pairs only and fail on real photographs in ways a
+classical matcher does not; SGM is precise to a fraction of a pixel wherever the texture lets
+it match.  The learned fusion (:mod:`deeppruner.network.fusion`) takes this map as one more
+candidate, with its left-right check as the candidate's uncertainty.
+
+* Cost: Hamming distance of ``census`` x ``census`` census transforms of the grey images,
+  summed over a ``window`` x ``window`` box; a pixel whose match ``x - d`` falls left of the
+  right image costs the maximum.
+* Aggregation: eight paths (horizontal, vertical, diagonal), each
+  ``L(p, d) = C(p, d) + min(L(p-r, d), L(p-r, d+-1) + P1, min_k L(p-r, k) + P2) - min_k L(p-r, k)``;
+  P2 is divided by ``1 + |I(p) - I(p-r)| / p2_gradient`` so it gives way at intensity edges.
+* Disparity: winner-take-all over the summed paths, refined by a parabola through its two
+  neighbours (sub-pixel).
+* Left-right check: the right view's winners read from the same summed costs along their
+  diagonals (as the TPAMI paper does), and ``|d_left(x) - d_right(x - d_left(x))|`` per pixel.
+
+All maps are (H, W), disparities in pixels of the input images.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+__all__ = ["SGMConfig", "census_cost", "fill_from_background", "left_right_difference", "semi_global_matching"]
+
+
+@dataclass(frozen=True)
+class SGMConfig:
+    """Settings of :func:`semi_global_matching`.
+
+    * ``max_disparity``: disparities searched are ``0 .. max_disparity - 1`` px.
+    * ``census``: odd side of the census window (5: 24 comparisons a pixel).
+    * ``window``: odd side of the box the census costs are summed over (1: none).
+    * ``p1``, ``p2``: penalties (in census-cost units) for a disparity change of one pixel and
+      of more; ``p2_gradient``: grey-level step (0-255) that halves ``p2`` (0 keeps it fixed).
+    """
+
+    max_disparity: int = 192
+    census: int = 5
+    window: int = 3
+    p1: float = 10.0
+    p2: float = 120.0
+    p2_gradient: float = 8.0
+
+    def __post_init__(self) -> None:
+        if (self.max_disparity < 2 or self.census < 3 or self.census % 2 == 0 or self.window < 1
+                or self.window % 2 == 0 or not 0 <= self.p1 <= self.p2 or self.p2_gradient < 0):
+            raise ValueError(f"SGMConfig: max_disparity >= 2, odd census >= 3 and window >= 1, "
+                             f"0 <= p1 <= p2 and p2_gradient >= 0 are required, got {self}")
+
+
+def _grey(image: np.ndarray) -> torch.Tensor:
+    """(H, W) float32 luma (0-255) of an HxWx3 or HxW 8-bit image."""
+    a = torch.from_numpy(np.ascontiguousarray(image)).float()
+    if a.dim() == 3:
+        a = a[..., 0] * 0.299 + a[..., 1] * 0.587 + a[..., 2] * 0.114
+    return a
+
+
+def _popcount(x: torch.Tensor) -> torch.Tensor:
+    """Set bits of each int32 element (a SWAR bit count: pairs, nibbles, then bytes summed)."""
+    x = x - ((x >> 1) & 0x55555555)
+    x = (x & 0x33333333) + ((x >> 2) & 0x33333333)
+    x = (x + (x >> 4)) & 0x0F0F0F0F
+    return (x * 0x01010101) >> 24 & 0xFF
+
+
+def _census_words(grey: torch.Tensor, size: int) -> torch.Tensor:
+    """(H, W) int32: bit k set where neighbour k of the ``size`` x ``size`` window (the centre left
+    out, the border replicated) is darker than the centre.  Windows up to 5 x 5 fit one word."""
+    r = size // 2
+    h, w = grey.shape
+    padded = F.pad(grey[None, None], (r, r, r, r), mode="replicate")[0, 0]
+    word = torch.zeros((h, w), dtype=torch.int32)
+    k = 0
+    for dy in range(size):
+        for dx in range(size):
+            if (dy, dx) != (r, r):
+                word |= (padded[dy:dy + h, dx:dx + w] < grey).int() << k
+                k += 1
+    return word
+
+
+def census_cost(left: torch.Tensor, right: torch.Tensor, config: SGMConfig,
+                columns_first: bool = False) -> torch.Tensor:
+    """(H, D, W) float32 matching cost of the (H, W) grey ``left`` / ``right`` images: census
+    Hamming distances box-averaged over ``config.window``; matches left of the image cost the most.
+
+    ``columns_first`` lays the same costs out as (W, D, H), the layout a scan along the columns
+    reads contiguously: built from the transposed images (a Hamming distance does not depend on
+    the order of the census bits) instead of transposing the volume, which costs more.
+    """
+    if config.census > 5:
+        raise ValueError(f"census_cost: census windows up to 5 x 5 are supported, got {config.census}")
+    if columns_first:
+        left, right = left.t().contiguous(), right.t().contiguous()
+    wl, wr = _census_words(left, config.census), _census_words(right, config.census)
+    bits = config.census ** 2 - 1
+    if columns_first:
+        w, h = wl.shape
+        cost = torch.full((w, config.max_disparity, h), float(bits), dtype=torch.float32)
+        for d in range(min(config.max_disparity, w)):
+            cost[d:, d] = _popcount(wl[d:] ^ wr[:w - d]).float()
+    else:
+        h, w = wl.shape
+        cost = torch.full((h, config.max_disparity, w), float(bits), dtype=torch.float32)
+        for d in range(min(config.max_disparity, w)):
+            cost[:, d, d:] = _popcount(wl[:, d:] ^ wr[:, :w - d]).float()
+    if config.window > 1:
+        cost = _box_mean(cost, config.window)
+    return cost
+
+
+def _box_mean(volume: torch.Tensor, size: int) -> torch.Tensor:
+    """Mean over ``size`` x ``size`` boxes of each disparity plane of an (H, D, W) volume, the
+    border replicated; a box mean, not a sum, keeps p1 and p2 in single-pixel census units.
+    Sums of shifted slices, rows then columns (far cheaper here than ``avg_pool2d`` on D planes)."""
+    r = size // 2
+    h, _, w = volume.shape
+    rows = torch.cat([volume[:1]] * r + [volume] + [volume[-1:]] * r)
+    acc = rows[:h].clone()
+    for k in range(1, size):
+        acc += rows[k:k + h]
+    columns = F.pad(acc, (r, r), mode="replicate")
+    acc = columns[..., :w].clone()
+    for k in range(1, size):
+        acc += columns[..., k:k + w]
+    return acc.div_(float(size * size))
+
+
+def _step(cost: torch.Tensor, previous: torch.Tensor, p1: float, p2: torch.Tensor, out: torch.Tensor) -> None:
+    """One path step: this pixel's path costs from ``cost`` and ``previous`` (D, N), into ``out``."""
+    best = previous.amin(0, keepdim=True)
+    # min over the neighbouring disparities d - 1 and d + 1 (one of them at the ends)
+    torch.minimum(previous[:-2], previous[2:], out=out[1:-1])
+    out[0] = previous[1]
+    out[-1] = previous[-2]
+    out += p1
+    torch.minimum(out, previous, out=out)
+    torch.minimum(out, best + p2, out=out)
+    out += cost
+    out -= best
+
+
+def _p2(grey_here: torch.Tensor, grey_before: torch.Tensor, config: SGMConfig) -> torch.Tensor:
+    """P2 for steps from ``grey_before`` to ``grey_here`` pixels (broadcast over disparities)."""
+    if config.p2_gradient == 0:
+        return torch.full_like(grey_here, config.p2).unsqueeze(-2)
+    p2 = config.p2 / (1.0 + (grey_here - grey_before).abs() / config.p2_gradient)
+    return p2.clamp_min(config.p1).unsqueeze(-2)
+
+
+def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig) -> torch.Tensor:
+    """(H, D, W) sum of the eight paths' costs of the (H, W) grey pair's :func:`census_cost`.
+    A path entering the image starts from zero ``previous``, which makes its first ``L`` the
+    pixel's own cost.  The column scans run first, on the costs laid out (W, D, H), so that at
+    most three volumes are held at once."""
+    h, w = grey.shape
+    d_count = config.max_disparity
+    by_column = census_cost(grey, grey_right, config, columns_first=True)
+    grey_t = grey.t().contiguous()
+    total_t = torch.zeros_like(by_column)
+    for columns in (range(w), range(w - 1, -1, -1)):
+        state = [torch.zeros((d_count, h)), torch.zeros((d_count, h))]
+        for i, x in enumerate(columns):
+            before, now = state[i % 2], state[(i + 1) % 2]
+            p2 = _p2(grey_t[x], grey_t[columns[i - 1]], config) if i else torch.full((1, h), config.p2)
+            _step(by_column[x], before, config.p1, p2, now)
+            total_t[x] += now
+    del by_column
+    cost = census_cost(grey, grey_right, config)
+    total = torch.zeros_like(cost)
+    # Row scans: paths from the upper-left, upper and upper-right neighbour (then the same from
+    # below).  Each path's state lives in a buffer one zero column wider on each side, so the
+    # neighbour at x - s is a view at offset 1 - s and the zeros start paths at the borders.
+    for rows in (range(h), range(h - 1, -1, -1)):
+        for shift in (-1, 0, 1):
+            state = [torch.zeros((d_count, w + 2)), torch.zeros((d_count, w + 2))]
+            grey_pad = torch.zeros(w + 2)
+            for i, y in enumerate(rows):
+                before, now = state[i % 2], state[(i + 1) % 2]
+                if i:
+                    p2 = _p2(grey[y], grey_pad[1 - shift:1 - shift + w], config)
+                else:
+                    p2 = torch.full((1, w), config.p2)
+                _step(cost[y], before[:, 1 - shift:1 - shift + w], config.p1, p2, now[:, 1:w + 1])
+                total[y] += now[:, 1:w + 1]
+                grey_pad[1:w + 1] = grey[y]
+    del cost
+    for d in range(d_count):  # plane by plane: a 2-d transpose is far cheaper than a 3-d one
+        total[:, d] += total_t[:, d].t()
+    return total
+
+
+def _subpixel(total: torch.Tensor) -> torch.Tensor:
+    """Winner-take-all over (H, D, W) costs, refined by a parabola through the neighbours."""
+    d = total.shape[1]
+    win = total.argmin(1)
+    inner = win.clamp(1, d - 2)
+    c0 = total.gather(1, inner[:, None])[:, 0]
+    cm = total.gather(1, (inner - 1)[:, None])[:, 0]
+    cp = total.gather(1, (inner + 1)[:, None])[:, 0]
+    curvature = cm - 2 * c0 + cp
+    offset = torch.where(curvature > 0, (cm - cp) / (2 * curvature.clamp_min(1e-6)), torch.zeros_like(c0))
+    offset = torch.where((win == inner), offset.clamp(-0.5, 0.5), torch.zeros_like(offset))
+    return win.float() + offset
+
+
+def left_right_difference(total: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+    """``|d_left(x) - d_right(x - d_left(x))|`` (H, W) px, the right view's winners read from the
+    left view's (H, D, W) summed costs along ``x_left = x_right + d``; ``D`` where ``x - d``
+    leaves the image."""
+    h, d_count, w = total.shape
+    # a running argmin over the disparities, so that no second volume is needed; strict "<"
+    # keeps the smallest disparity among equal costs, as argmin does
+    best = torch.full((h, w), float("inf"))
+    d_right = torch.zeros((h, w))
+    for d in range(min(d_count, w)):
+        plane = total[:, d, d:]
+        better = plane < best[:, :w - d]
+        best[:, :w - d] = torch.where(better, plane, best[:, :w - d])
+        d_right[:, :w - d] = torch.where(better, float(d), d_right[:, :w - d])
+    column = torch.arange(w).view(1, w) - disparity.round().long()
+    inside = column >= 0
+    back = d_right.gather(1, column.clamp_min(0))
+    return torch.where(inside, (disparity - back).abs(), torch.full_like(disparity, float(d_count)))
+
+
+def fill_from_background(disparity: torch.Tensor, invalid: torch.Tensor) -> torch.Tensor:
+    """(H, W) ``disparity`` with ``invalid`` pixels set, row by row, to the smaller of the nearest
+    valid values left and right of them: holes are mostly occlusions, which belong to the farther
+    surface.  Rows without a valid pixel become 0."""
+    h, w = disparity.shape
+    column = torch.arange(w).expand(h, w)
+    ok = ~invalid
+    left_idx = torch.where(ok, column, torch.full_like(column, -1)).cummax(1).values
+    right_idx = torch.where(ok, column, torch.full_like(column, w)).flip(1).cummin(1).values.flip(1)
+    inf = torch.full_like(disparity, float("inf"))
+    left_val = torch.where(left_idx >= 0, disparity.gather(1, left_idx.clamp(0, w - 1)), inf)
+    right_val = torch.where(right_idx < w, disparity.gather(1, right_idx.clamp(0, w - 1)), inf)
+    filled = torch.where(ok, disparity, torch.minimum(left_val, right_val))
+    return torch.where(torch.isfinite(filled), filled, torch.zeros_like(filled))
+
+
+def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SGMConfig | None = None,
+                         max_difference: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """SGM disparity of a rectified HxWx3 (or HxW) 8-bit pair and its left-right difference.
+
+    Pixels failing the check (difference above ``max_difference`` px) are filled from the
+    background (:func:`fill_from_background`); the difference map (H, W float32, px; up to
+    ``max_disparity`` where the match leaves the image) says which.  Returns ``(disparity,
+    difference)``, both float32 (H, W).
+    """
+    config = config if config is not None else SGMConfig()
+    if np.shape(left_rgb) != np.shape(right_rgb):
+        raise ValueError(f"semi_global_matching: images of different shapes {np.shape(left_rgb)} and "
+                         f"{np.shape(right_rgb)}")
+    with torch.inference_mode():
+        grey_l, grey_r = _grey(left_rgb), _grey(right_rgb)
+        total = _aggregate(grey_l, grey_r, config)
+        disparity = _subpixel(total)
+        difference = left_right_difference(total, disparity)
+        filled = fill_from_background(disparity, difference > max_difference)
+    return filled.numpy().astype(np.float32), difference.numpy().astype(np.float32)

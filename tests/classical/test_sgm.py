@@ -1,0 +1,134 @@
+"""Semi-global matching (deeppruner.classical.sgm) and its use as the fusion's fourth candidate."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deeppruner.classical.sgm import (SGMConfig, _popcount, census_cost, fill_from_background,
+                                      left_right_difference, semi_global_matching)
+from deeppruner.inference.fusing import SGM_MAX_WIDTH, sgm_candidate, with_sgm_candidate
+
+
+def _textured_pair(disparity: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A random-texture left image and the right view of a scene whose left-view disparity
+    (integer px) is ``disparity``: right(x - d) = left(x), nearer surfaces drawn last."""
+    rng = np.random.default_rng(seed)
+    h, w = disparity.shape
+    # blurred noise: texture SGM can match, smooth enough for a sub-pixel parabola
+    noise = rng.uniform(0, 255, (h, w + 64, 3))
+    kernel = np.ones(3) / 3
+    for axis in (0, 1):
+        noise = np.apply_along_axis(lambda v: np.convolve(v, kernel, mode="same"), axis, noise)
+    left = noise[:, :w].astype(np.uint8)
+    right = np.zeros_like(left)
+    drawn = np.full((h, w), -1)
+    for y in range(h):
+        for x in np.argsort(disparity[y], kind="stable"):  # far first, near last
+            xr = x - int(disparity[y, x])
+            if 0 <= xr < w and disparity[y, x] >= drawn[y, xr]:
+                right[y, xr], drawn[y, xr] = left[y, x], disparity[y, x]
+    # right pixels nothing maps to (uncovered background) get fresh texture
+    hole = drawn < 0
+    right[hole] = noise[:, w:w + 1].repeat(w, 1)[hole].astype(np.uint8)
+    return left, right
+
+
+def test_popcount_counts_the_set_bits():
+    values = torch.tensor([0, 1, 2, 3, 255, 2 ** 24 - 1, 0x00ABCDEF, 12345678], dtype=torch.int32)
+    want = [bin(int(v)).count("1") for v in values]
+    assert _popcount(values).tolist() == want
+
+
+def test_census_cost_is_zero_at_the_true_shift_and_both_layouts_agree():
+    disparity = np.full((40, 64), 6)
+    left, right = _textured_pair(disparity)
+    config = SGMConfig(max_disparity=16, window=1)
+    gl = torch.from_numpy(left[..., 0]).float()
+    gr = torch.from_numpy(right[..., 0]).float()
+    cost = census_cost(gl, gr, config)
+    assert cost.shape == (40, 16, 64)
+    # away from the borders the census windows of matching pixels are identical
+    assert cost[3:-3, 6, 6 + 3:-3].max() == 0
+    assert cost[3:-3, 3, 6 + 3:-3].mean() > 5
+    # where x - d leaves the right image the cost is the largest a 5x5 census gives
+    assert (cost[:, 10, :10] == 24).all()
+    for window in (1, 3):
+        config = SGMConfig(max_disparity=16, window=window)
+        rows, columns = census_cost(gl, gr, config), census_cost(gl, gr, config, columns_first=True)
+        torch.testing.assert_close(columns, rows.permute(2, 1, 0), rtol=0, atol=0)
+
+
+def test_sgm_recovers_a_fronto_parallel_shift_to_a_fraction_of_a_pixel():
+    disparity = np.full((48, 96), 9)
+    left, right = _textured_pair(disparity, seed=1)
+    d, diff = semi_global_matching(left, right, SGMConfig(max_disparity=32))
+    assert d.shape == diff.shape == (48, 96) and d.dtype == diff.dtype == np.float32
+    inner = np.s_[4:-4, 9 + 4:-4]
+    assert np.mean(np.abs(d[inner] - 9) < 0.5) > 0.97
+    assert np.mean(diff[inner] < 0.5) > 0.97  # sub-pixel left winners against integer right ones
+    # the first 9 columns have no match in the right image; the check fails most of them (the
+    # first two can pass it with the only disparities they have, 0 and 1)
+    assert np.mean(diff[:, 3:9] > 1) > 0.9
+
+
+def test_occlusions_fail_the_check_and_are_filled_from_the_background():
+    disparity = np.full((64, 128), 4)
+    disparity[16:48, 60:90] = 16  # a nearer square
+    left, right = _textured_pair(disparity, seed=2)
+    d, diff = semi_global_matching(left, right, SGMConfig(max_disparity=32))
+    # left of the square the background is hidden in the right view (12 px: 16 - 4)
+    occluded = np.s_[20:44, 50:58]
+    assert np.mean(diff[occluded] > 1) > 0.7
+    assert np.mean(np.abs(d[occluded] - 4) < 1) > 0.8  # filled with the farther surface
+    assert np.mean(np.abs(d[22:42, 66:86] - 16) < 0.5) > 0.95
+    assert np.mean(np.abs(d[20:44, 100:124] - 4) < 0.5) > 0.95
+
+
+def test_fill_from_background_takes_the_smaller_neighbour():
+    disparity = torch.tensor([[5.0, 0.0, 0.0, 2.0], [0.0, 3.0, 0.0, 0.0], [1.0, 1.0, 1.0, 1.0]])
+    invalid = torch.tensor([[False, True, True, False], [True, False, True, True], [True] * 4])
+    out = fill_from_background(disparity, invalid)
+    assert out.tolist() == [[5.0, 2.0, 2.0, 2.0], [3.0, 3.0, 3.0, 3.0], [0.0] * 4]
+
+
+def test_left_right_difference_reads_the_right_view_winners_from_the_same_costs():
+    h, d_count, w = 2, 4, 6
+    total = torch.full((h, d_count, w), 10.0)
+    total[:, 2, :] = 0.0  # every left pixel's winner is d = 2, and so every right pixel's
+    disparity = torch.full((h, w), 2.0)
+    diff = left_right_difference(total, disparity)
+    assert diff[:, 2:].eq(0).all() and diff[:, :2].eq(d_count).all()
+    disparity[0, 4] = 3.0  # a left pixel that disagrees with the right view by 1 px
+    assert left_right_difference(total, disparity)[0, 4] == 1.0
+
+
+def test_sgm_config_and_inputs_are_checked():
+    for bad in ({"max_disparity": 1}, {"census": 4}, {"window": 2}, {"p1": 5, "p2": 1}, {"p2_gradient": -1}):
+        with pytest.raises(ValueError, match="SGMConfig"):
+            SGMConfig(**bad)
+    with pytest.raises(ValueError, match="different shapes"):
+        semi_global_matching(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 9, 3), np.uint8))
+    with pytest.raises(ValueError, match="up to 5 x 5"):
+        census_cost(torch.zeros(8, 8), torch.zeros(8, 8), SGMConfig(census=7))
+
+
+def test_the_fusion_candidate_caps_the_check_and_is_appended_only_for_four_candidates():
+    left, _ = _textured_pair(np.full((32, 256), 5), seed=3)
+    right, _ = _textured_pair(np.full((32, 256), 5), seed=4)  # unrelated: the check fails widely
+    d, u = sgm_candidate(left, right)
+    want_d, diff = semi_global_matching(left, right, SGMConfig(max_disparity=192))
+    np.testing.assert_array_equal(d, want_d)
+    np.testing.assert_array_equal(u, np.minimum(diff, SGM_MAX_WIDTH))
+    assert diff.max() > SGM_MAX_WIDTH  # the cap is used
+    maps, widths = np.zeros((3, 32, 256), np.float32), np.ones((3, 32, 256), np.float32)
+    same = with_sgm_candidate(3, maps, widths, left, right)
+    assert same[0] is maps and same[1] is widths
+    four = with_sgm_candidate(4, maps, widths, left, right)
+    np.testing.assert_array_equal(four[0][3], d)
+    np.testing.assert_array_equal(four[1][3], u)
+    given = with_sgm_candidate(4, maps, widths, left, right, sgm=(d + 1, u))
+    np.testing.assert_array_equal(given[0][3], d + 1)
+    with pytest.raises(ValueError, match="cannot take"):
+        with_sgm_candidate(5, maps, widths, left, right)
