@@ -16,7 +16,9 @@ surfaces and behaviour at discontinuities can be told apart.  Usage::
 median (``median``, :func:`deeppruner.inference.filtering.weighted_median_filter`; for SGBM,
 which has no uncertainty, colour weights only), so the filter's gain is seen on SGBM too;
 ``joint`` is ``--filter joint`` (models only: a combined model's maps filtered together) and
-``fusion`` is ``--filter fusion`` (the embedded ``best-kitti+fast-kitti`` only).
+``fusion`` is ``--filter fusion`` (the embedded ``best-kitti+fast-kitti`` only).  The package's own
+semi-global matching (:func:`deeppruner.inference.fusing.sgm_candidate`, 192 disparities) gets
+the same rows as SGBM.
 
 Accuracy only: the script prints no timings (runs on a busy machine must not be quoted).
 """
@@ -31,27 +33,16 @@ import numpy as np
 
 
 def fill_holes(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:
-    """Fill ``invalid`` pixels row by row with the smaller of the nearest valid disparities.
+    """Fill ``invalid`` pixels row by row with the smaller (background) of the nearest valid
+    disparities, as the package's SGM does (:func:`deeppruner.classical.sgm.fill_from_background`);
+    rows without a valid pixel become 0.  float32 HxW."""
+    import torch
 
-    The smaller neighbour is the background one: holes in a matcher's output are mostly
-    occlusions, which belong to the farther surface.  Rows without a valid pixel become 0.
-    """
-    out = disparity.astype(np.float32).copy()
-    height, width = out.shape
-    cols = np.arange(width)
-    for y in range(height):
-        ok = ~invalid[y]
-        if not ok.any():
-            out[y] = 0.0
-            continue
-        # Index of the nearest valid pixel at or left of / right of each column.
-        left_idx = np.maximum.accumulate(np.where(ok, cols, -1))
-        right_idx = np.minimum.accumulate(np.where(ok, cols, width)[::-1])[::-1]
-        row = out[y]
-        left_val = np.where(left_idx >= 0, row[np.clip(left_idx, 0, width - 1)], np.inf)
-        right_val = np.where(right_idx < width, row[np.clip(right_idx, 0, width - 1)], np.inf)
-        out[y] = np.where(ok, row, np.minimum(left_val, right_val))
-    return out
+    from deeppruner.classical.sgm import fill_from_background
+
+    filled = fill_from_background(torch.from_numpy(np.asarray(disparity, np.float32)),
+                                  torch.from_numpy(np.asarray(invalid, bool)))
+    return filled.numpy()
 
 
 def edge_band(disparity: np.ndarray, step: float = 2.0, width: int = 4) -> np.ndarray:
@@ -118,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     from deeppruner.evaluation.metrics import aggregate, compute_metrics
     from deeppruner.inference.combine import split_model_spec
     from deeppruner.inference.filtering import filter_disparity
-    from deeppruner.inference.fusing import check_fusion_parts
+    from deeppruner.inference.fusing import check_fusion_parts, sgm_candidate
     from deeppruner.inference.loading import load_predictor
     from deeppruner.inference.predictor import with_filter
 
@@ -139,6 +130,12 @@ def main(argv: list[str] | None = None) -> int:
             methods[f"SGBM {n} (holes filled)"] = sgbm
         if "median" in args.filters:
             methods[f"SGBM {n} (holes filled) + median"] = median(sgbm)
+    # the package's own semi-global matching (the four-candidate fusion's last candidate)
+    ours: Method = lambda left, right: (sgm_candidate(left, right)[0], None)
+    if "none" in args.filters:
+        methods["deeppruner SGM 192 (checked, filled)"] = ours
+    if "median" in args.filters:
+        methods["deeppruner SGM 192 (checked, filled) + median"] = median(ours)
     try:
         for spec in args.models:
             # The product's own --filter (with_filter, as predict applies it) on one loaded model.

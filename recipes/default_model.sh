@@ -268,13 +268,14 @@ echo "python -c \"from deeppruner.network.model import DeepPruner; from deepprun
 echo "deeppruner evaluate --dataset synthetic --count 20 --size 256 512 --precision exact --model best-kitti+fast-kitti   # the default"
 
 # 11. The learned fusion after the filter (--filter fusion; what --filter auto, the default, runs
-#     for the embedded pair): the embedded pair's maps on 600 fresh version-1 pairs (seeds 7001
-#     and 7003) and 600 version-2 pairs (seeds 7002 and 7004, with the wallpapers), two processes
-#     side by side (about 5 s a pair each here), then 4000 steps of recipes/train_fusion.py with
-#     its residual blocks at half resolution (--scale 2; about 40 minutes on 2 AVX2 cores); chosen
-#     on the validation sets of step 9 (benchmarks/NOTES_train.md), embedded as
-#     src/deeppruner/assets/fusion_best_fast.pt.  It belongs to the two embedded files: after
-#     embedding a new Best or Fast, run this step again.
+#     for the embedded pair): the embedded pair's maps, and the package's semi-global matching
+#     map, on 1000 fresh version-1 pairs (seeds 7001, 7003 and 7005) and 1000 version-2 pairs
+#     (seeds 7002, 7004 and 7006, with the wallpapers), two processes side by side (about 5 s a
+#     pair each here, 2.5 s more for the SGM map), then 3000 steps of recipes/train_fusion.py with
+#     its residual blocks at half resolution (--scale 2) and the SGM map as a fourth candidate
+#     (--candidates 4; about 32 minutes on 2 AVX2 cores); chosen on the validation sets of step 9
+#     (benchmarks/NOTES_train.md), embedded as src/deeppruner/assets/fusion_best_fast.pt.  It
+#     belongs to the two embedded files: after embedding a new Best or Fast, run this step again.
 python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out "$run/fusion_data" &
 python recipes/train_fusion.py maps --version 2 --seed 7002 --count 400 --out "$run/fusion_data" \
   --texture-dir /usr/share/backgrounds &
@@ -283,5 +284,10 @@ python recipes/train_fusion.py maps --version 1 --seed 7003 --count 200 --out "$
 python recipes/train_fusion.py maps --version 2 --seed 7004 --count 200 --out "$run/fusion_data" \
   --texture-dir /usr/share/backgrounds &
 wait
-python recipes/train_fusion.py train --data "$run/fusion_data" --steps 4000 --scale 2 --out "$run/fusion"
+python recipes/train_fusion.py maps --version 1 --seed 7005 --count 400 --out "$run/fusion_data" &
+python recipes/train_fusion.py maps --version 2 --seed 7006 --count 400 --out "$run/fusion_data" \
+  --texture-dir /usr/share/backgrounds &
+wait
+python recipes/train_fusion.py train --data "$run/fusion_data" --steps 3000 --scale 2 --candidates 4 \
+  --out "$run/fusion"
 echo "cp $run/fusion/fusion.pt src/deeppruner/assets/fusion_best_fast.pt   # to embed it"

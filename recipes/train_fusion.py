@@ -8,15 +8,23 @@ Two steps, each resumable (re-run the same command after an interruption)::
     python recipes/train_fusion.py maps --version 1 --seed 7003 --count 200 --out runs/fusion_data
     python recipes/train_fusion.py maps --version 2 --seed 7004 --count 200 --out runs/fusion_data \\
         --texture-dir /usr/share/backgrounds
-    python recipes/train_fusion.py train --data runs/fusion_data --steps 4000 --scale 2 --out runs/fusion
+    python recipes/train_fusion.py maps --version 1 --seed 7005 --count 400 --out runs/fusion_data
+    python recipes/train_fusion.py maps --version 2 --seed 7006 --count 400 --out runs/fusion_data \\
+        --texture-dir /usr/share/backgrounds
+    python recipes/train_fusion.py train --data runs/fusion_data --steps 3000 --scale 2 --candidates 4 \\
+        --out runs/fusion
 
 ``maps`` runs the embedded networks (``--precision auto``, PatchMatch seed 0, no filter) on fresh
 synthetic pairs — never the validation seed 1001 or the held-out seed 0 — and stores, per pair,
-the images, the truth, both networks' maps and the default's filtered pick (one ``.npz`` each;
-several processes with different ``--version``/``--seed`` can fill one folder side by side).
+the images, the truth, both networks' maps, the default's filtered pick and the package's
+semi-global matching map with its left-right difference (:func:`~deeppruner.inference.fusing.sgm_candidate`;
+one ``.npz`` each; several processes with different ``--version``/``--seed`` can fill one folder
+side by side).  ``add-sgm --data DIR [--part I --parts N]`` adds the SGM map to pairs stored
+before ``maps`` made it.
 ``train`` fits :class:`~deeppruner.network.fusion.FusionNet` to those maps (smooth-L1 on valid
-pixels, random 128x256 crops, batch 4, AdamW with a one-cycle learning rate; by default the embedded
-file's shape, ``--scale 2``: residual blocks at half resolution) and writes
+pixels, random 128x256 crops, batch 4, AdamW with a one-cycle learning rate; ``--scale 2``:
+residual blocks at half resolution; ``--candidates 4``: the SGM map as a fourth candidate, the
+embedded file's shape; the default, 3, fuses the networks' maps only) and writes
 ``fusion.pt`` (config and weights, read by :func:`~deeppruner.network.fusion.load_fusion`) and ``log.jsonl``; ``last.pt``
 lets it resume.  The numbers it gave are in ``benchmarks/NOTES_train.md``.
 """

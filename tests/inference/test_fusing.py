@@ -115,8 +115,9 @@ def test_fusion_runs_after_the_median_of_the_pick_and_improves_the_demo_pair():
     with pytest.raises(ValueError, match="needs right_rgb"):
         fused.filter_candidates(left, maps, unc)
     # Measured on a 2-core AVX2 EPYC (exact kernels, benchmarks/demo_pair_scores.py), seed 0 / seed 3
-    # (this test's): --filter median 4.426 / 4.369 px, bad-2 30.72 / 30.36 %; --filter fusion
-    # 4.347 / 4.325 px, 29.20 / 28.56 %.
+    # (this test's): --filter median 4.426 / 4.369 px, bad-2 30.72 / 30.36 %; the three-candidate
+    # fusion embedded before 4.347 / 4.325 px, 29.20 / 28.56 %.  The four-candidate one (with SGM):
+    # `deeppruner demo` (fp32, seed 0) 4.01 px, D1 17.9 % against 4.34 px, 19.2 % before.
     assert epe(d, gt, valid) < epe(median, gt, valid) - 0.02
     assert bad_pixel(d, gt, valid, 2.0) < bad_pixel(median, gt, valid, 2.0) - 0.5
 

@@ -57,7 +57,7 @@ class SGMConfig:
 
 def _grey(image: np.ndarray) -> torch.Tensor:
     """(H, W) float32 luma (0-255) of an HxWx3 or HxW 8-bit image."""
-    a = torch.from_numpy(np.ascontiguousarray(image)).float()
+    a = torch.from_numpy(np.array(image, dtype=np.float32))  # a copy: Pillow arrays are read-only
     if a.dim() == 3:
         a = a[..., 0] * 0.299 + a[..., 1] * 0.587 + a[..., 2] * 0.114
     return a
@@ -261,10 +261,18 @@ def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SG
     if np.shape(left_rgb) != np.shape(right_rgb):
         raise ValueError(f"semi_global_matching: images of different shapes {np.shape(left_rgb)} and "
                          f"{np.shape(right_rgb)}")
-    with torch.inference_mode():
-        grey_l, grey_r = _grey(left_rgb), _grey(right_rgb)
-        total = _aggregate(grey_l, grey_r, config)
-        disparity = _subpixel(total)
-        difference = left_right_difference(total, disparity)
-        filled = fill_from_background(disparity, difference > max_difference)
+    # Thousands of small steps: split over threads, each waits for the slowest, and on a busy
+    # machine one descheduled thread stalls them all (the demo pair took 15x longer so), so
+    # the scans run on one thread; the setting is restored afterwards.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with torch.inference_mode():
+            grey_l, grey_r = _grey(left_rgb), _grey(right_rgb)
+            total = _aggregate(grey_l, grey_r, config)
+            disparity = _subpixel(total)
+            difference = left_right_difference(total, disparity)
+            filled = fill_from_background(disparity, difference > max_difference)
+    finally:
+        torch.set_num_threads(threads)
     return filled.numpy().astype(np.float32), difference.numpy().astype(np.float32)
