@@ -6,7 +6,7 @@ it match.  The learned fusion (:mod:`deeppruner.network.fusion`) takes this map 
 candidate, with its left-right check as the candidate's uncertainty.
 
 * Cost: Hamming distance of ``census`` x ``census`` census transforms of the grey images,
-  summed over a ``window`` x ``window`` box; a pixel whose match ``x - d`` falls left of the
+  averaged over a ``window`` x ``window`` box; a pixel whose match ``x - d`` falls left of the
   right image costs the maximum.
 * Aggregation: eight paths (horizontal, vertical, diagonal), each
   ``L(p, d) = C(p, d) + min(L(p-r, d), L(p-r, d+-1) + P1, min_k L(p-r, k) + P2) - min_k L(p-r, k)``;
@@ -255,7 +255,8 @@ def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SG
     Pixels failing the check (difference above ``max_difference`` px) are filled from the
     background (:func:`fill_from_background`); the difference map (H, W float32, px; up to
     ``max_disparity`` where the match leaves the image) says which.  Returns ``(disparity,
-    difference)``, both float32 (H, W).
+    difference)``, both float32 (H, W).  Peak memory is three float32 cost volumes, about
+    12 * ``max_disparity`` bytes a pixel (2.3 kB at 192, less than the Best network's inference).
     """
     config = config if config is not None else SGMConfig()
     if np.shape(left_rgb) != np.shape(right_rgb):
