@@ -12,7 +12,8 @@ from deeppruner.evaluation.metrics import bad_pixel, epe, sparsification
 from deeppruner.inference.combine import CombinedPredictor
 from deeppruner.inference.demo import demo_asset_paths
 from deeppruner.inference.filtering import filter_disparity
-from deeppruner.inference.fusing import candidate_spread, check_fusion_parts, fuse_maps, fused_uncertainty
+from deeppruner.inference.fusing import (candidate_spread, check_fusion_parts, fuse_maps, fused_uncertainty,
+                                        sgm_candidate)
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.pairs import read_pair
 from deeppruner.inference.predictor import FilteredPredictor
@@ -58,11 +59,12 @@ def test_fusion_files_round_trip_and_bad_files_get_one_line(tmp_path):
 def test_the_embedded_fusion_loads_and_fuse_maps_matches_the_module():
     assert embedded_fusion_path().is_file()
     net = load_fusion()
-    assert net.config == FusionConfig(scale=2)  # the embedded shape: blocks at half resolution (2026-12-23)
+    # the embedded shape: blocks at half resolution (2026-12-23), the SGM map a fourth candidate (2026-12-24)
+    assert net.config == FusionConfig(candidates=4, scale=2)
     rng = np.random.default_rng(0)
     left = rng.integers(0, 256, (64, 96, 3), dtype=np.uint8)
     right = np.roll(left, -4, axis=1)
-    d = np.stack([np.full((64, 96), v, np.float32) for v in (4.0, 5.0, 3.0)])
+    d = np.stack([np.full((64, 96), v, np.float32) for v in (4.0, 5.0, 3.0, 4.5)])
     u = np.ones_like(d)
     got = fuse_maps(net, left, right, d, u)
     with torch.no_grad():
@@ -106,8 +108,9 @@ def test_fusion_runs_after_the_median_of_the_pick_and_improves_the_demo_pair():
     pick, pick_u = fused.base.pick_candidate(maps, unc)
     median = filter_disparity(pick, left, pick_u)
     d, u = fused.filter_candidates(left, maps, unc, right_rgb=right)
-    want = fuse_maps(fused.fusion, left, right, np.concatenate([median[None], maps]),
-                     np.concatenate([pick_u[None], unc]))
+    sgm_d, sgm_u = sgm_candidate(left, right)
+    want = fuse_maps(fused.fusion, left, right, np.concatenate([median[None], maps, sgm_d[None]]),
+                     np.concatenate([pick_u[None], unc, sgm_u[None]]))
     np.testing.assert_array_equal(d, want)
     np.testing.assert_array_equal(u, fused_uncertainty(d, np.concatenate([median[None], maps]), pick_u))
     # the disagreement makes the uncertainty rank the fused map's errors better than the range width
@@ -136,7 +139,6 @@ def test_the_embedded_networks_are_the_files_the_fusion_was_trained_on():
 
 
 def test_a_four_candidate_fusion_gets_the_sgm_map_as_its_last_candidate():
-    from deeppruner.inference.fusing import sgm_candidate
     from deeppruner.inference.predictor import Predictor
 
     class TwoMaps(Predictor):
