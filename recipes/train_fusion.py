@@ -211,7 +211,6 @@ def main() -> None:
     a.add_argument("--data", type=Path, required=True)
     a.add_argument("--part", type=int, default=0)
     a.add_argument("--parts", type=int, default=1)
-    a.add_argument("--threads", type=int, default=1)
     t = sub.add_parser("train", help="fit the fusion network to the stored maps")
     t.add_argument("--data", type=Path, required=True)
     t.add_argument("--out", type=Path, required=True)
@@ -231,8 +230,7 @@ def main() -> None:
             parser.error("--seed 0 is the held-out set and 1001 the validation set; use another")
         torch.set_num_threads(args.threads)
         make_maps(args.version, args.seed, args.count, args.out, args.texture_dir)
-    elif args.command == "add-sgm":
-        torch.set_num_threads(args.threads)
+    elif args.command == "add-sgm":  # SGM sets its own thread count (one)
         add_sgm(args.data, args.part, args.parts)
     else:
         config = FusionConfig(candidates=args.candidates, channels=args.channels, scale=args.scale)
