@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from deeppruner.classical.sgm import (SGMConfig, _popcount, census_cost, fill_from_background,
-                                      left_right_difference, semi_global_matching)
+from deeppruner.classical.sgm import (SGMConfig, _aggregate, _census_words, _grey, census_cost,
+                                      fill_from_background, left_right_difference, semi_global_matching)
 from deeppruner.inference.fusing import SGM_MAX_WIDTH, sgm_candidate, with_sgm_candidate
 
 
@@ -35,10 +35,61 @@ def _textured_pair(disparity: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np
     return left, right
 
 
-def test_popcount_counts_the_set_bits():
-    values = torch.tensor([0, 1, 2, 3, 255, 2 ** 24 - 1, 0x00ABCDEF, 12345678], dtype=torch.int32)
-    want = [bin(int(v)).count("1") for v in values]
-    assert _popcount(values).tolist() == want
+def test_census_cost_counts_the_differing_census_bits_and_sums_them_over_the_box():
+    rng = np.random.default_rng(5)
+    gl = torch.from_numpy(rng.uniform(0, 255, (9, 12)).astype(np.float32))
+    gr = torch.from_numpy(rng.uniform(0, 255, (9, 12)).astype(np.float32))
+    wl, wr = _census_words(gl, 5), _census_words(gr, 5)
+    single = census_cost(gl, gr, SGMConfig(max_disparity=4, window=1))
+    assert single.dtype == torch.uint8
+    for y, d, x in [(0, 0, 0), (4, 1, 7), (8, 3, 11), (2, 2, 5)]:
+        assert single[y, d, x] == bin(int(wl[y, x]) ^ int(wr[y, x - d])).count("1")
+    boxed = census_cost(gl, gr, SGMConfig(max_disparity=4, window=3))
+    padded = np.pad(single.numpy().astype(np.int64), ((1, 1), (0, 0), (1, 1)), mode="edge")
+    want = sum(padded[dy:dy + 9, :, dx:dx + 12] for dy in range(3) for dx in range(3))
+    np.testing.assert_array_equal(boxed.numpy(), want)
+    # sums that do not fit a byte (24 bits x 25 pixels) are kept in int16
+    wide = census_cost(gl, gr, SGMConfig(max_disparity=4, window=5))
+    assert wide.dtype == torch.int16 and wide.max() > 255
+
+
+def _reference_aggregate(cost: np.ndarray, grey: np.ndarray, config: SGMConfig) -> np.ndarray:
+    """The eight path recursions pixel by pixel, straight from their definition (integer costs,
+    P1 and P2 in box-sum units): the check on the vectorised scans."""
+    h, d_count, w = cost.shape
+    scale = config.window ** 2
+    p1 = round(config.p1 * scale)
+    total = np.zeros(cost.shape, np.int64)
+    for ry, rx in [(0, 1), (0, -1), (1, -1), (1, 0), (1, 1), (-1, -1), (-1, 0), (-1, 1)]:
+        path = np.zeros(cost.shape, np.int64)
+        for y in (range(h) if ry >= 0 else range(h - 1, -1, -1)):
+            for x in (range(w) if rx >= 0 else range(w - 1, -1, -1)):
+                py, px = y - ry, x - rx
+                if not (0 <= py < h and 0 <= px < w):
+                    path[y, :, x] = cost[y, :, x]
+                    continue
+                before = path[py, :, px]
+                p2 = config.p2 * scale / (1 + abs(float(grey[y, x]) - float(grey[py, px])) / config.p2_gradient)
+                p2 = max(round(p2), p1)
+                for d in range(d_count):
+                    options = [before[d], before.min() + p2]
+                    options += [before[k] + p1 for k in (d - 1, d + 1) if 0 <= k < d_count]
+                    path[y, d, x] = cost[y, d, x] + min(options) - before.min()
+        total += path
+    return total
+
+
+def test_the_scans_follow_the_path_recursion_exactly():
+    disparity = np.full((10, 14), 2)
+    disparity[3:7, 5:10] = 4
+    left, right = _textured_pair(disparity, seed=6)
+    config = SGMConfig(max_disparity=6)
+    gl, gr = _grey(left), _grey(right)
+    with torch.inference_mode():
+        total = _aggregate(gl, gr, config)
+    assert total.dtype == torch.int16
+    want = _reference_aggregate(census_cost(gl, gr, config).numpy().astype(np.int64), gl.numpy(), config)
+    np.testing.assert_array_equal(total.numpy(), want)
 
 
 def test_census_cost_is_zero_at_the_true_shift_and_both_layouts_agree():
@@ -51,7 +102,7 @@ def test_census_cost_is_zero_at_the_true_shift_and_both_layouts_agree():
     assert cost.shape == (40, 16, 64)
     # away from the borders the census windows of matching pixels are identical
     assert cost[3:-3, 6, 6 + 3:-3].max() == 0
-    assert cost[3:-3, 3, 6 + 3:-3].mean() > 5
+    assert cost[3:-3, 3, 6 + 3:-3].float().mean() > 5
     # where x - d leaves the right image the cost is the largest a 5x5 census gives
     assert (cost[:, 10, :10] == 24).all()
     for window in (1, 3):
@@ -105,7 +156,7 @@ def test_left_right_difference_reads_the_right_view_winners_from_the_same_costs(
 
 
 def test_sgm_config_and_inputs_are_checked():
-    for bad in ({"max_disparity": 1}, {"census": 4}, {"window": 2}, {"p1": 5, "p2": 1}, {"p2_gradient": -1}):
+    for bad in ({"max_disparity": 1}, {"census": 4}, {"window": 2}, {"window": 37}, {"p1": 5, "p2": 1}, {"p2_gradient": -1}):
         with pytest.raises(ValueError, match="SGMConfig"):
             SGMConfig(**bad)
     with pytest.raises(ValueError, match="different shapes"):

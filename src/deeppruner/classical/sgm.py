@@ -6,8 +6,10 @@ it match.  The learned fusion (:mod:`deeppruner.network.fusion`) takes this map 
 candidate, with its left-right check as the candidate's uncertainty.
 
 * Cost: Hamming distance of ``census`` x ``census`` census transforms of the grey images,
-  averaged over a ``window`` x ``window`` box; a pixel whose match ``x - d`` falls left of the
-  right image costs the maximum.
+  summed over a ``window`` x ``window`` box; a pixel whose match ``x - d`` falls left of the
+  right image costs the maximum.  Everything after is integer arithmetic in these box-sum
+  units (``p1`` and ``p2``, given per census bit, are multiplied by ``window ** 2`` and
+  rounded): uint8 costs and int16 path sums move a quarter and half the bytes of float32.
 * Aggregation: eight paths (horizontal, vertical, diagonal), each
   ``L(p, d) = C(p, d) + min(L(p-r, d), L(p-r, d+-1) + P1, min_k L(p-r, k) + P2) - min_k L(p-r, k)``;
   P2 is divided by ``1 + |I(p) - I(p-r)| / p2_gradient`` so it gives way at intensity edges.
@@ -50,9 +52,11 @@ class SGMConfig:
 
     def __post_init__(self) -> None:
         if (self.max_disparity < 2 or self.census < 3 or self.census % 2 == 0 or self.window < 1
-                or self.window % 2 == 0 or not 0 <= self.p1 <= self.p2 or self.p2_gradient < 0):
-            raise ValueError(f"SGMConfig: max_disparity >= 2, odd census >= 3 and window >= 1, "
-                             f"0 <= p1 <= p2 and p2_gradient >= 0 are required, got {self}")
+                or self.window % 2 == 0 or self.window > 35 or not 0 <= self.p1 <= self.p2
+                or self.p2_gradient < 0):
+            raise ValueError(f"SGMConfig: max_disparity >= 2, odd census >= 3 and odd window 1-35 "
+                             f"(box sums in int16), 0 <= p1 <= p2 and p2_gradient >= 0 are required, "
+                             f"got {self}")
 
 
 def _grey(image: np.ndarray) -> torch.Tensor:
@@ -63,16 +67,8 @@ def _grey(image: np.ndarray) -> torch.Tensor:
     return a
 
 
-def _popcount(x: torch.Tensor) -> torch.Tensor:
-    """Set bits of each int32 element (a SWAR bit count: pairs, nibbles, then bytes summed)."""
-    x = x - ((x >> 1) & 0x55555555)
-    x = (x & 0x33333333) + ((x >> 2) & 0x33333333)
-    x = (x + (x >> 4)) & 0x0F0F0F0F
-    return (x * 0x01010101) >> 24 & 0xFF
-
-
-def _census_words(grey: torch.Tensor, size: int) -> torch.Tensor:
-    """(H, W) int32: bit k set where neighbour k of the ``size`` x ``size`` window (the centre left
+def _census_words(grey: torch.Tensor, size: int) -> np.ndarray:
+    """(H, W) uint32: bit k set where neighbour k of the ``size`` x ``size`` window (the centre left
     out, the border replicated) is darker than the centre.  Windows up to 5 x 5 fit one word."""
     r = size // 2
     h, w = grey.shape
@@ -84,13 +80,39 @@ def _census_words(grey: torch.Tensor, size: int) -> torch.Tensor:
             if (dy, dx) != (r, r):
                 word |= (padded[dy:dy + h, dx:dx + w] < grey).int() << k
                 k += 1
-    return word
+    return word.numpy().view(np.uint32)
+
+
+def _box_sum(plane: np.ndarray, size: int) -> np.ndarray:
+    """Sums over ``size`` x ``size`` boxes of an (H, W) integer plane, the border replicated; a
+    sum of shifted slices, rows then columns, in the plane's own dtype (the caller makes sure
+    the sums fit)."""
+    r = size // 2
+    if r == 0:
+        return plane
+    h, w = plane.shape
+    rows = plane[np.clip(np.arange(-r, h + r), 0, h - 1)]
+    acc = rows[:h].copy()
+    for k in range(1, size):
+        acc += rows[k:k + h]
+    columns = acc[:, np.clip(np.arange(-r, w + r), 0, w - 1)]
+    out = columns[:, :w].copy()
+    for k in range(1, size):
+        out += columns[:, k:k + w]
+    return out
+
+
+def _largest_cost(config: SGMConfig) -> int:
+    """The largest box-summed census cost: every bit differs in every pixel of the box."""
+    return (config.census ** 2 - 1) * config.window ** 2
 
 
 def census_cost(left: torch.Tensor, right: torch.Tensor, config: SGMConfig,
                 columns_first: bool = False) -> torch.Tensor:
-    """(H, D, W) float32 matching cost of the (H, W) grey ``left`` / ``right`` images: census
-    Hamming distances box-averaged over ``config.window``; matches left of the image cost the most.
+    """(H, D, W) matching cost of the (H, W) grey ``left`` / ``right`` images: census Hamming
+    distances summed over ``config.window`` x ``config.window`` boxes, integers (uint8 while
+    they fit, else int16; divide by ``window ** 2`` for the mean distance); matches left of the
+    image cost the most.
 
     ``columns_first`` lays the same costs out as (W, D, H), the layout a scan along the columns
     reads contiguously: built from the transposed images (a Hamming distance does not depend on
@@ -102,39 +124,26 @@ def census_cost(left: torch.Tensor, right: torch.Tensor, config: SGMConfig,
         left, right = left.t().contiguous(), right.t().contiguous()
     wl, wr = _census_words(left, config.census), _census_words(right, config.census)
     bits = config.census ** 2 - 1
-    if columns_first:
-        w, h = wl.shape
-        cost = torch.full((w, config.max_disparity, h), float(bits), dtype=torch.float32)
-        for d in range(min(config.max_disparity, w)):
-            cost[d:, d] = _popcount(wl[d:] ^ wr[:w - d]).float()
-    else:
-        h, w = wl.shape
-        cost = torch.full((h, config.max_disparity, w), float(bits), dtype=torch.float32)
-        for d in range(min(config.max_disparity, w)):
-            cost[:, d, d:] = _popcount(wl[:, d:] ^ wr[:, :w - d]).float()
-    if config.window > 1:
-        cost = _box_mean(cost, config.window)
-    return cost
+    dtype = np.uint8 if _largest_cost(config) <= 255 else np.int16
+    cost = np.empty((wl.shape[0], config.max_disparity, wl.shape[1]), dtype=dtype)
+    # plane by plane, each Hamming map and its box sum small enough to stay in the cache; the
+    # match of x is x - d, along the first axis of the transposed images
+    plane = np.empty(wl.shape, dtype=dtype)
+    w = wl.shape[0] if columns_first else wl.shape[1]
+    for d in range(config.max_disparity):
+        if columns_first:
+            plane[:d] = bits
+            if d < w:
+                plane[d:] = np.bitwise_count(wl[d:] ^ wr[:w - d])
+        else:
+            plane[:, :d] = bits
+            if d < w:
+                plane[:, d:] = np.bitwise_count(wl[:, d:] ^ wr[:, :w - d])
+        cost[:, d] = _box_sum(plane, config.window)
+    return torch.from_numpy(cost)
 
 
-def _box_mean(volume: torch.Tensor, size: int) -> torch.Tensor:
-    """Mean over ``size`` x ``size`` boxes of each disparity plane of an (H, D, W) volume, the
-    border replicated; a box mean, not a sum, keeps p1 and p2 in single-pixel census units.
-    Sums of shifted slices, rows then columns (far cheaper here than ``avg_pool2d`` on D planes)."""
-    r = size // 2
-    h, _, w = volume.shape
-    rows = torch.cat([volume[:1]] * r + [volume] + [volume[-1:]] * r)
-    acc = rows[:h].clone()
-    for k in range(1, size):
-        acc += rows[k:k + h]
-    columns = F.pad(acc, (r, r), mode="replicate")
-    acc = columns[..., :w].clone()
-    for k in range(1, size):
-        acc += columns[..., k:k + w]
-    return acc.div_(float(size * size))
-
-
-def _step(cost: torch.Tensor, previous: torch.Tensor, p1: float, p2: torch.Tensor, out: torch.Tensor) -> None:
+def _step(cost: torch.Tensor, previous: torch.Tensor, p1: int, p2: torch.Tensor, out: torch.Tensor) -> None:
     """One path step: this pixel's path costs from ``cost`` and ``previous`` (D, N), into ``out``."""
     best = previous.amin(0, keepdim=True)
     # min over the neighbouring disparities d - 1 and d + 1 (one of them at the ends)
@@ -148,53 +157,75 @@ def _step(cost: torch.Tensor, previous: torch.Tensor, p1: float, p2: torch.Tenso
     out -= best
 
 
-def _p2(grey_here: torch.Tensor, grey_before: torch.Tensor, config: SGMConfig) -> torch.Tensor:
-    """P2 for steps from ``grey_before`` to ``grey_here`` pixels (broadcast over disparities)."""
-    if config.p2_gradient == 0:
-        return torch.full_like(grey_here, config.p2).unsqueeze(-2)
-    p2 = config.p2 / (1.0 + (grey_here - grey_before).abs() / config.p2_gradient)
-    return p2.clamp_min(config.p1).unsqueeze(-2)
+def _penalties(config: SGMConfig) -> tuple[int, torch.dtype]:
+    """P1 in box-sum units (``window ** 2`` per census unit, rounded) and the integer type every
+    path cost and their sum over eight paths fits: a path cost is at most the largest cost plus
+    P2, the previous pixel's minimum having been taken off."""
+    scale = config.window ** 2
+    largest = 8 * (_largest_cost(config) + round(config.p2 * scale))
+    return round(config.p1 * scale), torch.int16 if largest <= torch.iinfo(torch.int16).max else torch.int32
+
+
+def _p2(grey_here: torch.Tensor, grey_before: torch.Tensor, config: SGMConfig, dtype: torch.dtype) -> torch.Tensor:
+    """P2 in box-sum units for steps from ``grey_before`` to ``grey_here`` pixels (any shape),
+    rounded to an integer and never below P1."""
+    scale = config.window ** 2
+    p2 = torch.full_like(grey_here, config.p2 * scale)
+    if config.p2_gradient:
+        p2 = p2 / (1.0 + (grey_here - grey_before).abs() / config.p2_gradient)
+    return p2.round().clamp_min(round(config.p1 * scale)).to(dtype)
 
 
 def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig) -> torch.Tensor:
-    """(H, D, W) sum of the eight paths' costs of the (H, W) grey pair's :func:`census_cost`.
-    A path entering the image starts from zero ``previous``, which makes its first ``L`` the
-    pixel's own cost.  The column scans run first, on the costs laid out (W, D, H), so that at
-    most three volumes are held at once."""
+    """(H, D, W) sum of the eight paths' costs of the (H, W) grey pair's :func:`census_cost`, in
+    box-sum units (integers: :func:`_penalties` gives their type).  A path entering the image
+    starts from zero ``previous``, which makes its first ``L`` the pixel's own cost.  The column
+    scans run first, on the costs laid out (W, D, H), so that at most two cost volumes and two
+    sums are held at once."""
     h, w = grey.shape
     d_count = config.max_disparity
+    p1, dtype = _penalties(config)
     by_column = census_cost(grey, grey_right, config, columns_first=True)
     grey_t = grey.t().contiguous()
-    total_t = torch.zeros_like(by_column)
-    for columns in (range(w), range(w - 1, -1, -1)):
-        state = [torch.zeros((d_count, h)), torch.zeros((d_count, h))]
+    # P2 of the step between columns x and x + 1 (the same both ways: it depends on |dI|)
+    p2_columns = _p2(grey_t[1:], grey_t[:-1], config, dtype).unsqueeze(1)
+    # the column paths' sum is laid out (D, W, H): each disparity plane is then one contiguous
+    # matrix, whose transpose into the (H, D, W) sum is far cheaper than a strided one
+    total_t = torch.zeros((d_count, w, h), dtype=dtype)
+    for forward in (True, False):
+        state = [torch.zeros((d_count, h), dtype=dtype), torch.zeros((d_count, h), dtype=dtype)]
+        columns = range(w) if forward else range(w - 1, -1, -1)
         for i, x in enumerate(columns):
             before, now = state[i % 2], state[(i + 1) % 2]
-            p2 = _p2(grey_t[x], grey_t[columns[i - 1]], config) if i else torch.full((1, h), config.p2)
-            _step(by_column[x], before, config.p1, p2, now)
-            total_t[x] += now
+            # the first step's P2 is never used: its previous costs are all zero
+            p2 = p2_columns[(x - 1 if forward else x) if i else 0]
+            _step(by_column[x], before, p1, p2, now)
+            total_t[:, x] += now
     del by_column
     cost = census_cost(grey, grey_right, config)
-    total = torch.zeros_like(cost)
+    total = torch.zeros((h, d_count, w), dtype=dtype)
     # Row scans: paths from the upper-left, upper and upper-right neighbour (then the same from
     # below).  Each path's state lives in a buffer one zero column wider on each side, so the
-    # neighbour at x - s is a view at offset 1 - s and the zeros start paths at the borders.
-    for rows in (range(h), range(h - 1, -1, -1)):
+    # neighbour at x - s is a view at offset 1 - s and the zeros start paths at the borders
+    # (where the P2 read from a clamped column is never used).
+    column = torch.arange(w)
+    for forward in (True, False):
+        rows = range(h) if forward else range(h - 1, -1, -1)
         for shift in (-1, 0, 1):
-            state = [torch.zeros((d_count, w + 2)), torch.zeros((d_count, w + 2))]
-            grey_pad = torch.zeros(w + 2)
+            before_grey = grey[:, (column - shift).clamp(0, w - 1)]
+            if forward:
+                p2_rows = _p2(grey[1:], before_grey[:-1], config, dtype).unsqueeze(1)
+            else:
+                p2_rows = _p2(grey[:-1], before_grey[1:], config, dtype).unsqueeze(1)
+            state = [torch.zeros((d_count, w + 2), dtype=dtype), torch.zeros((d_count, w + 2), dtype=dtype)]
             for i, y in enumerate(rows):
                 before, now = state[i % 2], state[(i + 1) % 2]
-                if i:
-                    p2 = _p2(grey[y], grey_pad[1 - shift:1 - shift + w], config)
-                else:
-                    p2 = torch.full((1, w), config.p2)
-                _step(cost[y], before[:, 1 - shift:1 - shift + w], config.p1, p2, now[:, 1:w + 1])
+                p2 = p2_rows[(y - 1 if forward else y) if i else 0]
+                _step(cost[y], before[:, 1 - shift:1 - shift + w], p1, p2, now[:, 1:w + 1])
                 total[y] += now[:, 1:w + 1]
-                grey_pad[1:w + 1] = grey[y]
     del cost
     for d in range(d_count):  # plane by plane: a 2-d transpose is far cheaper than a 3-d one
-        total[:, d] += total_t[:, d].t()
+        total[:, d] += total_t[d].t()
     return total
 
 
@@ -203,9 +234,9 @@ def _subpixel(total: torch.Tensor) -> torch.Tensor:
     d = total.shape[1]
     win = total.argmin(1)
     inner = win.clamp(1, d - 2)
-    c0 = total.gather(1, inner[:, None])[:, 0]
-    cm = total.gather(1, (inner - 1)[:, None])[:, 0]
-    cp = total.gather(1, (inner + 1)[:, None])[:, 0]
+    c0 = total.gather(1, inner[:, None])[:, 0].float()
+    cm = total.gather(1, (inner - 1)[:, None])[:, 0].float()
+    cp = total.gather(1, (inner + 1)[:, None])[:, 0].float()
     curvature = cm - 2 * c0 + cp
     offset = torch.where(curvature > 0, (cm - cp) / (2 * curvature.clamp_min(1e-6)), torch.zeros_like(c0))
     offset = torch.where((win == inner), offset.clamp(-0.5, 0.5), torch.zeros_like(offset))
@@ -219,7 +250,8 @@ def left_right_difference(total: torch.Tensor, disparity: torch.Tensor) -> torch
     h, d_count, w = total.shape
     # a running argmin over the disparities, so that no second volume is needed; strict "<"
     # keeps the smallest disparity among equal costs, as argmin does
-    best = torch.full((h, w), float("inf"))
+    top = torch.finfo(total.dtype).max if total.is_floating_point() else torch.iinfo(total.dtype).max
+    best = torch.full((h, w), top, dtype=total.dtype)
     d_right = torch.zeros((h, w))
     for d in range(min(d_count, w)):
         plane = total[:, d, d:]
@@ -255,8 +287,10 @@ def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SG
     Pixels failing the check (difference above ``max_difference`` px) are filled from the
     background (:func:`fill_from_background`); the difference map (H, W float32, px; up to
     ``max_disparity`` where the match leaves the image) says which.  Returns ``(disparity,
-    difference)``, both float32 (H, W).  Peak memory is three float32 cost volumes, about
-    12 * ``max_disparity`` bytes a pixel (2.3 kB at 192, less than the Best network's inference).
+    difference)``, both float32 (H, W).  Costs are integers (P1 and P2 rounded to ``1 /
+    window ** 2`` of a census unit), so the maps do not depend on the machine; peak memory is
+    two uint8 cost volumes and two int16 sums, about 6 * ``max_disparity`` bytes a pixel (1.2 kB
+    at 192, less than the Best network's inference).
     """
     config = config if config is not None else SGMConfig()
     if np.shape(left_rgb) != np.shape(right_rgb):
