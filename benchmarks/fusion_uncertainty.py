@@ -4,9 +4,12 @@ The fused disparity is what the default returns; this scores how well several pe
 uncertainties rank its errors, by the sparsification AUSE (EPE and D1, per pair, then averaged),
 each as mean +- standard error of its per-pair difference from the pick's confidence-range width
 (``um``, what the fusion returned before 2026-12-23).  ``spread`` is max - min of the fused map,
-the filtered map and both networks' maps; ``dev`` the mean distance of the candidates from the
+the filtered map and both networks' maps; ``dev`` the mean distance of these candidates from the
 fused map; ``hypot`` = sqrt(um^2 + spread^2) is what
-:func:`~deeppruner.inference.fusing.fused_uncertainty` returns.  The networks' maps come from
+:func:`~deeppruner.inference.fusing.fused_uncertainty` returns.  With a four-candidate fusion
+(the SGM map last, as the default has since 2026-12-24) the forms with a ``4`` count the SGM map
+among the candidates (``spread4``, ``dev4``, ``hypot4``) and ``hypot+lr`` adds its capped
+left-right difference as a third independent error.  The networks' and SGM's maps come from
 ``benchmarks/validate_candidates.py``'s cache (exact kernels, PatchMatch seed 0), so the set is
 the one it scores (seed 1001)::
 
@@ -27,13 +30,13 @@ import torch
 def main() -> None:
     """Print each form's mean AUSE and its difference from ``um``."""
     sys.path.insert(0, str(Path(__file__).parent))
-    from validate_candidates import network_maps
+    from validate_candidates import network_maps, sgm_maps
 
     from deeppruner.data import open_dataset
     from deeppruner.evaluation.metrics import sparsification
     from deeppruner.inference.combine import combine_by_uncertainty
     from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
-    from deeppruner.inference.fusing import candidate_spread, fuse_maps, fused_uncertainty
+    from deeppruner.inference.fusing import candidate_spread, fuse_maps, fused_uncertainty, with_sgm_candidate
     from deeppruner.network.fusion import load_fusion
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -49,16 +52,26 @@ def main() -> None:
     bd, bu = network_maps("best-kitti", samples, args.version, args.cache)
     fd, fu = network_maps("fast-kitti", samples, args.version, args.cache)
     model = load_fusion()
+    four = model.config.candidates == 4
+    sgm = sgm_maps(samples, args.version, args.cache) if four else None
     scores: dict[str, list[float]] = {}
     for i, s in enumerate(samples):
         pick, um = combine_by_uncertainty([bd[i], fd[i]], [bu[i], fu[i]])
         dm = filter_disparity(pick, s.left, um, MedianFilterConfig())
         candidates = np.stack([dm, bd[i], fd[i]])
-        fused = fuse_maps(model, s.left, s.right, candidates, np.stack([um, bu[i], fu[i]]))
+        given = None if sgm is None else (sgm[0][i], sgm[1][i])
+        every, widths = with_sgm_candidate(model.config.candidates, candidates, np.stack([um, bu[i], fu[i]]),
+                                           s.left, s.right, sgm=given)
+        fused = fuse_maps(model, s.left, s.right, every, widths)
         spread = candidate_spread(fused, candidates)
         dev = np.abs(candidates - fused).mean(0)
         forms = {"um": um, "spread": spread, "dev": dev, "um+spread": um + spread, "um+dev": um + dev,
                  "hypot": fused_uncertainty(fused, candidates, um)}
+        if four:
+            spread4 = candidate_spread(fused, every)
+            forms.update({"spread4": spread4, "dev4": np.abs(every - fused).mean(0),
+                          "hypot4": np.hypot(um, spread4),
+                          "hypot+lr": np.sqrt(um ** 2 + spread ** 2 + widths[3] ** 2)})
         for name, u in forms.items():
             for metric in ("epe", "d1"):
                 scores.setdefault(f"{name} {metric}", []).append(

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import inspect
 import itertools
 import json
 import math
@@ -44,6 +45,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from deeppruner.classical import sgm as sgm_module
 from deeppruner.data import open_dataset
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.combine import combine_by_uncertainty
@@ -121,8 +123,10 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
 
 def sgm_maps(samples: list, version: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
     """The SGM candidate's maps and uncertainties (N, H, W) of the validation set ``version``
-    (a four-candidate fusion's last candidate), cached under the SGM settings' hash."""
-    key = hashlib.sha256(repr(SGM_CANDIDATE).encode()).hexdigest()[:16]
+    (a four-candidate fusion's last candidate), cached under a hash of the SGM settings and of
+    the SGM module's source, so that a change to either makes new maps."""
+    source = Path(inspect.getsourcefile(sgm_module)).read_bytes()
+    key = hashlib.sha256(repr(SGM_CANDIDATE).encode() + source).hexdigest()[:16]
     path = cache / f"sgm{key}_v{version}_s{SEED}_n{len(samples)}.npz"
     if path.is_file():
         with np.load(path) as z:

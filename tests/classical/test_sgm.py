@@ -40,16 +40,16 @@ def test_census_cost_counts_the_differing_census_bits_and_sums_them_over_the_box
     gl = torch.from_numpy(rng.uniform(0, 255, (9, 12)).astype(np.float32))
     gr = torch.from_numpy(rng.uniform(0, 255, (9, 12)).astype(np.float32))
     wl, wr = _census_words(gl, 5), _census_words(gr, 5)
-    single = census_cost(gl, gr, SGMConfig(max_disparity=4, window=1))
+    single = census_cost(gl, gr, SGMConfig(max_disparity=4, window=1))[0]
     assert single.dtype == torch.uint8
     for y, d, x in [(0, 0, 0), (4, 1, 7), (8, 3, 11), (2, 2, 5)]:
         assert single[y, d, x] == bin(int(wl[y, x]) ^ int(wr[y, x - d])).count("1")
-    boxed = census_cost(gl, gr, SGMConfig(max_disparity=4, window=3))
+    boxed = census_cost(gl, gr, SGMConfig(max_disparity=4, window=3))[0]
     padded = np.pad(single.numpy().astype(np.int64), ((1, 1), (0, 0), (1, 1)), mode="edge")
     want = sum(padded[dy:dy + 9, :, dx:dx + 12] for dy in range(3) for dx in range(3))
     np.testing.assert_array_equal(boxed.numpy(), want)
     # sums that do not fit a byte (24 bits x 25 pixels) are kept in int16
-    wide = census_cost(gl, gr, SGMConfig(max_disparity=4, window=5))
+    wide = census_cost(gl, gr, SGMConfig(max_disparity=4, window=5))[0]
     assert wide.dtype == torch.int16 and wide.max() > 255
 
 
@@ -85,11 +85,29 @@ def test_the_scans_follow_the_path_recursion_exactly():
     left, right = _textured_pair(disparity, seed=6)
     config = SGMConfig(max_disparity=6)
     gl, gr = _grey(left), _grey(right)
-    with torch.inference_mode():
-        total = _aggregate(gl, gr, config)
-    assert total.dtype == torch.int16
-    want = _reference_aggregate(census_cost(gl, gr, config).numpy().astype(np.int64), gl.numpy(), config)
-    np.testing.assert_array_equal(total.numpy(), want)
+    want = _reference_aggregate(census_cost(gl, gr, config)[0].numpy().astype(np.int64), gl.numpy(), config)
+    for workers in (1, 3):  # paths on threads, adding into the same sums
+        with torch.inference_mode():
+            total = _aggregate(gl, gr, config, workers)
+        assert total.dtype == torch.int16
+        np.testing.assert_array_equal(total.numpy(), want)
+
+
+def test_the_maps_do_not_depend_on_the_number_of_workers():
+    disparity = np.full((37, 70), 3)
+    disparity[10:30, 20:45] = 11
+    left, right = _textured_pair(disparity, seed=7)
+    config = SGMConfig(max_disparity=24)
+    d1, u1 = semi_global_matching(left, right, config, workers=1)
+    for workers in (2, 5):
+        d, u = semi_global_matching(left, right, config, workers=workers)
+        np.testing.assert_array_equal(d, d1)
+        np.testing.assert_array_equal(u, u1)
+    threads = torch.get_num_threads()
+    semi_global_matching(left, right, config)
+    assert torch.get_num_threads() == threads  # restored
+    with pytest.raises(ValueError, match="workers"):
+        semi_global_matching(left, right, config, workers=0)
 
 
 def test_census_cost_is_zero_at_the_true_shift_and_both_layouts_agree():
@@ -98,7 +116,7 @@ def test_census_cost_is_zero_at_the_true_shift_and_both_layouts_agree():
     config = SGMConfig(max_disparity=16, window=1)
     gl = torch.from_numpy(left[..., 0]).float()
     gr = torch.from_numpy(right[..., 0]).float()
-    cost = census_cost(gl, gr, config)
+    cost = census_cost(gl, gr, config)[0]
     assert cost.shape == (40, 16, 64)
     # away from the borders the census windows of matching pixels are identical
     assert cost[3:-3, 6, 6 + 3:-3].max() == 0
@@ -107,7 +125,7 @@ def test_census_cost_is_zero_at_the_true_shift_and_both_layouts_agree():
     assert (cost[:, 10, :10] == 24).all()
     for window in (1, 3):
         config = SGMConfig(max_disparity=16, window=window)
-        rows, columns = census_cost(gl, gr, config), census_cost(gl, gr, config, columns_first=True)
+        rows, columns = census_cost(gl, gr, config)
         torch.testing.assert_close(columns, rows.permute(2, 1, 0), rtol=0, atol=0)
 
 

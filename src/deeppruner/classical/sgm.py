@@ -23,7 +23,11 @@ All maps are (H, W), disparities in pixels of the input images.
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import torch
@@ -108,39 +112,38 @@ def _largest_cost(config: SGMConfig) -> int:
 
 
 def census_cost(left: torch.Tensor, right: torch.Tensor, config: SGMConfig,
-                columns_first: bool = False) -> torch.Tensor:
-    """(H, D, W) matching cost of the (H, W) grey ``left`` / ``right`` images: census Hamming
-    distances summed over ``config.window`` x ``config.window`` boxes, integers (uint8 while
-    they fit, else int16; divide by ``window ** 2`` for the mean distance); matches left of the
-    image cost the most.
+                workers: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Matching cost of the (H, W) grey ``left`` / ``right`` images: census Hamming distances
+    summed over ``config.window`` x ``config.window`` boxes, integers (uint8 while they fit,
+    else int16; divide by ``window ** 2`` for the mean distance); matches left of the image
+    cost the most.
 
-    ``columns_first`` lays the same costs out as (W, D, H), the layout a scan along the columns
-    reads contiguously: built from the transposed images (a Hamming distance does not depend on
-    the order of the census bits) instead of transposing the volume, which costs more.
+    Returns the same costs in two layouts, ``(by_row, by_column)``: (H, D, W), which a scan
+    down the rows reads contiguously, and (W, D, H), which a scan along the columns does.
+    Both are written from each disparity's plane while it is in the cache, far cheaper than
+    transposing a volume; the planes are shared out among up to ``workers`` threads.
     """
     if config.census > 5:
         raise ValueError(f"census_cost: census windows up to 5 x 5 are supported, got {config.census}")
-    if columns_first:
-        left, right = left.t().contiguous(), right.t().contiguous()
     wl, wr = _census_words(left, config.census), _census_words(right, config.census)
+    h, w = wl.shape
     bits = config.census ** 2 - 1
     dtype = np.uint8 if _largest_cost(config) <= 255 else np.int16
-    cost = np.empty((wl.shape[0], config.max_disparity, wl.shape[1]), dtype=dtype)
-    # plane by plane, each Hamming map and its box sum small enough to stay in the cache; the
-    # match of x is x - d, along the first axis of the transposed images
-    plane = np.empty(wl.shape, dtype=dtype)
-    w = wl.shape[0] if columns_first else wl.shape[1]
-    for d in range(config.max_disparity):
-        if columns_first:
-            plane[:d] = bits
-            if d < w:
-                plane[d:] = np.bitwise_count(wl[d:] ^ wr[:w - d])
-        else:
+    by_row = np.empty((h, config.max_disparity, w), dtype=dtype)
+    by_column = np.empty((w, config.max_disparity, h), dtype=dtype)
+
+    def planes(disparities: range) -> None:
+        plane = np.empty((h, w), dtype=dtype)
+        for d in disparities:
             plane[:, :d] = bits
             if d < w:
                 plane[:, d:] = np.bitwise_count(wl[:, d:] ^ wr[:, :w - d])
-        cost[:, d] = _box_sum(plane, config.window)
-    return torch.from_numpy(cost)
+            boxed = _box_sum(plane, config.window)
+            by_row[:, d] = boxed
+            by_column[:, d] = boxed.T
+
+    _run([partial(planes, range(k, config.max_disparity, workers)) for k in range(workers)], workers)
+    return torch.from_numpy(by_row), torch.from_numpy(by_column)
 
 
 def _step(cost: torch.Tensor, previous: torch.Tensor, p1: int, p2: torch.Tensor, out: torch.Tensor) -> None:
@@ -176,56 +179,94 @@ def _p2(grey_here: torch.Tensor, grey_before: torch.Tensor, config: SGMConfig, d
     return p2.round().clamp_min(round(config.p1 * scale)).to(dtype)
 
 
-def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig) -> torch.Tensor:
+def _run(jobs: list[Callable[[], None]], workers: int) -> None:
+    """Run ``jobs`` on up to ``workers`` threads (here, in order, for one) and re-raise the first
+    error.  Torch and NumPy let go of the interpreter inside each operation, so the jobs run
+    side by side; each is a long chain of its own, with no step waiting on another thread's."""
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            job()
+        return
+
+    def run(job: Callable[[], None]) -> None:
+        with torch.inference_mode():  # a thread-local setting: each worker enters it again
+            job()
+
+    with ThreadPoolExecutor(min(workers, len(jobs))) as pool:
+        for future in [pool.submit(run, job) for job in jobs]:
+            future.result()
+
+
+def _column_path(by_column: torch.Tensor, p2_columns: torch.Tensor, p1: int, forward: bool,
+                 total_t: torch.Tensor, locks: list[threading.Lock]) -> None:
+    """One horizontal path over the (W, D, H) costs, its costs added to the (D, W, H) sum."""
+    w, d_count, h = by_column.shape
+    state = [torch.zeros((d_count, h), dtype=total_t.dtype), torch.zeros((d_count, h), dtype=total_t.dtype)]
+    columns = range(w) if forward else range(w - 1, -1, -1)
+    for i, x in enumerate(columns):
+        before, now = state[i % 2], state[(i + 1) % 2]
+        # the first step's P2 is never used: its previous costs are all zero
+        p2 = p2_columns[(x - 1 if forward else x) if i else 0]
+        _step(by_column[x], before, p1, p2, now)
+        with locks[x]:  # the other direction may be adding to the same column
+            total_t[:, x] += now
+
+
+def _row_path(by_row: torch.Tensor, grey: torch.Tensor, config: SGMConfig, p1: int, forward: bool,
+              shift: int, total: torch.Tensor, locks: list[threading.Lock]) -> None:
+    """One path from the row above (``forward``) or below, from the neighbour at ``x - shift``,
+    over the (H, D, W) costs, its costs added to the (H, D, W) sum.  The path's state lives in a
+    buffer one zero column wider on each side, so the neighbour is a view at offset
+    ``1 - shift`` and the zeros start paths at the borders (where the P2 read from a clamped
+    column is never used)."""
+    h, d_count, w = by_row.shape
+    before_grey = grey[:, (torch.arange(w) - shift).clamp(0, w - 1)]
+    if forward:
+        p2_rows = _p2(grey[1:], before_grey[:-1], config, total.dtype).unsqueeze(1)
+    else:
+        p2_rows = _p2(grey[:-1], before_grey[1:], config, total.dtype).unsqueeze(1)
+    state = [torch.zeros((d_count, w + 2), dtype=total.dtype), torch.zeros((d_count, w + 2), dtype=total.dtype)]
+    rows = range(h) if forward else range(h - 1, -1, -1)
+    for i, y in enumerate(rows):
+        before, now = state[i % 2], state[(i + 1) % 2]
+        p2 = p2_rows[(y - 1 if forward else y) if i else 0]
+        _step(by_row[y], before[:, 1 - shift:1 - shift + w], p1, p2, now[:, 1:w + 1])
+        with locks[y]:  # other paths may be adding to the same row
+            total[y] += now[:, 1:w + 1]
+
+
+def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, workers: int = 1) -> torch.Tensor:
     """(H, D, W) sum of the eight paths' costs of the (H, W) grey pair's :func:`census_cost`, in
     box-sum units (integers: :func:`_penalties` gives their type).  A path entering the image
-    starts from zero ``previous``, which makes its first ``L`` the pixel's own cost.  The column
-    scans run first, on the costs laid out (W, D, H), so that at most two cost volumes and two
-    sums are held at once."""
+    starts from zero ``previous``, which makes its first ``L`` the pixel's own cost.  The two
+    column paths read the costs laid out (W, D, H), then the six row paths (H, D, W); at most
+    two cost volumes and two sums are held at once.  The paths run on up to ``workers`` threads;
+    integer sums do not depend on the order they are added in, so neither does the result."""
     h, w = grey.shape
     d_count = config.max_disparity
     p1, dtype = _penalties(config)
-    by_column = census_cost(grey, grey_right, config, columns_first=True)
+    by_row, by_column = census_cost(grey, grey_right, config, workers)
     grey_t = grey.t().contiguous()
     # P2 of the step between columns x and x + 1 (the same both ways: it depends on |dI|)
     p2_columns = _p2(grey_t[1:], grey_t[:-1], config, dtype).unsqueeze(1)
     # the column paths' sum is laid out (D, W, H): each disparity plane is then one contiguous
     # matrix, whose transpose into the (H, D, W) sum is far cheaper than a strided one
     total_t = torch.zeros((d_count, w, h), dtype=dtype)
-    for forward in (True, False):
-        state = [torch.zeros((d_count, h), dtype=dtype), torch.zeros((d_count, h), dtype=dtype)]
-        columns = range(w) if forward else range(w - 1, -1, -1)
-        for i, x in enumerate(columns):
-            before, now = state[i % 2], state[(i + 1) % 2]
-            # the first step's P2 is never used: its previous costs are all zero
-            p2 = p2_columns[(x - 1 if forward else x) if i else 0]
-            _step(by_column[x], before, p1, p2, now)
-            total_t[:, x] += now
+    locks = [threading.Lock() for _ in range(w)]
+    _run([partial(_column_path, by_column, p2_columns, p1, forward, total_t, locks) for forward in (True, False)],
+         workers)
     del by_column
-    cost = census_cost(grey, grey_right, config)
     total = torch.zeros((h, d_count, w), dtype=dtype)
-    # Row scans: paths from the upper-left, upper and upper-right neighbour (then the same from
-    # below).  Each path's state lives in a buffer one zero column wider on each side, so the
-    # neighbour at x - s is a view at offset 1 - s and the zeros start paths at the borders
-    # (where the P2 read from a clamped column is never used).
-    column = torch.arange(w)
-    for forward in (True, False):
-        rows = range(h) if forward else range(h - 1, -1, -1)
-        for shift in (-1, 0, 1):
-            before_grey = grey[:, (column - shift).clamp(0, w - 1)]
-            if forward:
-                p2_rows = _p2(grey[1:], before_grey[:-1], config, dtype).unsqueeze(1)
-            else:
-                p2_rows = _p2(grey[:-1], before_grey[1:], config, dtype).unsqueeze(1)
-            state = [torch.zeros((d_count, w + 2), dtype=dtype), torch.zeros((d_count, w + 2), dtype=dtype)]
-            for i, y in enumerate(rows):
-                before, now = state[i % 2], state[(i + 1) % 2]
-                p2 = p2_rows[(y - 1 if forward else y) if i else 0]
-                _step(cost[y], before[:, 1 - shift:1 - shift + w], p1, p2, now[:, 1:w + 1])
-                total[y] += now[:, 1:w + 1]
-    del cost
-    for d in range(d_count):  # plane by plane: a 2-d transpose is far cheaper than a 3-d one
-        total[:, d] += total_t[d].t()
+    locks = [threading.Lock() for _ in range(h)]
+    _run([partial(_row_path, by_row, grey, config, p1, forward, shift, total, locks)
+          for forward in (True, False) for shift in (-1, 0, 1)], workers)
+    del by_row
+
+    def add_planes(planes: range) -> None:
+        for d in planes:  # plane by plane: a 2-d transpose is far cheaper than a 3-d one
+            total[:, d] += total_t[d].t()
+
+    _run([partial(add_planes, range(k, d_count, workers)) for k in range(workers)], workers)
     return total
 
 
@@ -281,32 +322,44 @@ def fill_from_background(disparity: torch.Tensor, invalid: torch.Tensor) -> torc
 
 
 def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SGMConfig | None = None,
-                         max_difference: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+                         max_difference: float = 1.0, workers: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """SGM disparity of a rectified HxWx3 (or HxW) 8-bit pair and its left-right difference.
 
     Pixels failing the check (difference above ``max_difference`` px) are filled from the
     background (:func:`fill_from_background`); the difference map (H, W float32, px; up to
     ``max_disparity`` where the match leaves the image) says which.  Returns ``(disparity,
     difference)``, both float32 (H, W).  Costs are integers (P1 and P2 rounded to ``1 /
-    window ** 2`` of a census unit), so the maps do not depend on the machine; peak memory is
-    two uint8 cost volumes and two int16 sums, about 6 * ``max_disparity`` bytes a pixel (1.2 kB
-    at 192, less than the Best network's inference).
+    window ** 2`` of a census unit), so the maps depend neither on the machine nor on
+    ``workers``, the threads the work is shared among (default: torch's thread count).  Peak
+    memory is two uint8 cost volumes and two int16 sums, about 6 * ``max_disparity`` bytes a
+    pixel (1.2 kB at 192, less than the Best network's inference).
     """
     config = config if config is not None else SGMConfig()
     if np.shape(left_rgb) != np.shape(right_rgb):
         raise ValueError(f"semi_global_matching: images of different shapes {np.shape(left_rgb)} and "
                          f"{np.shape(right_rgb)}")
-    # Thousands of small steps: split over threads, each waits for the slowest, and on a busy
-    # machine one descheduled thread stalls them all (the demo pair took 15x longer so), so
-    # the scans run on one thread; the setting is restored afterwards.
     threads = torch.get_num_threads()
+    workers = threads if workers is None else workers
+    if workers < 1:
+        raise ValueError(f"semi_global_matching: workers must be at least 1, got {workers}")
+    # Thousands of small steps: split inside each operation, every step waits for the slowest
+    # thread, and on a busy machine one descheduled thread stalls them all (the demo pair took
+    # 15x longer so).  So each operation runs on one thread and whole paths, planes and row
+    # bands are shared out instead; the setting is restored afterwards.
     torch.set_num_threads(1)
     try:
         with torch.inference_mode():
             grey_l, grey_r = _grey(left_rgb), _grey(right_rgb)
-            total = _aggregate(grey_l, grey_r, config)
-            disparity = _subpixel(total)
-            difference = left_right_difference(total, disparity)
+            total = _aggregate(grey_l, grey_r, config, workers)
+            h, _, w = total.shape
+            disparity, difference = torch.empty((h, w)), torch.empty((h, w))
+
+            def band(rows: slice) -> None:
+                disparity[rows] = _subpixel(total[rows])
+                difference[rows] = left_right_difference(total[rows], disparity[rows])
+
+            edges = np.linspace(0, h, workers + 1).round().astype(int)
+            _run([partial(band, slice(a, b)) for a, b in zip(edges[:-1], edges[1:]) if b > a], workers)
             filled = fill_from_background(disparity, difference > max_difference)
     finally:
         torch.set_num_threads(threads)

@@ -1,0 +1,90 @@
+"""Time the package's semi-global matching (``deeppruner.classical.sgm``) against baselines timed
+in the same run: OpenCV's StereoSGBM (when ``opencv-python`` is installed) and, with ``--against
+REV``, this module as it was at a git revision of this repository (read with ``git show``, so a
+clone is needed for it).
+
+Each row is the median of ``--repeats`` runs after one warm-up, on one synthetic pair at
+``--size``, with the default candidate's settings (192 disparities); ``workers`` is the number of
+threads the SGM shares its paths among.  The maps of the revision are compared with today's
+(the share of pixels whose disparity differs by over 0.01 and 1 px).  Usage::
+
+    python benchmarks/sgm_speed.py [--size 384 1248] [--repeats 3] [--workers 1 2] [--against 7c76df1]
+
+Timings are only meaningful on an otherwise idle machine (stop any training run first).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from _args import median_seconds, size_parser
+
+
+def _module_at(revision: str) -> types.ModuleType:
+    """``deeppruner/classical/sgm.py`` as it was at ``revision``, imported under another name."""
+    root = Path(__file__).resolve().parent.parent
+    source = subprocess.run(["git", "show", f"{revision}:src/deeppruner/classical/sgm.py"], cwd=root,
+                            check=True, capture_output=True, text=True).stdout
+    module = types.ModuleType(f"sgm_at_{revision}")
+    sys.modules[module.__name__] = module  # dataclasses look their module up while being made
+    exec(compile(source, f"sgm.py@{revision}", "exec"), module.__dict__)
+    return module
+
+
+def main() -> None:
+    """Print each row's time and its ratio against the first row."""
+    from deeppruner.classical.sgm import semi_global_matching
+    from deeppruner.data import SyntheticStereo
+    from deeppruner.inference.fusing import SGM_CANDIDATE
+
+    parser = size_parser(__doc__.splitlines()[0], repeats=3)
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="thread counts to time")
+    parser.add_argument("--against", default=None, metavar="REV", help="also time the module at this git revision")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
+    left, right = sample.left, sample.right
+    rows: list[tuple[str, float]] = []
+    h, w = args.size
+    print(f"SGM, {h}x{w}, {SGM_CANDIDATE.max_disparity} disparities, fp32 host, median of {args.repeats} "
+          f"(after one warm-up); ratios against the first row")
+    try:
+        import cv2
+
+        grey_l, grey_r = (cv2.cvtColor(np.ascontiguousarray(a), cv2.COLOR_RGB2GRAY) for a in (left, right))
+        cv2.setNumThreads(1)
+        sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=SGM_CANDIDATE.max_disparity, blockSize=3,
+                                     P1=8 * 9, P2=32 * 9, mode=cv2.STEREO_SGBM_MODE_HH)
+        rows.append(("OpenCV SGBM, full 8 paths (HH), 1 thread",
+                     median_seconds(lambda: sgbm.compute(grey_l, grey_r), args.repeats)))
+    except ImportError:
+        print("(opencv-python is not installed: no OpenCV row)")
+    previous = None
+    if args.against:
+        old = _module_at(args.against)
+        old_config = old.SGMConfig(**{k: getattr(SGM_CANDIDATE, k) for k in old.SGMConfig.__dataclass_fields__})
+        previous = old.semi_global_matching(left, right, old_config)
+        rows.append((f"ours at {args.against}",
+                     median_seconds(lambda: old.semi_global_matching(left, right, old_config), args.repeats)))
+    for workers in args.workers:
+        rows.append((f"ours, {workers} worker{'s' if workers > 1 else ''}",
+                     median_seconds(lambda: semi_global_matching(left, right, SGM_CANDIDATE, workers=workers),
+                                    args.repeats)))
+    base = rows[0][1]
+    for label, seconds in rows:
+        print(f"{label:44s} {seconds:7.3f} s   {seconds / base:5.2f}x")
+    if previous is not None:
+        now = semi_global_matching(left, right, SGM_CANDIDATE)[0]
+        change = np.abs(now - previous[0])
+        print(f"maps against {args.against}: {100 * np.mean(change > 0.01):.3f} % of pixels differ by > 0.01 px, "
+              f"{100 * np.mean(change > 1):.3f} % by > 1 px")
+
+
+if __name__ == "__main__":
+    main()
