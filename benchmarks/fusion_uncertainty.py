@@ -8,8 +8,9 @@ the filtered map and both networks' maps; ``dev`` the mean distance of these can
 fused map; ``hypot`` = sqrt(um^2 + spread^2) is what
 :func:`~deeppruner.inference.fusing.fused_uncertainty` returns.  With a four-candidate fusion
 (the SGM map last, as the default has since 2026-12-24) the forms with a ``4`` count the SGM map
-among the candidates (``spread4``, ``dev4``, ``hypot4``) and ``hypot+lr`` adds its capped
-left-right difference as a third independent error.  The networks' and SGM's maps come from
+among the candidates (``spread4``, ``dev4``, ``hypot4``; ``hypot4c`` counts it only where it
+passed its left-right check) and ``hypot+lr`` adds its capped left-right difference as a third
+independent error.  The networks' and SGM's maps come from
 ``benchmarks/validate_candidates.py``'s cache (exact kernels, PatchMatch seed 0), so the set is
 the one it scores (seed 1001)::
 
@@ -72,6 +73,9 @@ def main() -> None:
             forms.update({"spread4": spread4, "dev4": np.abs(every - fused).mean(0),
                           "hypot4": np.hypot(um, spread4),
                           "hypot+lr": np.sqrt(um ** 2 + spread ** 2 + widths[3] ** 2)})
+            # the SGM map only where it passed its left-right check (not its background fill)
+            checked = np.where(widths[3] <= 1.0, every[3], fused)
+            forms["hypot4c"] = np.hypot(um, candidate_spread(fused, np.concatenate([candidates, checked[None]])))
         for name, u in forms.items():
             for metric in ("epe", "d1"):
                 scores.setdefault(f"{name} {metric}", []).append(

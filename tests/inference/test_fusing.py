@@ -112,7 +112,7 @@ def test_fusion_runs_after_the_median_of_the_pick_and_improves_the_demo_pair():
     want = fuse_maps(fused.fusion, left, right, np.concatenate([median[None], maps, sgm_d[None]]),
                      np.concatenate([pick_u[None], unc, sgm_u[None]]))
     np.testing.assert_array_equal(d, want)
-    np.testing.assert_array_equal(u, fused_uncertainty(d, np.concatenate([median[None], maps]), pick_u))
+    np.testing.assert_array_equal(u, fused_uncertainty(d, np.concatenate([median[None], maps, sgm_d[None]]), pick_u))
     # the disagreement makes the uncertainty rank the fused map's errors better than the range width
     assert sparsification(d, gt, u, valid).ause < sparsification(d, gt, pick_u, valid).ause
     with pytest.raises(ValueError, match="needs right_rgb"):
@@ -170,7 +170,7 @@ def test_a_four_candidate_fusion_gets_the_sgm_map_as_its_last_candidate():
     want = fuse_maps(net, left, right, np.stack([median, maps[0], maps[1], sgm_d]),
                      np.stack([widths[0], widths[0], widths[1], sgm_u]))
     np.testing.assert_array_equal(d, want)
-    # the reported uncertainty counts the networks' disagreement only, not SGM's outliers
-    np.testing.assert_array_equal(u, fused_uncertainty(d, np.stack([median, maps[0], maps[1]]), widths[0]))
+    # the reported uncertainty counts every candidate's disagreement, SGM's too
+    np.testing.assert_array_equal(u, fused_uncertainty(d, np.stack([median, maps[0], maps[1], sgm_d]), widths[0]))
     three = FusionNet(FusionConfig(candidates=3, channels=4, dilations=(1,))).eval()
     assert not np.array_equal(FilteredPredictor(base, fusion=three).predict(left, right)[0], d)

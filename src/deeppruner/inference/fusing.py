@@ -101,12 +101,14 @@ def fused_uncertainty(fused: np.ndarray, candidates: np.ndarray, uncertainty: np
     """The uncertainty (px) ``--filter fusion`` returns with the ``fused`` HxW map: the pick's
     confidence-range width ``uncertainty`` combined, as independent errors (root of the sum of
     squares), with the spread (max - min) of the fused map and the (M, H, W) ``candidates`` it
-    came from at each pixel.
+    came from at each pixel (all of them, the SGM map included).
 
-    Where the networks, the filter and the fusion agree it stays the range width; where they
+    Where the networks, the filter, SGM and the fusion agree it stays the range width; where they
     disagree the pixel is less certain than any one network's range says.  On the validation sets
-    (``benchmarks/NOTES_train.md``, 2026-12-23) it lowers the fused map's AUSE against the range
-    width alone by about a quarter (EPE) to a third (D1).
+    (``benchmarks/NOTES_train.md``, 2026-12-23) it lowered the three-candidate fusion's AUSE
+    against the range width alone by about a quarter (EPE) to a third (D1); with the SGM map
+    among the candidates (2026-12-24) the four-candidate fusion's AUSE is lower again than with
+    the networks' spread alone (v1: EPE -18 %, D1 -30 %; v2: -2 % and -4 %).
     """
     spread = candidate_spread(fused, candidates)
     return np.hypot(np.asarray(uncertainty, dtype=np.float32), spread).astype(np.float32)

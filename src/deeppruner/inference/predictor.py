@@ -200,8 +200,9 @@ class FilteredPredictor(Predictor):
                     raise ValueError("FilteredPredictor.filter_candidates: the fusion needs right_rgb")
                 candidates = np.concatenate([filtered[None], disparities])
                 widths = np.concatenate([uncertainty[None], uncertainties])
-                fused = fuse_maps(self.fusion, left_rgb, right_rgb, *with_sgm_candidate(
-                    self.fusion.config.candidates, candidates, widths, left_rgb, right_rgb), device=self.device)
+                candidates, widths = with_sgm_candidate(self.fusion.config.candidates, candidates, widths,
+                                                        left_rgb, right_rgb)
+                fused = fuse_maps(self.fusion, left_rgb, right_rgb, candidates, widths, device=self.device)
                 return fused, fused_uncertainty(fused, candidates, uncertainty)
             return filtered, uncertainty
         filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device,
