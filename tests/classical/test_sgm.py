@@ -110,6 +110,16 @@ def test_the_maps_do_not_depend_on_the_number_of_workers():
         semi_global_matching(left, right, config, workers=0)
 
 
+@pytest.mark.parametrize("shape", [(1, 1, 3), (1, 40), (40, 1, 3), (6, 9, 3)])
+def test_images_narrower_than_the_disparity_range_or_one_pixel_thin_work(shape):
+    rng = np.random.default_rng(8)
+    left, right = (rng.integers(0, 256, shape).astype(np.uint8) for _ in range(2))
+    d, diff = semi_global_matching(left, right, SGMConfig(max_disparity=16), workers=2)
+    assert d.shape == diff.shape == shape[:2]
+    assert np.isfinite(d).all() and (d >= 0).all() and (d <= 15).all()
+    assert (diff[:, 0] <= 16).all() and np.isfinite(diff).all()
+
+
 def test_census_cost_is_zero_at_the_true_shift_and_both_layouts_agree():
     disparity = np.full((40, 64), 6)
     left, right = _textured_pair(disparity)

@@ -221,10 +221,13 @@ def _row_path(by_row: torch.Tensor, grey: torch.Tensor, config: SGMConfig, p1: i
     column is never used)."""
     h, d_count, w = by_row.shape
     before_grey = grey[:, (torch.arange(w) - shift).clamp(0, w - 1)]
+    # P2 of the step into row y from y - 1 (forward) at y - 1, from y + 1 at y; the last row is
+    # padding, so that a one-row image still has a (never used) first-step P2
     if forward:
-        p2_rows = _p2(grey[1:], before_grey[:-1], config, total.dtype).unsqueeze(1)
+        p2_rows = _p2(grey[1:], before_grey[:-1], config, total.dtype)
     else:
-        p2_rows = _p2(grey[:-1], before_grey[1:], config, total.dtype).unsqueeze(1)
+        p2_rows = _p2(grey[:-1], before_grey[1:], config, total.dtype)
+    p2_rows = torch.cat([p2_rows, p2_rows.new_zeros((1, w))]).unsqueeze(1)
     state = [torch.zeros((d_count, w + 2), dtype=total.dtype), torch.zeros((d_count, w + 2), dtype=total.dtype)]
     rows = range(h) if forward else range(h - 1, -1, -1)
     for i, y in enumerate(rows):
@@ -247,8 +250,10 @@ def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, 
     p1, dtype = _penalties(config)
     by_row, by_column = census_cost(grey, grey_right, config, workers)
     grey_t = grey.t().contiguous()
-    # P2 of the step between columns x and x + 1 (the same both ways: it depends on |dI|)
-    p2_columns = _p2(grey_t[1:], grey_t[:-1], config, dtype).unsqueeze(1)
+    # P2 of the step between columns x and x + 1 (the same both ways: it depends on |dI|); the
+    # last column is padding, as in _row_path
+    p2_columns = _p2(grey_t[1:], grey_t[:-1], config, dtype)
+    p2_columns = torch.cat([p2_columns, p2_columns.new_zeros((1, h))]).unsqueeze(1)
     # the column paths' sum is laid out (D, W, H): each disparity plane is then one contiguous
     # matrix, whose transpose into the (H, D, W) sum is far cheaper than a strided one
     total_t = torch.zeros((d_count, w, h), dtype=dtype)
