@@ -337,7 +337,9 @@ def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SG
     window ** 2`` of a census unit), so the maps depend neither on the machine nor on
     ``workers``, the threads the work is shared among (default: torch's thread count).  Peak
     memory is two uint8 cost volumes and two int16 sums, about 6 * ``max_disparity`` bytes a
-    pixel (1.2 kB at 192, less than the Best network's inference).
+    pixel (1.2 kB at 192, less than the Best network's inference).  It sets torch's
+    process-wide thread count to one while it runs and restores it after, so calls from several
+    threads at once should share one lock (as ``deeppruner serve`` runs one inference at a time).
     """
     config = config if config is not None else SGMConfig()
     if np.shape(left_rgb) != np.shape(right_rgb):
