@@ -53,6 +53,39 @@ def test_census_cost_counts_the_differing_census_bits_and_sums_them_over_the_box
     assert wide.dtype == torch.int16 and wide.max() > 255
 
 
+def test_the_ternary_census_ignores_noise_below_its_tolerance():
+    rng = np.random.default_rng(9)
+    flat = torch.from_numpy((100 + rng.integers(-1, 2, (12, 20))).astype(np.float32))  # +-1 noise
+    assert _census_words(flat, 5).any()  # the binary census turns the noise into bits
+    ternary = _census_words(flat, 5, tolerance=2.0)
+    assert ternary.dtype == np.uint64 and not ternary.any()
+    # an edge brighter by more than the tolerance sets the upper 24 bits of the pixels beside it
+    edge = flat.clone()
+    edge[:, 10:] += 50
+    words = _census_words(edge, 5, tolerance=2.0)
+    assert words[6, 9] >> 24 != 0 and words[6, 9] & (2 ** 24 - 1) == 0
+    assert words[6, 10] & (2 ** 24 - 1) != 0 and words[6, 10] >> 24 == 0
+    for y, x in [(3, 4), (6, 9), (6, 10), (11, 19)]:
+        want = sum(((edge[min(max(y + dy, 0), 11), min(max(x + dx, 0), 19)] < edge[y, x] - 2) << k)
+                   + ((edge[min(max(y + dy, 0), 11), min(max(x + dx, 0), 19)] > edge[y, x] + 2) << (k + 24))
+                   for k, (dy, dx) in enumerate((dy, dx) for dy in range(-2, 3) for dx in range(-2, 3)
+                                                if (dy, dx) != (0, 0)))
+        assert int(words[y, x]) == int(want)
+    config = SGMConfig(max_disparity=8, census_tolerance=2.0)
+    rows, columns = census_cost(edge, edge, config)
+    assert rows.dtype == torch.int16 and rows.max() <= 48 * 9  # 48 bits a pixel, 3 x 3 box
+    torch.testing.assert_close(columns, rows.permute(2, 1, 0), rtol=0, atol=0)
+
+
+def test_sgm_with_the_ternary_census_recovers_a_shift():
+    disparity = np.full((48, 96), 7)
+    disparity[12:36, 30:60] = 13
+    left, right = _textured_pair(disparity, seed=10)
+    d, diff = semi_global_matching(left, right, SGMConfig(max_disparity=32, census_tolerance=2.0))
+    assert np.mean(np.abs(d[4:-4, 20:-4] - disparity[4:-4, 20:-4]) < 0.5) > 0.9
+    assert np.mean(diff[16:32, 36:56] < 0.5) > 0.95
+
+
 def _reference_aggregate(cost: np.ndarray, grey: np.ndarray, config: SGMConfig) -> np.ndarray:
     """The eight path recursions pixel by pixel, straight from their definition (integer costs,
     P1 and P2 in box-sum units): the check on the vectorised scans."""
@@ -184,7 +217,8 @@ def test_left_right_difference_reads_the_right_view_winners_from_the_same_costs(
 
 
 def test_sgm_config_and_inputs_are_checked():
-    for bad in ({"max_disparity": 1}, {"census": 4}, {"window": 2}, {"window": 37}, {"p1": 5, "p2": 1}, {"p2_gradient": -1}):
+    for bad in ({"max_disparity": 1}, {"census": 4}, {"window": 2}, {"window": 37}, {"window": 27, "census_tolerance": 2},
+                {"p1": 5, "p2": 1}, {"census_tolerance": -1}, {"p2_gradient": -1}):
         with pytest.raises(ValueError, match="SGMConfig"):
             SGMConfig(**bad)
     with pytest.raises(ValueError, match="different shapes"):

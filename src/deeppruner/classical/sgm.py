@@ -5,8 +5,8 @@ classical matcher does not; SGM is precise to a fraction of a pixel wherever the
 it match.  The learned fusion (:mod:`deeppruner.network.fusion`) takes this map as one more
 candidate, with its left-right check as the candidate's uncertainty.
 
-* Cost: Hamming distance of ``census`` x ``census`` census transforms of the grey images,
-  summed over a ``window`` x ``window`` box; a pixel whose match ``x - d`` falls left of the
+* Cost: Hamming distance of ``census`` x ``census`` census transforms of the grey images
+  (binary, or ternary with ``census_tolerance``), summed over a ``window`` x ``window`` box; a pixel whose match ``x - d`` falls left of the
   right image costs the maximum.  Everything after is integer arithmetic in these box-sum
   units (``p1`` and ``p2``, given per census bit, are multiplied by ``window ** 2`` and
   rounded): uint8 costs and int16 path sums move a quarter and half the bytes of float32.
@@ -45,6 +45,9 @@ class SGMConfig:
     * ``window``: odd side of the box the census costs are summed over (1: none).
     * ``p1``, ``p2``: penalties (in census-cost units) for a disparity change of one pixel and
       of more; ``p2_gradient``: grey-level step (0-255) that halves ``p2`` (0 keeps it fixed).
+    * ``census_tolerance``: 0 for the binary census (a bit a neighbour: darker than the centre);
+      above 0, a ternary one (two bits a neighbour: darker by more than this many grey levels,
+      brighter by more), which sensor noise in flat regions does not flip.
     """
 
     max_disparity: int = 192
@@ -53,14 +56,15 @@ class SGMConfig:
     p1: float = 10.0
     p2: float = 120.0
     p2_gradient: float = 8.0
+    census_tolerance: float = 0.0
 
     def __post_init__(self) -> None:
         if (self.max_disparity < 2 or self.census < 3 or self.census % 2 == 0 or self.window < 1
-                or self.window % 2 == 0 or self.window > 35 or not 0 <= self.p1 <= self.p2
-                or self.p2_gradient < 0):
-            raise ValueError(f"SGMConfig: max_disparity >= 2, odd census >= 3 and odd window 1-35 "
-                             f"(box sums in int16), 0 <= p1 <= p2 and p2_gradient >= 0 are required, "
-                             f"got {self}")
+                or self.window % 2 == 0 or _largest_cost(self) > torch.iinfo(torch.int16).max
+                or not 0 <= self.p1 <= self.p2 or self.p2_gradient < 0 or self.census_tolerance < 0):
+            raise ValueError(f"SGMConfig: max_disparity >= 2, odd census >= 3, an odd window whose "
+                             f"box sums fit int16, 0 <= p1 <= p2, p2_gradient >= 0 and "
+                             f"census_tolerance >= 0 are required, got {self}")
 
 
 def _grey(image: np.ndarray) -> torch.Tensor:
@@ -71,20 +75,28 @@ def _grey(image: np.ndarray) -> torch.Tensor:
     return a
 
 
-def _census_words(grey: torch.Tensor, size: int) -> np.ndarray:
-    """(H, W) uint32: bit k set where neighbour k of the ``size`` x ``size`` window (the centre left
-    out, the border replicated) is darker than the centre.  Windows up to 5 x 5 fit one word."""
+def _census_words(grey: torch.Tensor, size: int, tolerance: float = 0.0) -> np.ndarray:
+    """(H, W) census words of the ``size`` x ``size`` windows (the centre left out, the border
+    replicated).  Binary (``tolerance`` 0; uint32): bit k set where neighbour k is darker than
+    the centre.  Ternary (uint64): bit k where it is darker by more than ``tolerance``, bit
+    ``k + size ** 2 - 1`` where it is brighter by more.  Windows up to 5 x 5 fit one word."""
     r = size // 2
     h, w = grey.shape
     padded = F.pad(grey[None, None], (r, r, r, r), mode="replicate")[0, 0]
-    word = torch.zeros((h, w), dtype=torch.int32)
+    word = torch.zeros((h, w), dtype=torch.int64 if tolerance else torch.int32)
+    bits = size ** 2 - 1
     k = 0
     for dy in range(size):
         for dx in range(size):
             if (dy, dx) != (r, r):
-                word |= (padded[dy:dy + h, dx:dx + w] < grey).int() << k
+                neighbour = padded[dy:dy + h, dx:dx + w]
+                if tolerance:
+                    word |= (neighbour < grey - tolerance).long() << k
+                    word |= (neighbour > grey + tolerance).long() << (k + bits)
+                else:
+                    word |= (neighbour < grey).int() << k
                 k += 1
-    return word.numpy().view(np.uint32)
+    return word.numpy().view(np.uint64 if tolerance else np.uint32)
 
 
 def _box_sum(plane: np.ndarray, size: int) -> np.ndarray:
@@ -106,9 +118,14 @@ def _box_sum(plane: np.ndarray, size: int) -> np.ndarray:
     return out
 
 
+def _census_bits(config: SGMConfig) -> int:
+    """Bits of a census word: one a neighbour, two for the ternary census."""
+    return (config.census ** 2 - 1) * (2 if config.census_tolerance else 1)
+
+
 def _largest_cost(config: SGMConfig) -> int:
     """The largest box-summed census cost: every bit differs in every pixel of the box."""
-    return (config.census ** 2 - 1) * config.window ** 2
+    return _census_bits(config) * config.window ** 2
 
 
 def census_cost(left: torch.Tensor, right: torch.Tensor, config: SGMConfig,
@@ -125,9 +142,9 @@ def census_cost(left: torch.Tensor, right: torch.Tensor, config: SGMConfig,
     """
     if config.census > 5:
         raise ValueError(f"census_cost: census windows up to 5 x 5 are supported, got {config.census}")
-    wl, wr = _census_words(left, config.census), _census_words(right, config.census)
+    wl, wr = (_census_words(image, config.census, config.census_tolerance) for image in (left, right))
     h, w = wl.shape
-    bits = config.census ** 2 - 1
+    bits = _census_bits(config)
     dtype = np.uint8 if _largest_cost(config) <= 255 else np.int16
     by_row = np.empty((h, config.max_disparity, w), dtype=dtype)
     by_column = np.empty((w, config.max_disparity, h), dtype=dtype)
