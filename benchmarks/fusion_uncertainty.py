@@ -5,11 +5,11 @@ uncertainties rank its errors, by the sparsification AUSE (EPE and D1, per pair,
 each as mean +- standard error of its per-pair difference from the pick's confidence-range width
 (``um``, what the fusion returned before 2026-12-23).  ``spread`` is max - min of the fused map,
 the filtered map and both networks' maps; ``dev`` the mean distance of these candidates from the
-fused map; ``hypot`` = sqrt(um^2 + spread^2) is what
-:func:`~deeppruner.inference.fusing.fused_uncertainty` returns.  With a four-candidate fusion
-(the SGM map last, as the default has since 2026-12-24) the forms with a ``4`` count the SGM map
-among the candidates (``spread4``, ``dev4``, ``hypot4``; ``hypot4c`` counts it only where it
-passed its left-right check) and ``hypot+lr`` adds its capped left-right difference as a third
+fused map; ``hypot`` = sqrt(um^2 + spread^2).  With a four-candidate fusion (the SGM map last,
+as the default has since 2026-12-24) the forms with a ``4`` count the SGM map among the
+candidates (``spread4``, ``dev4``; ``hypot4``, what
+:func:`~deeppruner.inference.fusing.fused_uncertainty` returns since then, and ``hypot`` with a
+three-candidate fusion; ``hypot4c`` counts it only where it passed its left-right check) and ``hypot+lr`` adds its capped left-right difference as a third
 independent error.  The networks' and SGM's maps come from
 ``benchmarks/validate_candidates.py``'s cache (exact kernels, PatchMatch seed 0), so the set is
 the one it scores (seed 1001)::
@@ -67,11 +67,11 @@ def main() -> None:
         spread = candidate_spread(fused, candidates)
         dev = np.abs(candidates - fused).mean(0)
         forms = {"um": um, "spread": spread, "dev": dev, "um+spread": um + spread, "um+dev": um + dev,
-                 "hypot": fused_uncertainty(fused, candidates, um)}
+                 "hypot": np.hypot(um, spread)}
         if four:
             spread4 = candidate_spread(fused, every)
             forms.update({"spread4": spread4, "dev4": np.abs(every - fused).mean(0),
-                          "hypot4": np.hypot(um, spread4),
+                          "hypot4": fused_uncertainty(fused, every, um),
                           "hypot+lr": np.sqrt(um ** 2 + spread ** 2 + widths[3] ** 2)})
             # the SGM map only where it passed its left-right check (not its background fill)
             checked = np.where(widths[3] <= 1.0, every[3], fused)

@@ -6,8 +6,8 @@ it match.  The learned fusion (:mod:`deeppruner.network.fusion`) takes this map 
 candidate, with its left-right check as the candidate's uncertainty.
 
 * Cost: Hamming distance of ``census`` x ``census`` census transforms of the grey images
-  (binary, or ternary with ``census_tolerance``), summed over a ``window`` x ``window`` box; a pixel whose match ``x - d`` falls left of the
-  right image costs the maximum.  Everything after is integer arithmetic in these box-sum
+  (binary, or ternary with ``census_tolerance``), summed over a ``window`` x ``window`` box; a
+  pixel whose match ``x - d`` falls left of the right image costs the maximum.  Everything after is integer arithmetic in these box-sum
   units (``p1`` and ``p2``, given per census bit, are multiplied by ``window ** 2`` and
   rounded): uint8 costs and int16 path sums move a quarter and half the bytes of float32.
 * Aggregation: eight paths (horizontal, vertical, diagonal), each
@@ -159,7 +159,7 @@ def census_cost(left: torch.Tensor, right: torch.Tensor, config: SGMConfig,
             by_row[:, d] = boxed
             by_column[:, d] = boxed.T
 
-    _run([partial(planes, range(k, config.max_disparity, workers)) for k in range(workers)], workers)
+    _run_interleaved(planes, config.max_disparity, workers)
     return torch.from_numpy(by_row), torch.from_numpy(by_column)
 
 
@@ -186,14 +186,14 @@ def _penalties(config: SGMConfig) -> tuple[int, torch.dtype]:
     return round(config.p1 * scale), torch.int16 if largest <= torch.iinfo(torch.int16).max else torch.int32
 
 
-def _p2(grey_here: torch.Tensor, grey_before: torch.Tensor, config: SGMConfig, dtype: torch.dtype) -> torch.Tensor:
+def _p2(grey_here: torch.Tensor, grey_before: torch.Tensor, config: SGMConfig, p1: int,
+        dtype: torch.dtype) -> torch.Tensor:
     """P2 in box-sum units for steps from ``grey_before`` to ``grey_here`` pixels (any shape),
-    rounded to an integer and never below P1."""
-    scale = config.window ** 2
-    p2 = torch.full_like(grey_here, config.p2 * scale)
+    rounded to an integer and never below ``p1`` (:func:`_penalties`' P1)."""
+    p2 = torch.full_like(grey_here, config.p2 * config.window ** 2)
     if config.p2_gradient:
         p2 = p2 / (1.0 + (grey_here - grey_before).abs() / config.p2_gradient)
-    return p2.round().clamp_min(round(config.p1 * scale)).to(dtype)
+    return p2.round().clamp_min(p1).to(dtype)
 
 
 def _run(jobs: list[Callable[[], None]], workers: int) -> None:
@@ -212,6 +212,12 @@ def _run(jobs: list[Callable[[], None]], workers: int) -> None:
     with ThreadPoolExecutor(min(workers, len(jobs))) as pool:
         for future in [pool.submit(run, job) for job in jobs]:
             future.result()
+
+
+def _run_interleaved(job: Callable[[range], None], count: int, workers: int) -> None:
+    """``job`` over ``range(count)`` on up to ``workers`` threads, each taking every
+    ``workers``-th index (neighbouring disparities cost about the same, so the shares do too)."""
+    _run([partial(job, range(k, count, workers)) for k in range(workers)], workers)
 
 
 def _column_path(by_column: torch.Tensor, p2_columns: torch.Tensor, p1: int, forward: bool,
@@ -241,9 +247,9 @@ def _row_path(by_row: torch.Tensor, grey: torch.Tensor, config: SGMConfig, p1: i
     # P2 of the step into row y from y - 1 (forward) at y - 1, from y + 1 at y; the last row is
     # padding, so that a one-row image still has a (never used) first-step P2
     if forward:
-        p2_rows = _p2(grey[1:], before_grey[:-1], config, total.dtype)
+        p2_rows = _p2(grey[1:], before_grey[:-1], config, p1, total.dtype)
     else:
-        p2_rows = _p2(grey[:-1], before_grey[1:], config, total.dtype)
+        p2_rows = _p2(grey[:-1], before_grey[1:], config, p1, total.dtype)
     p2_rows = torch.cat([p2_rows, p2_rows.new_zeros((1, w))]).unsqueeze(1)
     state = [torch.zeros((d_count, w + 2), dtype=total.dtype), torch.zeros((d_count, w + 2), dtype=total.dtype)]
     rows = range(h) if forward else range(h - 1, -1, -1)
@@ -269,7 +275,7 @@ def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, 
     grey_t = grey.t().contiguous()
     # P2 of the step between columns x and x + 1 (the same both ways: it depends on |dI|); the
     # last column is padding, as in _row_path
-    p2_columns = _p2(grey_t[1:], grey_t[:-1], config, dtype)
+    p2_columns = _p2(grey_t[1:], grey_t[:-1], config, p1, dtype)
     p2_columns = torch.cat([p2_columns, p2_columns.new_zeros((1, h))]).unsqueeze(1)
     # the column paths' sum is laid out (D, W, H): each disparity plane is then one contiguous
     # matrix, whose transpose into the (H, D, W) sum is far cheaper than a strided one
@@ -288,7 +294,7 @@ def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, 
         for d in planes:  # plane by plane: a 2-d transpose is far cheaper than a 3-d one
             total[:, d] += total_t[d].t()
 
-    _run([partial(add_planes, range(k, d_count, workers)) for k in range(workers)], workers)
+    _run_interleaved(add_planes, d_count, workers)
     return total
 
 
