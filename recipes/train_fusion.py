@@ -224,6 +224,8 @@ def main() -> None:
     t.add_argument("--channels", type=int, default=32)
     t.add_argument("--candidates", type=int, default=3, choices=(3, 4),
                    help="3: the filtered map, Best's and Fast's; 4: and the SGM map")
+    t.add_argument("--ncc-window", type=int, default=0,
+                   help="also feed each candidate's k x k patch correlation (odd k >= 3; 0: off)")
     args = parser.parse_args()
     if args.command == "maps":
         if args.seed in (0, 1001):
@@ -233,7 +235,8 @@ def main() -> None:
     elif args.command == "add-sgm":  # SGM sets its own thread count (one)
         add_sgm(args.data, args.part, args.parts)
     else:
-        config = FusionConfig(candidates=args.candidates, channels=args.channels, scale=args.scale)
+        config = FusionConfig(candidates=args.candidates, channels=args.channels, scale=args.scale,
+                              ncc_window=args.ncc_window)
         train(args.data, args.steps, args.out, args.batch_size, args.lr, args.threads, args.seed, config)
 
 

@@ -1,4 +1,4 @@
-"""The learned fusion network's ops: photometric error, shapes, bounds, initial blend."""
+"""The learned fusion network's ops: photometric error, patch correlation, shapes, bounds, initial blend."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from deeppruner.network.fusion import FusionConfig, FusionNet, photometric_error
+from deeppruner.network.fusion import FusionConfig, FusionNet, photometric_error, windowed_ncc
 
 
 def test_photometric_error_is_zero_at_the_true_disparity_and_one_without_a_match() -> None:
@@ -23,6 +23,31 @@ def test_photometric_error_is_zero_at_the_true_disparity_and_one_without_a_match
     assert torch.all(err[..., :shift] == 1.0)  # x - d < 0: no match in the right view
     wrong = photometric_error(left, right, d + 2.0)
     assert wrong[..., shift + 2:].mean() > 0.1  # a wrong disparity is seen
+
+
+def test_windowed_ncc_ignores_gain_and_offset_and_sees_a_wrong_disparity() -> None:
+    g = torch.Generator().manual_seed(0)
+    scene = torch.rand(1, 3, 20, 60, generator=g)
+    shift, k = 6, 5
+    left = scene[..., :-shift]
+    right = 0.5 * scene[..., shift:] + 0.2  # another exposure: gain and offset
+    d = torch.full((1, 1, 20, 60 - shift), float(shift))
+    score, contrast = windowed_ncc(left, right, d, k)
+    assert score.shape == contrast.shape == (1, 1, 20, 60 - shift)
+    inner = score[..., shift + k // 2:]  # windows whose neighbours all have a match
+    assert inner.min() > 0.9  # 1 up to the variance floor
+    assert torch.all(score[..., :shift] == -1.0)  # x - d < 0: no match in the right view
+    wrong, _ = windowed_ncc(left, right, d + 3.0, k)
+    assert wrong[..., shift + 3 + k // 2:].mean() < 0.3
+    assert contrast[..., k:-k].min() > 0.05  # a random texture has contrast
+
+
+def test_windowed_ncc_is_near_zero_on_flat_patches() -> None:
+    flat = torch.full((1, 3, 12, 30), 0.4)
+    noisy = flat + 0.001 * torch.randn(1, 3, 12, 30, generator=torch.Generator().manual_seed(1))
+    score, contrast = windowed_ncc(flat, noisy, torch.zeros(1, 1, 12, 30), 5)
+    assert score.abs().max() < 0.1  # correlating noise with a flat patch says nothing
+    assert contrast.max() < 1e-3
 
 
 @pytest.mark.parametrize(("scale", "size"), [(1, (32, 64)), (2, (32, 64)), (2, (33, 65)), (4, (30, 70))])
@@ -65,6 +90,19 @@ def test_wrong_number_of_candidates_and_bad_configs_are_refused() -> None:
         FusionConfig(dilations=(0,))
     with pytest.raises(ValueError, match="scale must be >= 1"):
         FusionConfig(scale=0)
+    for window in (1, 4, -3):
+        with pytest.raises(ValueError, match="ncc_window must be 0 or an odd size"):
+            FusionConfig(ncc_window=window)
+
+
+def test_patch_correlation_inputs_widen_the_stem_and_keep_the_initial_blend() -> None:
+    plain, ncc = FusionNet(FusionConfig(candidates=4)), FusionNet(FusionConfig(candidates=4, ncc_window=5))
+    assert ncc.stem.in_channels == plain.stem.in_channels + 5  # a correlation per candidate, the contrast
+    left = torch.randint(0, 256, (1, 3, 32, 64)).float()
+    cands = torch.stack([torch.full((1, 32, 64), v) for v in (10.0, 20.0, 40.0, 5.0)], 1)
+    out = ncc(left, left, cands, torch.ones_like(cands))
+    w0 = math.exp(2) / (math.exp(2) + 3)
+    assert torch.allclose(out, torch.full_like(out, w0 * 10 + (1 - w0) / 3 * 65), atol=1e-4)
 
 
 @pytest.mark.parametrize(("scale", "reaches"), [(1, False), (2, True)])

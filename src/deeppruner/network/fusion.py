@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 __all__ = ["EMBEDDED_FUSION", "FusionConfig", "FusionNet", "embedded_fusion_path", "load_fusion", "photometric_error",
-           "save_fusion"]
+           "save_fusion", "warp_right", "windowed_ncc"]
 
 EMBEDDED_FUSION = "fusion_best_fast.pt"
 """File name in ``deeppruner/assets`` of the fusion trained on the embedded Best + Fast maps."""
@@ -43,6 +43,10 @@ class FusionConfig:
     * ``scale``: the residual blocks run at 1/``scale`` of the input resolution (average-pooled),
       their output upsampled and refined by one more block at full resolution; 1 runs them all at
       full resolution.  At 2 the blocks cost a quarter and see twice the context.
+    * ``ncc_window``: 0 (off) or an odd window size k >= 3: also feed, per candidate, the
+      zero-mean normalised cross-correlation of k x k grey patches (:func:`windowed_ncc`) and the
+      left image's local contrast.  Unlike the one-pixel RGB error it ignores a gain and an
+      offset between the views and averages out sensor noise.
     """
 
     candidates: int = 3
@@ -50,31 +54,76 @@ class FusionConfig:
     dilations: tuple[int, ...] = (1, 2, 4, 8, 16, 1)
     max_correction: float = 2.0
     scale: int = 1
+    ncc_window: int = 0
 
     def __post_init__(self) -> None:
         if (self.candidates < 1 or self.channels < 1 or not self.dilations or min(self.dilations) < 1
                 or self.max_correction < 0 or self.scale < 1):
             raise ValueError(f"FusionConfig: candidates, channels, dilations and scale must be >= 1 and "
                              f"max_correction >= 0, got {self}")
+        if self.ncc_window != 0 and (self.ncc_window < 3 or self.ncc_window % 2 == 0):
+            raise ValueError(f"FusionConfig: ncc_window must be 0 or an odd size >= 3, got {self.ncc_window}")
         object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
+
+
+def warp_right(right: torch.Tensor, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``right`` (B, C, H, W) sampled at ``x - disparity`` ((B, 1, H, W) px) for every pixel.
+
+    Bilinear (sub-pixel), the border replicated.  Returns the warped image (B, C, H, W) and a
+    (B, 1, H, W) boolean mask of the pixels whose match lies inside the image (``x - d >= 0``).
+    """
+    b, _, h, w = right.shape
+    column = torch.arange(w, dtype=right.dtype, device=right.device).view(1, 1, w) - disparity[:, 0]
+    row = torch.arange(h, dtype=right.dtype, device=right.device).view(1, h, 1).expand(b, h, w)
+    # grid_sample wants x and y in [-1, 1] with align_corners=True mapping -1/1 to the end pixels
+    grid = torch.stack([2.0 * column / max(w - 1, 1) - 1.0, 2.0 * row / max(h - 1, 1) - 1.0], -1)
+    sampled = F.grid_sample(right, grid, mode="bilinear", padding_mode="border", align_corners=True)
+    return sampled, (column >= 0).unsqueeze(1)
 
 
 def photometric_error(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
     """Mean absolute RGB difference between ``left`` and ``right`` sampled at ``x - disparity``.
 
     ``left``, ``right``: (B, 3, H, W) scaled to [0, 1]; ``disparity``: (B, 1, H, W) px.  The right
-    image is sampled bilinearly (sub-pixel) with its border replicated; where ``x - d`` falls left
-    of the image no match exists, and the error there is 1, the largest a [0, 1] image can give.
-    Returns (B, 1, H, W).
+    image is sampled as :func:`warp_right` does; where ``x - d`` falls left of the image no match
+    exists, and the error there is 1, the largest a [0, 1] image can give.  Returns (B, 1, H, W).
     """
-    b, _, h, w = left.shape
-    column = torch.arange(w, dtype=left.dtype, device=left.device).view(1, 1, w) - disparity[:, 0]
-    row = torch.arange(h, dtype=left.dtype, device=left.device).view(1, h, 1).expand(b, h, w)
-    # grid_sample wants x and y in [-1, 1] with align_corners=True mapping -1/1 to the end pixels
-    grid = torch.stack([2.0 * column / max(w - 1, 1) - 1.0, 2.0 * row / max(h - 1, 1) - 1.0], -1)
-    sampled = F.grid_sample(right, grid, mode="bilinear", padding_mode="border", align_corners=True)
+    sampled, inside = warp_right(right, disparity)
     error = (left - sampled).abs().mean(1, keepdim=True)
-    return torch.where((column >= 0).unsqueeze(1), error, torch.ones_like(error))
+    return torch.where(inside, error, torch.ones_like(error))
+
+
+NCC_FLOOR = (2.0 / 255.0) ** 2
+"""Variance (of [0, 1] grey values) added under the square roots of :func:`windowed_ncc`, so that
+flat patches, whose correlation is noise, score near 0 instead of anywhere in [-1, 1]."""
+
+
+def _local_moments(x: torch.Tensor, y: torch.Tensor, window: int) -> tuple[torch.Tensor, ...]:
+    """Window means of x, y, x², y² and xy ((B, 1, H, W) each); the border windows average only
+    the pixels inside the image."""
+    stacked = torch.cat([x, y, x * x, y * y, x * y], 1)
+    means = F.avg_pool2d(stacked, window, stride=1, padding=window // 2, count_include_pad=False)
+    return tuple(means.split(1, 1))
+
+
+def windowed_ncc(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor,
+                 window: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Zero-mean normalised cross-correlation of ``window`` x ``window`` grey patches of ``left``
+    and of ``right`` warped by ``disparity`` (:func:`warp_right`).
+
+    ``left``, ``right``: (B, 3, H, W) in [0, 1]; ``disparity``: (B, 1, H, W) px.  Each neighbour
+    is warped by its own disparity (warp, then compare), which equals shifting the patch where the
+    map is locally constant.  The variances get :data:`NCC_FLOOR` added, so the score is in
+    (-1, 1), near 0 on flat patches, and it is -1 where the match falls left of the image.
+    Returns the score and the left image's local contrast (standard deviation of its patch), both
+    (B, 1, H, W).
+    """
+    grey_left = left.mean(1, keepdim=True)
+    sampled, inside = warp_right(right.mean(1, keepdim=True), disparity)
+    ml, mr, ll, rr, lr = _local_moments(grey_left, sampled, window)
+    var_l, var_r = (ll - ml * ml).clamp_min(0.0), (rr - mr * mr).clamp_min(0.0)
+    score = (lr - ml * mr) / torch.sqrt((var_l + NCC_FLOOR) * (var_r + NCC_FLOOR))
+    return torch.where(inside, score, -torch.ones_like(score)), var_l.sqrt()
 
 
 class _Block(nn.Module):
@@ -103,8 +152,10 @@ class FusionNet(nn.Module):
         self.config = config if config is not None else FusionConfig()
         m, c = self.config.candidates, self.config.channels
         # inputs: left RGB, each candidate's photometric error, candidate 0's disparity, the other
-        # candidates relative to it, every candidate's range width
-        self.stem = nn.Conv2d(3 + m + 1 + (m - 1) + m, c, 3, padding=1)
+        # candidates relative to it, every candidate's range width; with ncc_window, each
+        # candidate's patch correlation and the left image's contrast
+        extra = m + 1 if self.config.ncc_window else 0
+        self.stem = nn.Conv2d(3 + m + 1 + (m - 1) + m + extra, c, 3, padding=1)
         self.blocks = nn.Sequential(*[_Block(c, d) for d in self.config.dilations])
         if self.config.scale > 1:
             # the pooled path loses pixel-exact edges; a full-resolution block on the sum of the
@@ -131,7 +182,12 @@ class FusionNet(nn.Module):
         # fixed scales bring every input to about unit size: errors are fractions of the 8-bit
         # range, disparities tens of pixels, range widths up to tens of pixels
         relative = ((disparities[:, 1:] - first) / 4.0).clamp(-3.0, 3.0)
-        x = torch.cat([left - 0.5, errors * 4.0, first / 64.0, relative, uncertainties / 10.0], 1)
+        inputs = [left - 0.5, errors * 4.0, first / 64.0, relative, uncertainties / 10.0]
+        if self.config.ncc_window:
+            scores = [windowed_ncc(left, right, disparities[:, k:k + 1], self.config.ncc_window) for k in range(m)]
+            # contrast of [0, 1] grey patches is mostly under 0.15
+            inputs += [torch.cat([score for score, _ in scores], 1), scores[0][1] * 8.0]
+        x = torch.cat(inputs, 1)
         features = F.leaky_relu(self.stem(x), 0.1)
         s = self.config.scale
         if s > 1:
