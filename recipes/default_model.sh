@@ -272,8 +272,9 @@ echo "deeppruner evaluate --dataset synthetic --count 20 --size 256 512 --precis
 #     map, on 1000 fresh version-1 pairs (seeds 7001, 7003 and 7005) and 1000 version-2 pairs
 #     (seeds 7002, 7004 and 7006, with the wallpapers), two processes side by side (about 5 s a
 #     pair each here, 2.5 s more for the SGM map), then 3000 steps of recipes/train_fusion.py with
-#     its residual blocks at half resolution (--scale 2) and the SGM map as a fourth candidate
-#     (--candidates 4; about 32 minutes on 2 AVX2 cores); chosen on the validation sets of step 9
+#     its residual blocks at half resolution (--scale 2), the SGM map as a fourth candidate
+#     (--candidates 4) and each candidate's 5x5 patch correlation as an input (--ncc-window 5;
+#     about 32 minutes on 2 AVX2 cores); chosen on the validation sets of step 9
 #     (benchmarks/NOTES_train.md), embedded as src/deeppruner/assets/fusion_best_fast.pt.  It
 #     belongs to the two embedded files: after embedding a new Best or Fast, run this step again.
 python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out "$run/fusion_data" &
@@ -289,5 +290,5 @@ python recipes/train_fusion.py maps --version 2 --seed 7006 --count 400 --out "$
   --texture-dir /usr/share/backgrounds &
 wait
 python recipes/train_fusion.py train --data "$run/fusion_data" --steps 3000 --scale 2 --candidates 4 \
-  --out "$run/fusion"
+  --ncc-window 5 --out "$run/fusion"
 echo "cp $run/fusion/fusion.pt src/deeppruner/assets/fusion_best_fast.pt   # to embed it"

@@ -12,7 +12,7 @@ Two steps, each resumable (re-run the same command after an interruption)::
     python recipes/train_fusion.py maps --version 2 --seed 7006 --count 400 --out runs/fusion_data \\
         --texture-dir /usr/share/backgrounds
     python recipes/train_fusion.py train --data runs/fusion_data --steps 3000 --scale 2 --candidates 4 \\
-        --out runs/fusion
+        --ncc-window 5 --out runs/fusion
 
 ``maps`` runs the embedded networks (``--precision auto``, PatchMatch seed 0, no filter) on fresh
 synthetic pairs — never the validation seed 1001 or the held-out seed 0 — and stores, per pair,
@@ -24,7 +24,8 @@ before ``maps`` made it.
 ``train`` fits :class:`~deeppruner.network.fusion.FusionNet` to those maps (smooth-L1 on valid
 pixels, random 128x256 crops, batch 4, AdamW with a one-cycle learning rate; ``--scale 2``:
 residual blocks at half resolution; ``--candidates 4``: the SGM map as a fourth candidate, the
-embedded file's shape; the default, 3, fuses the networks' maps only) and writes
+embedded file's shape with ``--ncc-window 5``: each candidate's 5x5 grey-patch correlation as
+an input; the default, 3, fuses the networks' maps only) and writes
 ``fusion.pt`` (config and weights, read by :func:`~deeppruner.network.fusion.load_fusion`) and ``log.jsonl``; ``last.pt``
 lets it resume.  The numbers it gave are in ``benchmarks/NOTES_train.md``.
 """

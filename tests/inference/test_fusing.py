@@ -59,8 +59,9 @@ def test_fusion_files_round_trip_and_bad_files_get_one_line(tmp_path):
 def test_the_embedded_fusion_loads_and_fuse_maps_matches_the_module():
     assert embedded_fusion_path().is_file()
     net = load_fusion()
-    # the embedded shape: blocks at half resolution (2026-12-23), the SGM map a fourth candidate (2026-12-24)
-    assert net.config == FusionConfig(candidates=4, scale=2)
+    # the embedded shape: blocks at half resolution (2026-12-23), the SGM map a fourth candidate and
+    # 5x5 patch correlations as inputs (2026-12-24)
+    assert net.config == FusionConfig(candidates=4, scale=2, ncc_window=5)
     rng = np.random.default_rng(0)
     left = rng.integers(0, 256, (64, 96, 3), dtype=np.uint8)
     right = np.roll(left, -4, axis=1)

@@ -5,7 +5,7 @@ narrower confidence range and median-filters that map.  The two networks fail in
 places, and the pick by range width keeps the better value far less often than an oracle
 would (``benchmarks/NOTES_train.md``).  :class:`FusionNet` looks at every candidate at once —
 the filtered map and each network's own map, their range widths and how well the right image
-matches the left at each of them — and predicts per pixel a soft choice among the candidates
+matches the left at each of them (per pixel and, with ``ncc_window``, over a patch) — and predicts per pixel a soft choice among the candidates
 plus a small bounded correction.  It is trained on synthetic pairs only (``recipes/train_fusion.py``).
 
 Layout: images (B, 3, H, W) with 8-bit values (0-255); ``disparities`` and ``uncertainties``
