@@ -9,12 +9,17 @@ threads the SGM shares its paths among.  The maps of the revision are compared w
 (the share of pixels whose disparity differs by over 0.01 and 1 px).  Usage::
 
     python benchmarks/sgm_speed.py [--size 384 1248] [--repeats 3] [--workers 1 2] [--against 7c76df1]
+        [--tolerances 0 2]
+
+``--tolerances`` times today's module with each census tolerance (0: binary; default: the
+candidate's); a revision without the option runs the binary census.
 
 Timings are only meaningful on an otherwise idle machine (stop any training run first).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import types
@@ -46,6 +51,8 @@ def main() -> None:
     parser = size_parser(__doc__.splitlines()[0], repeats=3)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="thread counts to time")
     parser.add_argument("--against", default=None, metavar="REV", help="also time the module at this git revision")
+    parser.add_argument("--tolerances", type=float, nargs="+", default=None, metavar="T",
+                        help="census tolerances to time (0: binary; default: the candidate's)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
@@ -72,10 +79,13 @@ def main() -> None:
         previous = old.semi_global_matching(left, right, old_config)
         rows.append((f"ours at {args.against}",
                      median_seconds(lambda: old.semi_global_matching(left, right, old_config), args.repeats)))
-    for workers in args.workers:
-        rows.append((f"ours, {workers} worker{'s' if workers > 1 else ''}",
-                     median_seconds(lambda: semi_global_matching(left, right, SGM_CANDIDATE, workers=workers),
-                                    args.repeats)))
+    for tolerance in args.tolerances or [SGM_CANDIDATE.census_tolerance]:
+        config = dataclasses.replace(SGM_CANDIDATE, census_tolerance=tolerance)
+        census = f"ternary {tolerance:g}" if tolerance else "binary"
+        for workers in args.workers:
+            rows.append((f"ours, {census}, {workers} worker{'s' if workers > 1 else ''}",
+                         median_seconds(lambda: semi_global_matching(left, right, config, workers=workers),
+                                        args.repeats)))
     base = rows[0][1]
     for label, seconds in rows:
         print(f"{label:44s} {seconds:7.3f} s   {seconds / base:5.2f}x")

@@ -277,6 +277,9 @@ echo "deeppruner evaluate --dataset synthetic --count 20 --size 256 512 --precis
 #     about 32 minutes on 2 AVX2 cores); chosen on the validation sets of step 9
 #     (benchmarks/NOTES_train.md), embedded as src/deeppruner/assets/fusion_best_fast.pt.  It
 #     belongs to the two embedded files: after embedding a new Best or Fast, run this step again.
+#     The maps take SGM from deeppruner.inference.fusing.SGM_CANDIDATE, since 2026-12-24 the
+#     ternary census; the embedded fusion was trained on the binary census's maps and validated
+#     with ternary ones at least as well as a fusion trained on them (benchmarks/NOTES_train.md).
 python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out "$run/fusion_data" &
 python recipes/train_fusion.py maps --version 2 --seed 7002 --count 400 --out "$run/fusion_data" \
   --texture-dir /usr/share/backgrounds &

@@ -231,7 +231,8 @@ def test_the_fusion_candidate_caps_the_check_and_is_appended_only_for_four_candi
     left, _ = _textured_pair(np.full((32, 256), 5), seed=3)
     right, _ = _textured_pair(np.full((32, 256), 5), seed=4)  # unrelated: the check fails widely
     d, u = sgm_candidate(left, right)
-    want_d, diff = semi_global_matching(left, right, SGMConfig(max_disparity=192))
+    # the candidate: 192 disparities, the ternary census (tolerance 2)
+    want_d, diff = semi_global_matching(left, right, SGMConfig(max_disparity=192, census_tolerance=2.0))
     np.testing.assert_array_equal(d, want_d)
     np.testing.assert_array_equal(u, np.minimum(diff, SGM_MAX_WIDTH))
     assert diff.max() > SGM_MAX_WIDTH  # the cap is used

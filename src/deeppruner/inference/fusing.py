@@ -32,9 +32,11 @@ file needs a new fusion (``recipes/default_model.sh`` step 11; ``tests/inference
 checks that the installed files are these)."""
 
 
-SGM_CANDIDATE = SGMConfig(max_disparity=192)
+SGM_CANDIDATE = SGMConfig(max_disparity=192, census_tolerance=2.0)
 """The semi-global matching a four-candidate fusion takes as its last candidate (the networks'
-disparity range)."""
+disparity range; a ternary census that ignores grey-level differences up to 2, which sensor noise
+flips in a binary census: with the patch-correlation fusion it validated better than the binary
+census the fusion was trained on, ``benchmarks/NOTES_train.md``, 2026-12-24)."""
 
 SGM_MAX_WIDTH = 32.0
 """Cap (px) of the SGM candidate's uncertainty, its left-right difference (unbounded where the
