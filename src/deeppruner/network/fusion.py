@@ -98,29 +98,29 @@ NCC_FLOOR = (2.0 / 255.0) ** 2
 flat patches, whose correlation is noise, score near 0 instead of anywhere in [-1, 1]."""
 
 
-def _local_moments(x: torch.Tensor, y: torch.Tensor, window: int) -> tuple[torch.Tensor, ...]:
-    """Window means of x, y, x², y² and xy ((B, 1, H, W) each); the border windows average only
-    the pixels inside the image."""
-    stacked = torch.cat([x, y, x * x, y * y, x * y], 1)
-    means = F.avg_pool2d(stacked, window, stride=1, padding=window // 2, count_include_pad=False)
-    return tuple(means.split(1, 1))
-
-
-def windowed_ncc(left: torch.Tensor, right: torch.Tensor, disparity: torch.Tensor,
+def windowed_ncc(left: torch.Tensor, right: torch.Tensor, disparities: torch.Tensor,
                  window: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Zero-mean normalised cross-correlation of ``window`` x ``window`` grey patches of ``left``
-    and of ``right`` warped by ``disparity`` (:func:`warp_right`).
+    and of ``right`` warped by each of the ``disparities`` (:func:`warp_right`).
 
-    ``left``, ``right``: (B, 3, H, W) in [0, 1]; ``disparity``: (B, 1, H, W) px.  Each neighbour
-    is warped by its own disparity (warp, then compare), which equals shifting the patch where the
-    map is locally constant.  The variances get :data:`NCC_FLOOR` added, so the score is in
-    (-1, 1), near 0 on flat patches, and it is -1 where the match falls left of the image.
-    Returns the score and the left image's local contrast (standard deviation of its patch), both
-    (B, 1, H, W).
+    ``left``, ``right``: (B, 3, H, W) in [0, 1]; ``disparities``: (B, M, H, W) px, M candidate
+    maps.  Each neighbour is warped by its own disparity (warp, then compare), which equals
+    shifting the patch where the map is locally constant.  Window means at the border average
+    only the pixels inside the image.  The variances get :data:`NCC_FLOOR` added, so the score is
+    in (-1, 1), near 0 on flat patches, and it is -1 where the match falls left of the image.
+    Returns the (B, M, H, W) scores and the left image's local contrast (standard deviation of
+    its patch), (B, 1, H, W).
     """
-    grey_left = left.mean(1, keepdim=True)
-    sampled, inside = warp_right(right.mean(1, keepdim=True), disparity)
-    ml, mr, ll, rr, lr = _local_moments(grey_left, sampled, window)
+    def means(x: torch.Tensor) -> torch.Tensor:
+        return F.avg_pool2d(x, window, stride=1, padding=window // 2, count_include_pad=False)
+
+    grey_left, grey_right = left.mean(1, keepdim=True), right.mean(1, keepdim=True)
+    warped = [warp_right(grey_right, disparities[:, k:k + 1]) for k in range(disparities.shape[1])]
+    sampled = torch.cat([w for w, _ in warped], 1)
+    inside = torch.cat([i for _, i in warped], 1)
+    # the left patch's moments once for every candidate
+    ml, ll = means(torch.cat([grey_left, grey_left * grey_left], 1)).split(1, 1)
+    mr, rr, lr = means(torch.cat([sampled, sampled * sampled, grey_left * sampled], 1)).chunk(3, 1)
     var_l, var_r = (ll - ml * ml).clamp_min(0.0), (rr - mr * mr).clamp_min(0.0)
     score = (lr - ml * mr) / torch.sqrt((var_l + NCC_FLOOR) * (var_r + NCC_FLOOR))
     return torch.where(inside, score, -torch.ones_like(score)), var_l.sqrt()
@@ -184,9 +184,9 @@ class FusionNet(nn.Module):
         relative = ((disparities[:, 1:] - first) / 4.0).clamp(-3.0, 3.0)
         inputs = [left - 0.5, errors * 4.0, first / 64.0, relative, uncertainties / 10.0]
         if self.config.ncc_window:
-            scores = [windowed_ncc(left, right, disparities[:, k:k + 1], self.config.ncc_window) for k in range(m)]
+            scores, contrast = windowed_ncc(left, right, disparities, self.config.ncc_window)
             # contrast of [0, 1] grey patches is mostly under 0.15
-            inputs += [torch.cat([score for score, _ in scores], 1), scores[0][1] * 8.0]
+            inputs += [scores, contrast * 8.0]
         x = torch.cat(inputs, 1)
         features = F.leaky_relu(self.stem(x), 0.1)
         s = self.config.scale
