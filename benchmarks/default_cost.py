@@ -10,7 +10,9 @@ combination).  Usage::
         [--precision fp32] [--filters median] [--models best-kitti fast-kitti best-kitti+fast-kitti]
 
 Every model runs with every ``--filters`` entry (``median fusion`` times the default pair with
-and without the learned fusion in one run; a filter a model does not take is skipped).
+and without the learned fusion in one run; a filter a model does not take is skipped) and every
+``--aligns`` entry (``--vertical-align``; ``off auto`` times what the misalignment check costs on
+this well-rectified pair: one estimate, no second prediction).
 
 Timings are only meaningful on an otherwise idle machine (stop any training run first).
 """
@@ -33,6 +35,7 @@ def main() -> None:
     parser.add_argument("--precision", default="fp32")
     parser.add_argument("--filters", nargs="+", default=["median"])
     parser.add_argument("--models", nargs="+", default=["best-kitti", "fast-kitti", "best-kitti+fast-kitti"])
+    parser.add_argument("--aligns", nargs="+", default=["auto"], choices=("auto", "off"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
@@ -40,14 +43,15 @@ def main() -> None:
     print(f"{h}x{w}, {args.threads} threads, {args.precision}, "
           f"median of {args.repeats} (after one warm-up)")
     base = None
-    runs = [(spec, f) for spec in args.models for f in args.filters
+    runs = [(spec, f, a) for spec in args.models for f in args.filters for a in args.aligns
             if f != "fusion" or fusion_applies(split_model_spec(spec))]
-    for spec, filter_name in runs:
-        predictor = load_predictor(spec, precision=args.precision, filter=filter_name)
+    for spec, filter_name, align in runs:
+        predictor = load_predictor(spec, precision=args.precision, filter=filter_name, align=align)
         t = median_seconds(lambda: predictor.predict(sample.left, sample.right), args.repeats)
         base = base or t
-        label = f"{spec} --filter {filter_name}"
-        print(f"{label:44s} {t:7.3f} s   {t / base:.2f}x {runs[0][0]} --filter {runs[0][1]}")
+        label = f"{spec} --filter {filter_name}" + (f" --vertical-align {align}" if len(args.aligns) > 1 else "")
+        first = f"{runs[0][0]} --filter {runs[0][1]}" + (f" ({runs[0][2]})" if len(args.aligns) > 1 else "")
+        print(f"{label:66s} {t:7.3f} s   {t / base:.2f}x {first}")
 
 
 if __name__ == "__main__":

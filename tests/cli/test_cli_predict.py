@@ -501,3 +501,38 @@ def test_depth_png_is_millimetres_and_far_pixels_are_reported(tmp_path, ckpt, ca
     beyond = int(((depth > 0) & ~fits).sum())
     assert beyond > 0 and fits.any()  # both cases occur in this map
     assert f"deeppruner predict: warning: {tmp_path / 'o' / 'p_depth.png'}: {beyond} pixel(s) deeper than 65.535 written as 0" in err
+
+
+# --------------------------------------------------------------------------- vertical misalignment
+
+def test_a_vertically_misaligned_pair_is_corrected_with_a_note(tmp_path, capsys):
+    """The embedded Fast network on a synthetic pair whose right view sits 1.5 rows low."""
+    from deeppruner.data import generate_pair
+    from deeppruner.inference.alignment import resample_rows
+
+    s = generate_pair(5, size=(256, 512), version=2, vertical_shift=0.0)
+    lp, rp = tmp_path / "left.png", tmp_path / "right.png"
+    Image.fromarray(s.left).save(lp)
+    Image.fromarray(resample_rows(s.right, np.full((256, 512), -1.5, np.float32))).save(rp)
+    errors = {}
+    for mode in ("auto", "off"):
+        out = tmp_path / mode
+        assert _main("predict", lp, rp, "-o", out, "--model", "fast-kitti", "--filter", "none",
+                     "--format", "npy", "--vertical-align", mode, "--quiet") == 0
+        err = capsys.readouterr().err
+        if mode == "auto":
+            assert f"deeppruner predict: note: {lp}: the views were vertically misaligned by" in err
+        else:
+            assert "misaligned" not in err
+        disp = np.load(out / "left_disp.npy")
+        errors[mode] = np.abs(disp - s.disparity)[s.valid].mean()
+    assert errors["auto"] < errors["off"] - 0.1, errors
+
+
+def test_vertical_align_refuses_unknown_modes(tmp_path, capsys):
+    lp, rp = _save_pair(tmp_path, "a.png", 256, 256)
+    with pytest.raises(SystemExit) as exc:
+        _main("predict", lp, rp, "--vertical-align", "sideways")
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--vertical-align: invalid choice: 'sideways'" in err[-1]

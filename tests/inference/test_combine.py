@@ -10,6 +10,7 @@ import pytest
 from deeppruner import DeepPrunerInputError
 from deeppruner.cli import main
 from deeppruner.evaluation.metrics import bad_pixel, epe
+from deeppruner.inference.alignment import AlignedPredictor
 from deeppruner.inference.combine import CombinedPredictor, combine_by_uncertainty, split_model_spec
 from deeppruner.inference.demo import demo_asset_paths
 from deeppruner.inference.loading import default_model_spec, load_predictor, model_label
@@ -163,10 +164,12 @@ def test_default_model_spec_keeps_the_single_model_options():
 
 def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_networks():
     default = load_predictor(precision="exact")
+    assert isinstance(default, AlignedPredictor)  # --vertical-align auto, around the rest
+    default = default.inner
     assert isinstance(default, FilteredPredictor) and isinstance(default.base, CombinedPredictor)
     assert [p.config.variant for p in default.base.parts] == ["best", "fast"]
     assert all(isinstance(p, TorchPredictor) for p in default.base.parts)
-    single = load_predictor(preset="fast-kitti", precision="exact", filter="none")
+    single = load_predictor(preset="fast-kitti", precision="exact", filter="none", align="off")
     assert isinstance(single, TorchPredictor)
     with pytest.raises(DeepPrunerInputError, match="takes no --preset or --onnx"):
         load_predictor("best-kitti+fast-kitti", preset="best-kitti")
@@ -235,6 +238,6 @@ def test_evaluate_filter_joint_reaches_the_predictor(tmp_path):
     assert report["model"]["filter"] == "joint"
     sample = SyntheticStereo(1, (256, 256), seed=0, version=1)[0]
     joint = load_predictor(spec, filter="joint")
-    assert isinstance(joint, FilteredPredictor) and joint.joint
+    assert isinstance(joint.inner, FilteredPredictor) and joint.joint
     want = epe(joint.predict(sample.left, sample.right, seed=0)[0], sample.disparity, sample.valid)
     assert report["mean"]["epe_all"] == pytest.approx(want, rel=1e-5)

@@ -218,3 +218,21 @@ def test_page_demo_and_predict_json(client, pair):
 def test_serve_option_errors(argv, message, capsys):
     assert cli.main(["serve", *argv]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_vertically_misaligned_pair_is_noted(predictor, pair, tmp_path):
+    """The right view moved down by 1.5 rows: the answer says it was corrected, the aligned pair says nothing."""
+    from deeppruner.inference.alignment import resample_rows
+
+    right = np.asarray(Image.open(pair[1]).convert("RGB"))
+    moved = tmp_path / "moved.png"
+    Image.fromarray(resample_rows(right, np.full(right.shape[:2], -1.5, np.float32))).save(moved)
+    with TestClient(create_app(predictor, ServeSettings())) as c:
+        files = {"left": ("l.png", pair[0].read_bytes(), "image/png"),
+                 "right": ("r.png", moved.read_bytes(), "image/png")}
+        r = c.post("/v1/disparity", files=files)
+        assert r.status_code == 200 and "vertically misaligned" in r.headers["X-Notes"]
+        j = c.post("/v1/predict", files=files).json()
+        assert len(j["notes"]) == 1 and "predicted again" in j["notes"][0]
+        plain = c.post("/v1/predict", files=_files(pair)).json()
+        assert plain["notes"] == []

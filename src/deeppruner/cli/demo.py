@@ -7,7 +7,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_MODEL
-from .options import add_filter_option, add_precision_option
+from .options import add_align_option, add_filter_option, add_precision_option
 
 DEFAULT_OUT_DIR = "deeppruner-demo"
 
@@ -26,6 +26,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     add_precision_option(p)
     add_filter_option(p)
+    add_align_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -46,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
                                    f"{', '.join(PRESETS)}, or several joined by '+'")
     check_output_dir(args.output_dir, "-o/--output-dir")
     report = run_demo(args.output_dir, args.model, device=args.device, precision=args.precision,
-                      filter=args.filter)
+                      filter=args.filter, align=args.vertical_align)
     h, w = report.size
     if report.trained:
         print(f"model: {args.model}, weights {report.weights_source}, precision {report.precision}, "

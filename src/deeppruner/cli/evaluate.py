@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_MODEL
-from .options import add_filter_option, add_precision_option, add_random_weights_option
+from .options import add_align_option, add_filter_option, add_precision_option, add_random_weights_option
 
 from ..data import DATASETS
 
@@ -57,6 +58,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default 0)")
     add_precision_option(p)
     add_filter_option(p)
+    add_align_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -92,11 +94,19 @@ def run(args: argparse.Namespace) -> int:
             f"{args.root}: no {args.dataset} pairs found"
             + (f" in split {args.split!r}" if args.split else ""))
     predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision,
-                               random_weights=args.random_weights, filter=args.filter)
+                               random_weights=args.random_weights, filter=args.filter,
+                               align=args.vertical_align)
+    from ..inference.alignment import MisalignmentWarning
+
     seed = args.seed
+    realigned = [0]
 
     def predict_fn(left, right):
-        return predictor.predict(left, right, seed=seed)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MisalignmentWarning)
+            out = predictor.predict(left, right, seed=seed)
+        realigned[0] += any(issubclass(w.category, MisalignmentWarning) for w in caught)
+        return out
 
     report = evaluate(predict_fn, dataset, limit=args.limit, max_disp=args.max_disp,
                       progress=not args.quiet, error_map_dir=args.error_maps,
@@ -106,7 +116,10 @@ def run(args: argparse.Namespace) -> int:
                        "weights_source": getattr(predictor, "weights_source", "unknown"),
                        "random_weights": args.random_weights,
                        "precision": getattr(predictor, "precision", args.precision),
-                       "filter": predictor.filter_name}
+                       "filter": predictor.filter_name,
+                       "vertical_align": args.vertical_align}
+    # How many pairs --vertical-align auto found misaligned (and predicted again from resampled rows).
+    report["vertically_misaligned_pairs"] = realigned[0]
     report["split"] = args.split
     if not args.quiet:
         print("\n".join(summary_lines(report)))

@@ -27,6 +27,19 @@ def add_precision_option(parser: Any, default: str | None = "auto") -> None:
                              "different outputs")
 
 
+def add_align_option(parser: Any) -> None:
+    """The ``--vertical-align`` option shared by predict, evaluate, demo and serve."""
+    from ..inference.alignment import ALIGN_MODES
+
+    parser.add_argument("--vertical-align", default="auto", choices=ALIGN_MODES,
+                        help="auto (default): after predicting, measure how far the right view is "
+                             "vertically off the left (an offset, a rotation, a vertical scale, from "
+                             "the disparity map) and, at 0.5 px or more anywhere in the image, "
+                             "resample the right image's rows and predict again (up to twice; a "
+                             "note says so); a well-rectified pair costs one estimate; off: use the "
+                             "pair as given (deeppruner.inference.alignment)")
+
+
 def add_filter_option(parser: Any) -> None:
     """The ``--filter`` option shared by predict, evaluate, demo and serve."""
     from ..inference.predictor import DEFAULT_FILTER, FILTERS

@@ -15,7 +15,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_MODEL
-from .options import add_filter_option, add_precision_option, add_random_weights_option
+from .options import add_align_option, add_filter_option, add_precision_option, add_random_weights_option
 
 DEFAULT_OUT_DIR = "deeppruner-output"
 
@@ -66,6 +66,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the PatchMatch noise (default: 0)")
     add_precision_option(p, default=None)
     add_filter_option(p)
+    add_align_option(p)
     p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
                    help="LEFT.mp4 RIGHT.mp4, or one SBS.mp4 with --side-by-side; writes <stem>_disp.mp4")
     p.add_argument("--side-by-side", action="store_true", help="--video is one side-by-side video")
@@ -162,11 +163,11 @@ def run(args: argparse.Namespace) -> int:
         # The driver needs only the config (pair checks, colour scale): the plain model on the CPU;
         # the Ray actors load the real one.
         predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact",
-                                   random_weights=args.random_weights, filter="none")
+                                   random_weights=args.random_weights, filter="none", align="off")
     else:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
                                    args.precision or "auto", random_weights=args.random_weights,
-                                   filter=args.filter)
+                                   filter=args.filter, align=args.vertical_align)
     max_disp = float(args.max_disp or predictor.config.max_disp)
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
@@ -195,10 +196,12 @@ def run(args: argparse.Namespace) -> int:
         skipped, pairs = len(pairs) - len(todo), todo
     import warnings
 
+    from ..inference.alignment import MisalignmentWarning
     from ..io import OutputRangeWarning
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", OutputRangeWarning)
+        warnings.simplefilter("always", MisalignmentWarning)
         if args.ray is not None:
             from ..inference.distributed import run_pairs_ray
 
@@ -206,13 +209,16 @@ def run(args: argparse.Namespace) -> int:
                                     device=args.device, backend=args.backend, onnx=args.onnx,
                                     precision=args.precision or "auto", seed=args.seed, workers=args.ray_workers,
                                     address=args.ray, progress=progress,
-                                    random_weights=args.random_weights, filter=args.filter)
+                                    random_weights=args.random_weights, filter=args.filter,
+                                    align=args.vertical_align)
         else:
             written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
                                 progress=progress)
     for w in caught:
         if issubclass(w.category, OutputRangeWarning):
             print(f"deeppruner predict: warning: {w.message}", file=sys.stderr)
+        elif issubclass(w.category, MisalignmentWarning):
+            print(f"deeppruner predict: note: {w.message}", file=sys.stderr)
         else:
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     if progress:

@@ -32,9 +32,9 @@ def held_out_accuracy(names: Sequence[str], count: int, precision: str, device: 
             if psmnet_weights is None:
                 continue
             predictor = load_predictor(psmnet_weights, "psmnet", device=device, precision=precision,
-                                       filter="none")
+                                       filter="none", align="off")
         else:
-            predictor = load_predictor(name, device=device, precision=precision, filter="none")
+            predictor = load_predictor(name, device=device, precision=precision, filter="none", align="off")
         if predictor.weights_source == "random initialisation":
             continue
         scores = []

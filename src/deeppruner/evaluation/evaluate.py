@@ -158,6 +158,9 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
                          f"removing 6 % of pixels lowers {metric.upper()} by {red['0.06']:.1f} %")
     if report.get("skipped"):
         lines.append(f"  skipped (no valid ground truth): {len(report['skipped'])}")
+    if report.get("vertically_misaligned_pairs"):
+        lines.append(f"  vertically misaligned (predicted again from resampled rows): "
+                     f"{report['vertically_misaligned_pairs']} pairs")
     return lines
 
 

@@ -1,7 +1,8 @@
 """The product: running a model on real pairs and writing what it predicts.
 
 ``predictor`` (Predictor, TorchPredictor, FilteredPredictor), ``precision`` (``--precision``),
-``filtering`` (``--filter``: the weighted median after the network), ``loading`` (model
+``filtering`` (``--filter``: the weighted median after the network), ``alignment``
+(``--vertical-align``: a pair's vertical misalignment, measured and corrected), ``loading`` (model
 options to a predictor), ``pairs`` (finding and checking pairs), ``memory`` (the memory
 check), ``running`` (predict and save), ``outputs`` (maps, depth, PLY), ``optimize``
 (inference rewrites), ``export`` (ONNX / TorchScript, OnnxPredictor), ``video`` and ``demo``.

@@ -76,9 +76,9 @@ class _PredictActor:
 
     def __init__(self, model: str | None, preset: str | None, device: str, backend: str,
                  onnx: str | None, precision: str, seed: int, random_weights: bool = False,
-                 filter: str = DEFAULT_FILTER) -> None:  # noqa: A002 - the --filter option
+                 filter: str = DEFAULT_FILTER, align: str = "auto") -> None:  # noqa: A002 - the --filter option
         self.predictor = load_predictor(model, preset, device, backend, onnx, precision,
-                                        random_weights=random_weights, filter=filter)
+                                        random_weights=random_weights, filter=filter, align=align)
         self.seed = seed
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -120,12 +120,13 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                   device: str = "cpu", backend: str = "torch", onnx: str | None = None,
                   precision: str = "fp32", seed: int = 0, workers: int = 1,
                   address: str | None = LOCAL, progress: bool = True,
-                  random_weights: bool = False, filter: str = DEFAULT_FILTER) -> list[Path]:  # noqa: A002
+                  random_weights: bool = False, filter: str = DEFAULT_FILTER,  # noqa: A002
+                  align: str = "auto") -> list[Path]:
     """Predict and save ``pairs`` on Ray; returns the written paths (like ``run_pairs``).
 
     ``checker`` is a predictor used on the driver only to validate the pairs (its config);
     the actors load their own from ``model``/``preset``/``device``/``backend``/``onnx``/
-    ``precision``/``filter``.  ``address`` of :data:`LOCAL` (or None) starts a local cluster of 2 CPUs;
+    ``precision``/``filter``/``align``.  ``address`` of :data:`LOCAL` (or None) starts a local cluster of 2 CPUs;
     anything else (``auto``, ``ray://head:10001``, ``head:6379``) joins that cluster.
     """
     if workers < 1:
@@ -168,7 +169,7 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                                                        backend=backend, onnx=onnx,
                                                        precision=precision, seed=seed,
                                                        random_weights=random_weights,
-                                                       filter=filter))
+                                                       filter=filter, align=align))
         ds = ds.map(_Writer(out_dir, options))
         written: list[Path] = []
         rows = ds.iter_rows()

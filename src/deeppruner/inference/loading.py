@@ -122,7 +122,8 @@ def resolve_filter(name: str, model: str | None = None, preset: str | None = Non
 def load_predictor(model: str | None = None, preset: str | None = None, device: str = "cpu",
                    backend: str | None = None, onnx_path: PathLike | None = None,
                    precision: str = "auto", random_weights: bool = False,
-                   filter: str = DEFAULT_FILTER) -> Predictor:  # noqa: A002 - the --filter option
+                   filter: str = DEFAULT_FILTER,  # noqa: A002 - the --filter option
+                   align: str = "auto") -> Predictor:
     """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights/--filter``.
 
     ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`),
@@ -134,22 +135,29 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     for ``"auto"``, the default): ``"median"`` wraps the predictor in :class:`FilteredPredictor`,
     ``"joint"`` too, filtering a combined model's maps together, and ``"fusion"`` (the embedded
     ``best-kitti+fast-kitti`` only) adds the learned fusion; ``"none"`` gives the network's own map.
+    ``align`` (``--vertical-align``, one of :data:`~deeppruner.inference.alignment.ALIGN_MODES`):
+    ``"auto"`` wraps the result in an :class:`~deeppruner.inference.alignment.AlignedPredictor`,
+    which measures each pair's vertical misalignment after predicting and predicts again from a
+    row-corrected right image when it reaches 0.5 px; ``"off"`` leaves the pair as given.
     """
     from ..network.devices import check_device
+    from .alignment import check_align, with_alignment
 
     check_device(device)
+    check_align(align)
     filter = resolve_filter(filter, model, preset, random_weights, backend, onnx_path)  # before the (slow) load
     model = default_model_spec(model, preset, random_weights, backend, onnx_path)
     parts = split_model_spec(model)
     if len(parts) == 1:
-        return with_filter(_load_unfiltered(model, preset, device, backend, onnx_path, precision, random_weights),
-                           filter, device)
+        return with_alignment(with_filter(_load_unfiltered(model, preset, device, backend, onnx_path, precision,
+                                                           random_weights), filter, device), align)
     if preset is not None or onnx_path is not None:
         raise DeepPrunerInputError(
             f"--model {model}: a '+'-joined list of models takes no --preset or --onnx "
             "(name presets, checkpoint files with their config, or .onnx files in the list)")
-    return with_filter(CombinedPredictor([_load_unfiltered(part, None, device, backend, None, precision,
-                                                           random_weights) for part in parts]), filter, device)
+    combined = CombinedPredictor([_load_unfiltered(part, None, device, backend, None, precision, random_weights)
+                                  for part in parts])
+    return with_alignment(with_filter(combined, filter, device), align)
 
 
 def _load_unfiltered(model: str | None, preset: str | None, device: str, backend: str | None,

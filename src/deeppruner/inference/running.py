@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Sequence
@@ -37,8 +38,12 @@ def predict_pairs(predictor: Predictor, pairs: Iterable[tuple[PathLike, PathLike
                   seed: int = 0, progress: bool = False) -> Iterator[PairResult]:
     """Yield a :class:`PairResult` per pair, reading and predicting lazily.
 
-    ``progress`` shows a tqdm bar (on stderr) when there is more than one pair.
+    ``progress`` shows a tqdm bar (on stderr) when there is more than one pair.  A
+    :class:`~deeppruner.inference.alignment.MisalignmentWarning` from the predictor is issued
+    again with the left image's path in front, so that a run over many pairs says which one.
     """
+    from .alignment import MisalignmentWarning
+
     pairs = [(Path(a), Path(b)) for a, b in pairs]
     iterable: Iterable[tuple[Path, Path]] = pairs
     if progress and len(pairs) > 1:
@@ -48,7 +53,14 @@ def predict_pairs(predictor: Predictor, pairs: Iterable[tuple[PathLike, PathLike
     for left, right in iterable:
         left_rgb, right_rgb = read_pair(left, right)
         start = time.perf_counter()
-        disparity, uncertainty = predictor.predict(left_rgb, right_rgb, seed=seed)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MisalignmentWarning)
+            disparity, uncertainty = predictor.predict(left_rgb, right_rgb, seed=seed)
+        for w in caught:
+            if issubclass(w.category, MisalignmentWarning):
+                warnings.warn(MisalignmentWarning(f"{left}: {w.message}"), stacklevel=2)
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         yield PairResult(left, right, left_rgb, disparity, uncertainty, time.perf_counter() - start)
 
 

@@ -8,10 +8,12 @@ Endpoints
 ``/v1/depth?format=...&focal=F&baseline=B``, ``/v1/pointcloud?focal=F&baseline=B[&ascii=1]``
     Multipart fields ``left`` and ``right`` (image files).  The answer is the file
     ``deeppruner predict`` writes for the same pair, byte for byte, under the same name
-    (``Content-Disposition: attachment; filename="<left stem>_disp.png"`` and so on).
+    (``Content-Disposition: attachment; filename="<left stem>_disp.png"`` and so on); an
+    ``X-Notes`` header carries what ``predict`` would print as notes (a corrected vertical
+    misalignment, ``--vertical-align``), joined by `` | ``.
 ``POST /v1/predict[?focal=F&baseline=B]``
     What the web page uses: JSON with the colour maps, every output file (base64), a
-    subsampled point cloud and timings.  Without ``focal``/``baseline`` the point cloud uses
+    subsampled point cloud, timings and ``notes`` (a list, as ``X-Notes``).  Without ``focal``/``baseline`` the point cloud uses
     focal = image width and baseline = 1 (marked ``"assumed": true``).
 ``GET /``, ``GET /static/...``, ``GET /demo/left.png``, ``GET /demo/right.png``
     The page, its script and the package's demo pair.
@@ -42,13 +44,15 @@ import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
 from ..errors import DeepPrunerInputError
+from ..inference.alignment import MisalignmentWarning
 from ..inference.memory import check_memory
 from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
@@ -109,12 +113,14 @@ def scratch_dir() -> str:
 
 @dataclass
 class Computed:
-    """One request's outputs: files by download name, the raw result and timings (s)."""
+    """One request's outputs: files by download name, the raw result, timings (s) and notes
+    (what ``predict`` prints as ``note:`` lines, e.g. a corrected vertical misalignment)."""
 
     files: dict[str, bytes]
     result: PairResult
     timings: dict[str, float]
     points: dict[str, Any] | None = None
+    notes: list[str] = field(default_factory=list)
 
 
 def _viewer_points(result: PairResult, calib: Calibration) -> dict[str, Any]:
@@ -188,7 +194,10 @@ class Service:
             began = time.perf_counter()
             left_rgb, right_rgb = _decode("left", left_img), _decode("right", right_img)
             decoded = time.perf_counter()
-            disparity, uncertainty = self.predictor.predict(left_rgb, right_rgb, seed=self.settings.seed)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", MisalignmentWarning)
+                disparity, uncertainty = self.predictor.predict(left_rgb, right_rgb, seed=self.settings.seed)
+            notes = [str(w.message) for w in caught if issubclass(w.category, MisalignmentWarning)]
             predicted = time.perf_counter()
             result = PairResult(Path("left"), Path("right"), left_rgb, disparity, uncertainty,
                                 predicted - decoded)
@@ -202,7 +211,7 @@ class Service:
             self.served += 1
             return Computed(files, result, {"queue_s": began - queued, "decode_s": decoded - began,
                                             "inference_s": predicted - decoded,
-                                            "encode_s": done - predicted}, points)
+                                            "encode_s": done - predicted}, points, notes)
 
         try:
             computed = await self.queue.run(work)
@@ -253,9 +262,11 @@ def create_app(predictor: Predictor, settings: ServeSettings | None = None) -> A
             computed = await service.handle(request, make_options)
             suffix = pick(request.query_params)
             name = next(n for n in computed.files if n.endswith(suffix))
-            return Response(computed.files[name], media_type=_MEDIA[Path(name).suffix],
-                            headers={"Content-Disposition": f'attachment; filename="{name}"',
-                                     "X-Inference-Seconds": f"{computed.timings['inference_s']:.4f}"})
+            headers = {"Content-Disposition": f'attachment; filename="{name}"',
+                       "X-Inference-Seconds": f"{computed.timings['inference_s']:.4f}"}
+            if computed.notes:
+                headers["X-Notes"] = " | ".join(computed.notes)
+            return Response(computed.files[name], media_type=_MEDIA[Path(name).suffix], headers=headers)
         return endpoint
 
     def base(query: Any, **kw: Any) -> SaveOptions:
@@ -307,6 +318,7 @@ def create_app(predictor: Predictor, settings: ServeSettings | None = None) -> A
             "images": {"disparity": data_url("_disp_color.png"), "uncertainty": data_url("_unc_color.png")},
             "downloads": [{"name": n, "data": base64.b64encode(b).decode()} for n, b in files.items()],
             "points": computed.points,
+            "notes": computed.notes,
         })
 
     async def healthz(request: Request) -> Response:
