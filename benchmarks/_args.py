@@ -30,6 +30,21 @@ def size_parser(description: str, repeats: int) -> argparse.ArgumentParser:
     return parser
 
 
+def interleaved_median_seconds(runs: list[Callable[[], object]], repeats: int) -> list[float]:
+    """The median wall time of each of ``runs`` over ``repeats`` rounds, each round calling every
+    run once in turn (after one untimed warm-up call each): a VM whose speed drifts over minutes
+    then slows every run alike instead of the ones timed last."""
+    for run in runs:
+        run()
+    times: list[list[float]] = [[] for _ in runs]
+    for _ in range(repeats):
+        for run, spent in zip(runs, times):
+            start = time.perf_counter()
+            run()
+            spent.append(time.perf_counter() - start)
+    return [statistics.median(t) for t in times]
+
+
 def median_seconds(run: Callable[[], object], repeats: int) -> float:
     """The median wall time of ``repeats`` calls of ``run``, after one untimed warm-up call."""
     run()

@@ -7,21 +7,23 @@ ratio against the first spec (by default Best alone, filtered: the default befor
 combination).  Usage::
 
     python benchmarks/default_cost.py [--size 384 1248] [--threads 2] [--repeats 3]
-        [--precision fp32] [--filters median] [--models best-kitti fast-kitti best-kitti+fast-kitti]
+        [--precision fp32 [bf16 ...]] [--filters median] [--models best-kitti fast-kitti best-kitti+fast-kitti]
 
 Every model runs with every ``--filters`` entry (``median fusion`` times the default pair with
 and without the learned fusion in one run; a filter a model does not take is skipped) and every
 ``--aligns`` entry (``--vertical-align``; ``off auto`` times what the misalignment check costs on
 this well-rectified pair: one estimate, no second prediction).
 
-Timings are only meaningful on an otherwise idle machine (stop any training run first).
+The runs are timed in interleaved rounds (every spec once per round), so a drift of the VM's
+speed affects them alike.  Timings are only meaningful on an otherwise idle machine (stop any
+training run first).
 """
 
 from __future__ import annotations
 
 import torch
 
-from _args import median_seconds, size_parser
+from _args import interleaved_median_seconds, size_parser
 
 
 def main() -> None:
@@ -32,7 +34,8 @@ def main() -> None:
     from deeppruner.inference.loading import load_predictor
 
     parser = size_parser(__doc__.splitlines()[0], repeats=3)
-    parser.add_argument("--precision", default="fp32")
+    parser.add_argument("--precision", nargs="+", default=["fp32"],
+                        help="one or more --precision values, each timed in this run (default fp32)")
     parser.add_argument("--filters", nargs="+", default=["median"])
     parser.add_argument("--models", nargs="+", default=["best-kitti", "fast-kitti", "best-kitti+fast-kitti"])
     parser.add_argument("--aligns", nargs="+", default=["auto"], choices=("auto", "off"))
@@ -40,18 +43,23 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
     h, w = args.size
-    print(f"{h}x{w}, {args.threads} threads, {args.precision}, "
-          f"median of {args.repeats} (after one warm-up)")
+    print(f"{h}x{w}, {args.threads} threads, {' '.join(args.precision)}, "
+          f"median of {args.repeats} interleaved rounds (after one warm-up each)")
     base = None
-    runs = [(spec, f, a) for spec in args.models for f in args.filters for a in args.aligns
-            if f != "fusion" or fusion_applies(split_model_spec(spec))]
-    for spec, filter_name, align in runs:
-        predictor = load_predictor(spec, precision=args.precision, filter=filter_name, align=align)
-        t = median_seconds(lambda: predictor.predict(sample.left, sample.right), args.repeats)
+    runs = [(spec, f, a, p) for p in args.precision for spec in args.models for f in args.filters
+            for a in args.aligns if f != "fusion" or fusion_applies(split_model_spec(spec))]
+
+    def label(spec: str, filter_name: str, align: str, precision: str) -> str:
+        return (f"{spec} --filter {filter_name}" + (f" --vertical-align {align}" if len(args.aligns) > 1 else "")
+                + (f" --precision {precision}" if len(args.precision) > 1 else ""))
+
+    predictors = [load_predictor(spec, precision=precision, filter=filter_name, align=align)
+                  for spec, filter_name, align, precision in runs]
+    seconds = interleaved_median_seconds(
+        [lambda p=p: p.predict(sample.left, sample.right) for p in predictors], args.repeats)
+    for run, t in zip(runs, seconds):
         base = base or t
-        label = f"{spec} --filter {filter_name}" + (f" --vertical-align {align}" if len(args.aligns) > 1 else "")
-        first = f"{runs[0][0]} --filter {runs[0][1]}" + (f" ({runs[0][2]})" if len(args.aligns) > 1 else "")
-        print(f"{label:66s} {t:7.3f} s   {t / base:.2f}x {first}")
+        print(f"{label(*run):80s} {t:7.3f} s   {t / base:.2f}x the first")
 
 
 if __name__ == "__main__":

@@ -121,3 +121,40 @@ def test_bf16_unsupported_is_a_clear_error(monkeypatch):
     monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False, raising=False)
     with pytest.raises(deeppruner.DeepPrunerInputError, match="no bfloat16"):
         apply_precision(deeppruner.DeepPruner(deeppruner.DeepPrunerConfig.preset("fast-kitti")), "bf16")
+
+
+# The whole default (both networks, the median filter, SGM and the fusion, --vertical-align auto):
+# measured 2026-12-24 on an AMD EPYC with AVX512-BF16, 5 held-out pairs (256x512, seed 0,
+# version 1): EPE fp32 1.8509 / bf16 1.8374 px, D1 6.1058 / 6.0793 %; demo mean |bf16 - fp32| 0.1431 px.
+# On all 20 held-out pairs (deeppruner evaluate, exact against bf16): v1 EPE 1.1815 / 1.1784 px,
+# D1 4.393 / 4.417 %; v2 3.5648 / 3.5779 px, 27.346 / 27.359 %.  Bounds 3.7x (EPE) and
+# 11x (D1, noisier over 5 pairs) the 5-pair differences.
+DEFAULT_EPE_DELTA_BOUND_PX = 0.05
+DEFAULT_D1_DELTA_BOUND_POINTS = 0.3
+
+
+def test_the_whole_default_in_bf16_keeps_its_accuracy():
+    from deeppruner.inference.loading import load_predictor
+
+    if not NATIVE:
+        assert load_predictor(precision="auto", filter="none", align="off").precision == "fp32"
+        return
+    fp32, bf16 = load_predictor(precision="fp32"), load_predictor(precision="auto")
+    assert bf16.precision == "bf16" and bf16.filter_name == "fusion"
+    paths = demo_asset_paths()
+    left, right = read_pair(paths["left"], paths["right"])
+    demo = float(np.abs(fp32.predict(left, right)[0] - bf16.predict(left, right)[0]).mean())
+    data = SyntheticStereo(5, (256, 512), seed=0, version=1)
+    scores = {"fp32": [], "bf16": []}
+    for i in range(len(data)):
+        sample = data[i]
+        for name, predictor in (("fp32", fp32), ("bf16", bf16)):
+            disparity, _ = predictor.predict(sample.left, sample.right)
+            scores[name].append((epe(disparity, sample.disparity, sample.valid),
+                                 d1(disparity, sample.disparity, sample.valid)))
+    e32, d32 = np.mean(scores["fp32"], axis=0)
+    e16, d16 = np.mean(scores["bf16"], axis=0)
+    print(f"demo {demo:.4f} px; EPE fp32 {e32:.4f} bf16 {e16:.4f}; D1 fp32 {d32:.4f} bf16 {d16:.4f}")
+    assert demo <= DEMO_MEAN_DIFF_BOUND_PX, demo
+    assert abs(e16 - e32) <= DEFAULT_EPE_DELTA_BOUND_PX
+    assert abs(d16 - d32) <= DEFAULT_D1_DELTA_BOUND_POINTS
