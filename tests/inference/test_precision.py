@@ -97,21 +97,24 @@ def test_auto_on_demo_pair_is_close_to_fp32(models):
     assert diff <= DEMO_MEAN_DIFF_BOUND_PX, diff
 
 
+def _held_out_means(*predictors) -> list[np.ndarray]:
+    """(mean EPE, mean D1) of each predictor on the first 5 held-out synthetic pairs."""
+    data = SyntheticStereo(5, (256, 512), seed=0, version=1)
+    scores: list[list[tuple[float, float]]] = [[] for _ in predictors]
+    for i in range(len(data)):
+        sample = data[i]
+        for predictor, out in zip(predictors, scores):
+            disparity, _ = predictor.predict(sample.left, sample.right)
+            out.append((epe(disparity, sample.disparity, sample.valid), d1(disparity, sample.disparity, sample.valid)))
+    return [np.mean(out, axis=0) for out in scores]
+
+
 def test_auto_on_held_out_synthetic_keeps_accuracy(models):
     if models is None:
         assert DEFAULT_PRECISION == "fp32"
         return
     fp32, bf16, preset = models
-    data = SyntheticStereo(5, (256, 512), seed=0, version=1)
-    scores = {"fp32": [], "bf16": []}
-    for i in range(len(data)):
-        sample = data[i]
-        for name, predictor in (("fp32", fp32), ("bf16", bf16)):
-            disparity, _ = predictor.predict(sample.left, sample.right)
-            scores[name].append((epe(disparity, sample.disparity, sample.valid),
-                                 d1(disparity, sample.disparity, sample.valid)))
-    e32, d32 = np.mean(scores["fp32"], axis=0)
-    e16, d16 = np.mean(scores["bf16"], axis=0)
+    (e32, d32), (e16, d16) = _held_out_means(fp32, bf16)
     print(f"EPE fp32 {e32:.4f} bf16 {e16:.4f}; D1 fp32 {d32:.4f} bf16 {d16:.4f}")
     assert abs(e16 - e32) <= EPE_DELTA_BOUND_PX[preset]
     assert abs(d16 - d32) <= D1_DELTA_BOUND_POINTS[preset]
@@ -144,16 +147,7 @@ def test_the_whole_default_in_bf16_keeps_its_accuracy():
     paths = demo_asset_paths()
     left, right = read_pair(paths["left"], paths["right"])
     demo = float(np.abs(fp32.predict(left, right)[0] - bf16.predict(left, right)[0]).mean())
-    data = SyntheticStereo(5, (256, 512), seed=0, version=1)
-    scores = {"fp32": [], "bf16": []}
-    for i in range(len(data)):
-        sample = data[i]
-        for name, predictor in (("fp32", fp32), ("bf16", bf16)):
-            disparity, _ = predictor.predict(sample.left, sample.right)
-            scores[name].append((epe(disparity, sample.disparity, sample.valid),
-                                 d1(disparity, sample.disparity, sample.valid)))
-    e32, d32 = np.mean(scores["fp32"], axis=0)
-    e16, d16 = np.mean(scores["bf16"], axis=0)
+    (e32, d32), (e16, d16) = _held_out_means(fp32, bf16)
     print(f"demo {demo:.4f} px; EPE fp32 {e32:.4f} bf16 {e16:.4f}; D1 fp32 {d32:.4f} bf16 {d16:.4f}")
     assert demo <= DEMO_MEAN_DIFF_BOUND_PX, demo
     assert abs(e16 - e32) <= DEFAULT_EPE_DELTA_BOUND_PX
