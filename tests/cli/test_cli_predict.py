@@ -536,3 +536,14 @@ def test_vertical_align_refuses_unknown_modes(tmp_path, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "--vertical-align: invalid choice: 'sideways'" in err[-1]
+
+
+def test_scale_writes_input_size_maps_and_refuses_bad_values(tmp_path, ckpt, capsys):
+    lp, rp = _save_pair(tmp_path, "s.png", 256, 512)
+    out = tmp_path / "out"
+    assert _main("predict", lp, rp, "-o", out, "--model", ckpt, "--format", "npy", "--scale", "0.5",
+                 "--quiet", "--precision", "exact") == 0
+    assert np.load(out / "s_disp.npy").shape == (256, 512)
+    assert _main("predict", lp, rp, "-o", tmp_path / "bad", "--model", ckpt, "--scale", "0") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("--scale: must be above 0 and at most 1, got 0") and not (tmp_path / "bad").exists()

@@ -7,7 +7,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_MODEL
-from .options import add_align_option, add_filter_option, add_precision_option
+from .options import add_align_option, add_filter_option, add_precision_option, add_scale_option
 
 DEFAULT_OUT_DIR = "deeppruner-demo"
 
@@ -27,6 +27,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     add_precision_option(p)
     add_filter_option(p)
     add_align_option(p)
+    add_scale_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -47,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
                                    f"{', '.join(PRESETS)}, or several joined by '+'")
     check_output_dir(args.output_dir, "-o/--output-dir")
     report = run_demo(args.output_dir, args.model, device=args.device, precision=args.precision,
-                      filter=args.filter, align=args.vertical_align)
+                      filter=args.filter, align=args.vertical_align, scale=args.scale)
     h, w = report.size
     if report.trained:
         print(f"model: {args.model}, weights {report.weights_source}, precision {report.precision}, "

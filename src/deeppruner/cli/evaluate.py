@@ -9,7 +9,8 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_MODEL
-from .options import add_align_option, add_filter_option, add_precision_option, add_random_weights_option
+from .options import (add_align_option, add_filter_option, add_precision_option, add_random_weights_option,
+                      add_scale_option)
 
 from ..data import DATASETS
 
@@ -59,6 +60,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     add_precision_option(p)
     add_filter_option(p)
     add_align_option(p)
+    add_scale_option(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.set_defaults(func=run)
     return p
@@ -95,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
             + (f" in split {args.split!r}" if args.split else ""))
     predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision,
                                random_weights=args.random_weights, filter=args.filter,
-                               align=args.vertical_align)
+                               align=args.vertical_align, scale=args.scale)
     from ..inference.alignment import MisalignmentWarning
 
     seed = args.seed

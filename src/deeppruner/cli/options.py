@@ -40,6 +40,15 @@ def add_align_option(parser: Any) -> None:
                              "pair as given (deeppruner.inference.alignment)")
 
 
+def add_scale_option(parser: Any) -> None:
+    """The ``--scale`` option shared by predict, evaluate, demo and serve."""
+    parser.add_argument("--scale", type=float, default=1.0, metavar="S",
+                        help="run on both images resized by S (0 < S <= 1; default 1) and bring the "
+                             "maps back to the input size, in input pixels: for large photographs, whose "
+                             "near points lie beyond the networks' 192 px search (S = 0.5 reaches 384 px) "
+                             "and which need more memory and time (about S^2 of it)")
+
+
 def add_filter_option(parser: Any) -> None:
     """The ``--filter`` option shared by predict, evaluate, demo and serve."""
     from ..inference.predictor import DEFAULT_FILTER, FILTERS

@@ -15,7 +15,8 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_MODEL
-from .options import add_align_option, add_filter_option, add_precision_option, add_random_weights_option
+from .options import (add_align_option, add_filter_option, add_precision_option, add_random_weights_option,
+                      add_scale_option)
 
 DEFAULT_OUT_DIR = "deeppruner-output"
 
@@ -56,7 +57,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--ply", action="store_true", help="also write a coloured point cloud <stem>.ply (needs --depth)")
     p.add_argument("--ply-ascii", action="store_true", help="write the PLY as ASCII instead of binary")
     p.add_argument("--max-disp", type=float, default=None, metavar="D",
-                   help="top of the colour scale in pixels (default: the model's max_disp, 192)")
+                   help="top of the colour scale in pixels (default: the model's max_disp, 192, "
+                        "over --scale)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     p.add_argument("--backend", default=None, choices=("torch", "onnxruntime"),
                    help="run the PyTorch model or an exported ONNX file (default: onnxruntime for "
@@ -67,6 +69,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     add_precision_option(p, default=None)
     add_filter_option(p)
     add_align_option(p)
+    add_scale_option(p)
     p.add_argument("--video", nargs="+", default=None, metavar="VIDEO",
                    help="LEFT.mp4 RIGHT.mp4, or one SBS.mp4 with --side-by-side; writes <stem>_disp.mp4")
     p.add_argument("--side-by-side", action="store_true", help="--video is one side-by-side video")
@@ -163,12 +166,14 @@ def run(args: argparse.Namespace) -> int:
         # The driver needs only the config (pair checks, colour scale): the plain model on the CPU;
         # the Ray actors load the real one.
         predictor = load_predictor(args.model, args.preset, "cpu", args.backend, args.onnx, "exact",
-                                   random_weights=args.random_weights, filter="none", align="off")
+                                   random_weights=args.random_weights, filter="none", align="off",
+                                   scale=args.scale)
     else:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
                                    args.precision or "auto", random_weights=args.random_weights,
-                                   filter=args.filter, align=args.vertical_align)
-    max_disp = float(args.max_disp or predictor.config.max_disp)
+                                   filter=args.filter, align=args.vertical_align, scale=args.scale)
+    # With --scale the maps come back in input pixels, so the colour scale's top grows with them.
+    max_disp = float(args.max_disp or predictor.config.max_disp / args.scale)
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
     progress = not args.quiet
@@ -210,7 +215,7 @@ def run(args: argparse.Namespace) -> int:
                                     precision=args.precision or "auto", seed=args.seed, workers=args.ray_workers,
                                     address=args.ray, progress=progress,
                                     random_weights=args.random_weights, filter=args.filter,
-                                    align=args.vertical_align)
+                                    align=args.vertical_align, scale=args.scale)
         else:
             written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,
                                 progress=progress)

@@ -8,7 +8,7 @@ from typing import Any
 
 from ..errors import DeepPrunerInputError
 from ..network.config import DEFAULT_MODEL
-from .options import add_align_option, add_filter_option, add_precision_option
+from .options import add_align_option, add_filter_option, add_precision_option, add_scale_option
 
 
 def add_parser(subparsers: Any) -> argparse.ArgumentParser:
@@ -28,6 +28,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     add_precision_option(p)
     add_filter_option(p)
     add_align_option(p)
+    add_scale_option(p)
     p.add_argument("--max-queue", type=int, default=4, metavar="N",
                    help="requests that may wait behind the running one; more get 503 (default: 4)")
     p.add_argument("--max-pixels", type=int, default=2_000_000, metavar="N",
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from ..inference.loading import load_predictor, model_label
 
     predictor = load_predictor(args.model, args.preset, args.device, "torch", None, args.precision,
-                               filter=args.filter, align=args.vertical_align)
+                               filter=args.filter, align=args.vertical_align, scale=args.scale)
     precision = getattr(predictor, "precision", args.precision)  # auto resolved: bf16 or fp32
     settings = ServeSettings(model_name=model_label(args.model, args.preset), precision=precision,
                              filter=predictor.filter_name,

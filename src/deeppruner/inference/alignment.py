@@ -274,6 +274,10 @@ class AlignedPredictor(Predictor):
         """The base's check."""
         self.inner.check_image_size(name, height, width)
 
+    def network_size(self, height: int, width: int) -> tuple[int, int]:
+        """The base's network size."""
+        return self.inner.network_size(height, width)
+
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The base's (disparity, uncertainty), from a row-corrected right image where needed."""

@@ -76,7 +76,7 @@ class DemoReport:
 
 def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
              precision: str = "auto", filter: str = DEFAULT_FILTER,  # noqa: A002
-             align: str = "auto") -> DemoReport:
+             align: str = "auto", scale: float = 1.0) -> DemoReport:
     """Run ``model`` (a preset or ``+``-joined presets, as ``predict --model`` takes them) on the
     shipped pair and write disparity, colour and uncertainty.
 
@@ -101,10 +101,11 @@ def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
     # Without shipped weights the demo still runs, and says so loudly (DemoReport.trained).
     parts = split_model_spec(model)
     if all(default_weights_path(p) is not None for p in parts):
-        predictor = load_predictor(model, device=device, precision=precision, filter=filter, align=align)
+        predictor = load_predictor(model, device=device, precision=precision, filter=filter, align=align,
+                                   scale=scale)
     else:
         predictor = load_predictor(parts[0], device=device, precision=precision, random_weights=True,
-                                   filter=filter, align=align)
+                                   filter=filter, align=align, scale=scale)
     timings["load"] = time.perf_counter() - start
     left, right = read_pair(assets["left"], assets["right"])
     start = time.perf_counter()

@@ -123,7 +123,7 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
                    backend: str | None = None, onnx_path: PathLike | None = None,
                    precision: str = "auto", random_weights: bool = False,
                    filter: str = DEFAULT_FILTER,  # noqa: A002 - the --filter option
-                   align: str = "auto") -> Predictor:
+                   align: str = "auto", scale: float = 1.0) -> Predictor:
     """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights/--filter``.
 
     ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`),
@@ -139,25 +139,29 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     ``"auto"`` wraps the result in an :class:`~deeppruner.inference.alignment.AlignedPredictor`,
     which measures each pair's vertical misalignment after predicting and predicts again from a
     row-corrected right image when it reaches 0.5 px; ``"off"`` leaves the pair as given.
+    ``scale`` (``--scale``, in (0, 1]) below 1 runs everything but the alignment check on both
+    images resized by it (:class:`~deeppruner.inference.scaling.ScaledPredictor`).
     """
     from ..network.devices import check_device
     from .alignment import check_align, with_alignment
+    from .scaling import check_scale, with_scale
 
     check_device(device)
     check_align(align)
+    check_scale(scale)
     filter = resolve_filter(filter, model, preset, random_weights, backend, onnx_path)  # before the (slow) load
     model = default_model_spec(model, preset, random_weights, backend, onnx_path)
     parts = split_model_spec(model)
     if len(parts) == 1:
-        return with_alignment(with_filter(_load_unfiltered(model, preset, device, backend, onnx_path, precision,
-                                                           random_weights), filter, device), align)
+        single = _load_unfiltered(model, preset, device, backend, onnx_path, precision, random_weights)
+        return with_alignment(with_scale(with_filter(single, filter, device), scale), align)
     if preset is not None or onnx_path is not None:
         raise DeepPrunerInputError(
             f"--model {model}: a '+'-joined list of models takes no --preset or --onnx "
             "(name presets, checkpoint files with their config, or .onnx files in the list)")
     combined = CombinedPredictor([_load_unfiltered(part, None, device, backend, None, precision, random_weights)
                                   for part in parts])
-    return with_alignment(with_filter(combined, filter, device), align)
+    return with_alignment(with_scale(with_filter(combined, filter, device), scale), align)
 
 
 def _load_unfiltered(model: str | None, preset: str | None, device: str, backend: str | None,

@@ -67,3 +67,12 @@ def check_memory(path: PathLike, config: Any, height: int, width: int, device: s
         raise DeepPrunerInputError(
             f"{path}: image of {width}x{height} needs about {need / 2 ** 30:.1f} GiB for inference "
             f"but only {have / 2 ** 30:.1f} GiB is available; downscale it or crop it")
+
+
+def check_predictor_memory(path: PathLike, predictor: Any, height: int, width: int, device: str = "cpu") -> None:
+    """:func:`check_memory` for ``predictor`` on an input of ``height`` x ``width``, counted at the
+    size its network runs at (``predictor.network_size``: smaller with ``--scale``; the input's
+    own size for a predictor without one)."""
+    size = getattr(predictor, "network_size", None)
+    h, w = size(height, width) if size is not None else (height, width)
+    check_memory(path, predictor.config, h, w, device)

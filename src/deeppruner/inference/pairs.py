@@ -18,7 +18,7 @@ from typing import Any, Callable, Sequence
 
 from ..errors import DeepPrunerInputError
 from ..io import IMAGE_SUFFIXES, PathLike, image_size, read_image, read_pair
-from .memory import check_memory
+from .memory import check_predictor_memory
 
 __all__ = ["find_pairs", "glob_key", "check_pair_sizes", "read_pair", "validate_pairs", "MIN_IMAGE_SIDE"]
 
@@ -182,7 +182,7 @@ def validate_pairs(pairs: Sequence[tuple[Path, Path]], predictor: Any,
                 f"{left}: image is {ls[1]}x{ls[0]} but the exported model takes at most "
                 f"{limit[1]}x{limit[0]} (width x height); export again with a larger --height/--width")
         predictor.check_image_size(left, ls[0], ls[1])
-        check_memory(left, predictor.config, ls[0], ls[1], device)
+        check_predictor_memory(left, predictor, ls[0], ls[1], device)
     for left, right in pairs:
         for path in (left, right):
             read_image(path)  # decodes every pixel; raises a one-line error for a bad file

@@ -63,6 +63,11 @@ class Predictor:
     def check_image_size(self, name: Any, height: int, width: int) -> None:
         """Raise a one-line error if an image of this size cannot be predicted (any size here)."""
 
+    def network_size(self, height: int, width: int) -> tuple[int, int]:
+        """The image size the network runs at for an input of ``height`` x ``width`` (the same
+        here; smaller with ``--scale``), what the memory check must count."""
+        return height, width
+
 
 class TorchPredictor(Predictor):
     """A :class:`deeppruner.DeepPruner` with seeded PatchMatch noise (``filter_weight``: see

@@ -133,7 +133,7 @@ def predict_video(predictor: Any, out_stem: PathLike, left: PathLike, right: Pat
     :class:`deeppruner.inference.predictor.Predictor`.
     """
     from .pairs import MIN_IMAGE_SIDE
-    from .memory import check_memory
+    from .memory import check_predictor_memory
 
     iio = _imageio()
     fps, pairs = frame_pairs(left, right, side_by_side)
@@ -156,7 +156,7 @@ def predict_video(predictor: Any, out_stem: PathLike, left: PathLike, right: Pat
                         raise DeepPrunerInputError(
                             f"{left}: frames are {lf.shape[1]}x{lf.shape[0]}; both sides must be "
                             f"at least {MIN_IMAGE_SIDE} px")
-                    check_memory(left, predictor.config, lf.shape[0], lf.shape[1])
+                    check_predictor_memory(left, predictor, lf.shape[0], lf.shape[1])
                 disp, unc = predictor.predict(lf, rf, seed=seed)
                 writers[0].append_data(_even(outputs.colorize_disparity(disp, max_disp)))
                 if uncertainty:

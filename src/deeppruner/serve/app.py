@@ -53,7 +53,7 @@ import numpy as np
 
 from ..errors import DeepPrunerInputError
 from ..inference.alignment import MisalignmentWarning
-from ..inference.memory import check_memory
+from ..inference.memory import check_predictor_memory
 from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
 from ..inference.precision import DEFAULT_PRECISION
@@ -183,7 +183,7 @@ class Service:
         except DeepPrunerInputError as exc:
             raise ServeError(400, str(exc)) from None
         try:
-            check_memory("left", self.predictor.config, ls[0], ls[1], self.settings.device)
+            check_predictor_memory("left", self.predictor, ls[0], ls[1], self.settings.device)
         except DeepPrunerInputError as exc:
             raise ServeError(413, str(exc)) from None
         calib = viewer_calib(request.query_params, ls) if viewer_calib is not None else None
