@@ -22,13 +22,12 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .predictor import Predictor
+from .predictor import Predictor, WrappingPredictor
 
 __all__ = ["ALIGN_MODES", "AlignConfig", "AlignedPredictor", "MisalignmentWarning", "VerticalMisalignment",
            "check_align", "estimate_vertical_misalignment", "resample_rows", "with_alignment"]
@@ -222,7 +221,7 @@ def resample_rows(right_rgb: np.ndarray, dy: np.ndarray) -> np.ndarray:
     return out[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
 
 
-class AlignedPredictor(Predictor):
+class AlignedPredictor(WrappingPredictor):
     """``base`` that checks each prediction for vertical misalignment and corrects it.
 
     After ``base.predict``, :func:`estimate_vertical_misalignment` measures the pair; when the
@@ -232,51 +231,13 @@ class AlignedPredictor(Predictor):
     best (lowest :attr:`~VerticalMisalignment.misfit`) is returned: the first one unless a
     corrected one is better by ``config.min_gain``.  A :class:`MisalignmentWarning` says what was found and done.  A
     well-rectified pair costs one estimate (no second prediction).  :meth:`predict_candidates`
-    is the base's, uncorrected.  The wrapped predictor is :attr:`inner`; every attribute this
-    class does not define is read from it.
+    is the base's, uncorrected.  The wrapped predictor is :attr:`inner`
+    (:class:`~deeppruner.inference.predictor.WrappingPredictor`).
     """
 
     def __init__(self, base: Predictor, config: AlignConfig = AlignConfig()) -> None:
-        self.inner = base
+        super().__init__(base)
         self.align_config = config
-        self.config = base.config
-        self.weights_source = base.weights_source
-        self.name = base.name
-        self.filter_name = base.filter_name
-        self.filter_weight = base.filter_weight
-
-    def __getattr__(self, name: str) -> Any:
-        # Everything else (precision, model, fusion, base, filter_candidates, ...) is the wrapped
-        # predictor's, so code written for load_predictor()'s result before this wrapper still works.
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
-
-    def predict_candidates(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
-                           seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-        """The base's candidate maps, uncorrected."""
-        return self.inner.predict_candidates(left_rgb, right_rgb, seed=seed)
-
-    def candidate_weights(self) -> tuple[float, ...]:
-        """The base's prior weights."""
-        return self.inner.candidate_weights()
-
-    def pick_candidate(self, disparities: np.ndarray,
-                       uncertainties: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The base's pick."""
-        return self.inner.pick_candidate(disparities, uncertainties)
-
-    def max_image_size(self) -> tuple[int, int] | None:
-        """The base's limit."""
-        return self.inner.max_image_size()
-
-    def check_image_size(self, name: Any, height: int, width: int) -> None:
-        """The base's check."""
-        self.inner.check_image_size(name, height, width)
-
-    def network_size(self, height: int, width: int) -> tuple[int, int]:
-        """The base's network size."""
-        return self.inner.network_size(height, width)
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -101,6 +101,57 @@ DEFAULT_FILTER = "auto"
 """What ``predict``, ``evaluate``, ``demo`` and ``serve`` apply by default (and :func:`load_predictor`)."""
 
 
+class WrappingPredictor(Predictor):
+    """A predictor around another, :attr:`inner`: every method passes through to it, and every
+    attribute this class does not define (``precision``, ``model``, ``fusion``, ``base``,
+    ``filter_candidates``, ...) is read from it, so code written for the wrapped predictor keeps
+    working.  Subclasses override what they change (``--vertical-align``, ``--scale``)."""
+
+    def __init__(self, inner: Predictor) -> None:
+        self.inner = inner
+        self.config = inner.config
+        self.weights_source = inner.weights_source
+        self.name = inner.name
+        self.filter_name = inner.filter_name
+        self.filter_weight = inner.filter_weight
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "inner":  # not set yet (unpickling): no recursion
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The inner prediction."""
+        return self.inner.predict(left_rgb, right_rgb, seed=seed)
+
+    def predict_candidates(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                           seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The inner candidate maps."""
+        return self.inner.predict_candidates(left_rgb, right_rgb, seed=seed)
+
+    def candidate_weights(self) -> tuple[float, ...]:
+        """The inner prior weights."""
+        return self.inner.candidate_weights()
+
+    def pick_candidate(self, disparities: np.ndarray,
+                       uncertainties: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The inner pick."""
+        return self.inner.pick_candidate(disparities, uncertainties)
+
+    def max_image_size(self) -> tuple[int, int] | None:
+        """The inner limit."""
+        return self.inner.max_image_size()
+
+    def check_image_size(self, name: Any, height: int, width: int) -> None:
+        """The inner check."""
+        self.inner.check_image_size(name, height, width)
+
+    def network_size(self, height: int, width: int) -> tuple[int, int]:
+        """The inner network size."""
+        return self.inner.network_size(height, width)
+
+
 def check_filter(name: str) -> None:
     """Refuse an unknown ``--filter`` with a one-line :class:`~deeppruner.DeepPrunerInputError`."""
     from ..errors import DeepPrunerInputError

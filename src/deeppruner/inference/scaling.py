@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from PIL import Image
 
 from ..errors import DeepPrunerInputError
-from .predictor import Predictor
+from .predictor import Predictor, WrappingPredictor
 
 __all__ = ["ScaledPredictor", "check_scale", "resize_image", "upsample_map", "with_scale"]
 
@@ -45,26 +45,16 @@ def upsample_map(values: np.ndarray, height: int, width: int, factor: float) -> 
     return (t[0, 0] * factor).numpy()
 
 
-class ScaledPredictor(Predictor):
+class ScaledPredictor(WrappingPredictor):
     """``base`` run on both images resized by ``scale``; its maps returned at the input size, in input pixels.
 
-    Every attribute this class does not define is read from the wrapped predictor, :attr:`inner`.
+    The wrapped predictor is :attr:`inner` (:class:`~deeppruner.inference.predictor.WrappingPredictor`).
     """
 
     def __init__(self, base: Predictor, scale: float) -> None:
         check_scale(scale)
-        self.inner = base
+        super().__init__(base)
         self.scale = float(scale)
-        self.config = base.config
-        self.weights_source = base.weights_source
-        self.name = base.name
-        self.filter_name = base.filter_name
-        self.filter_weight = base.filter_weight
-
-    def __getattr__(self, name: str) -> Any:
-        if name == "inner":
-            raise AttributeError(name)
-        return getattr(self.inner, name)
 
     def scaled_size(self, height: int, width: int) -> tuple[int, int]:
         """The size both images are resized to (at least 1 px each way)."""
@@ -96,15 +86,6 @@ class ScaledPredictor(Predictor):
         d, u = self.inner.predict_candidates(resize_image(left_rgb, sh, sw), resize_image(right_rgb, sh, sw),
                                              seed=seed)
         return self._back(d, h, w), self._back(u, h, w)
-
-    def candidate_weights(self) -> tuple[float, ...]:
-        """The base's prior weights."""
-        return self.inner.candidate_weights()
-
-    def pick_candidate(self, disparities: np.ndarray,
-                       uncertainties: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The base's pick."""
-        return self.inner.pick_candidate(disparities, uncertainties)
 
     def max_image_size(self) -> tuple[int, int] | None:
         """The base's limit, in input pixels."""
