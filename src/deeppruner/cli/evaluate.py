@@ -119,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
                        "random_weights": args.random_weights,
                        "precision": getattr(predictor, "precision", args.precision),
                        "filter": predictor.filter_name,
-                       "vertical_align": args.vertical_align}
+                       "vertical_align": args.vertical_align,
+                       "scale": args.scale}
     # How many pairs --vertical-align auto found misaligned (and predicted again from resampled rows).
     report["vertically_misaligned_pairs"] = realigned[0]
     report["split"] = args.split
