@@ -547,3 +547,23 @@ def test_scale_writes_input_size_maps_and_refuses_bad_values(tmp_path, ckpt, cap
     assert _main("predict", lp, rp, "-o", tmp_path / "bad", "--model", ckpt, "--scale", "0") == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].endswith("--scale: must be above 0 and at most 1, got 0") and not (tmp_path / "bad").exists()
+
+
+def test_a_misaligned_video_gets_one_note(tmp_path, capsys):
+    iio = pytest.importorskip("imageio.v2", reason="video extra (imageio) not installed")
+    pytest.importorskip("imageio_ffmpeg", reason="video extra (imageio-ffmpeg) not installed")
+    from deeppruner.data import generate_pair
+    from deeppruner.inference.alignment import resample_rows
+
+    s = generate_pair(5, size=(256, 512), version=2, vertical_shift=0.0)
+    moved = resample_rows(s.right, np.full((256, 512), -1.5, np.float32))
+    for name, view in (("left.mp4", s.left), ("right.mp4", moved)):
+        with iio.get_writer(tmp_path / name, format="FFMPEG", fps=4, macro_block_size=1, quality=10,
+                            ffmpeg_log_level="error") as w:
+            for _ in range(2):
+                w.append_data(view)
+    assert _main("predict", "--video", tmp_path / "left.mp4", tmp_path / "right.mp4", "-o", tmp_path / "o",
+                 "--model", "fast-kitti", "--filter", "none", "--quiet") == 0
+    notes = [line for line in capsys.readouterr().err.splitlines() if "note:" in line]
+    assert len(notes) == 1 and notes[0].startswith("deeppruner predict: note: 2 of 2 frames; the first: the views "
+                                                   "were vertically misaligned by"), notes
