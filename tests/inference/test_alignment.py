@@ -165,3 +165,16 @@ def test_predictor_attributes_pass_through(pair):
 def test_align_config_checks(bad):
     with pytest.raises(ValueError, match="AlignConfig"):
         AlignConfig(**bad)
+
+
+def test_misalignment_notes_collect_every_note_and_pass_other_warnings_on():
+    from deeppruner.inference.alignment import misalignment_notes
+
+    with warnings.catch_warnings(record=True) as outer:
+        warnings.simplefilter("always")
+        with misalignment_notes() as notes:
+            for k in range(2):
+                warnings.warn(MisalignmentWarning(f"pair {k}"))
+            warnings.warn("something else", RuntimeWarning)
+        assert notes == ["pair 0", "pair 1"]
+    assert [(w.category, str(w.message)) for w in outer] == [(RuntimeWarning, "something else")]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import warnings
 from typing import Any
 
 from ..errors import DeepPrunerInputError
@@ -98,16 +97,15 @@ def run(args: argparse.Namespace) -> int:
     predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision,
                                random_weights=args.random_weights, filter=args.filter,
                                align=args.vertical_align, scale=args.scale)
-    from ..inference.alignment import MisalignmentWarning
+    from ..inference.alignment import misalignment_notes
 
     seed = args.seed
     realigned = [0]
 
     def predict_fn(left, right):
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", MisalignmentWarning)
+        with misalignment_notes() as notes:
             out = predictor.predict(left, right, seed=seed)
-        realigned[0] += any(issubclass(w.category, MisalignmentWarning) for w in caught)
+        realigned[0] += bool(notes)
         return out
 
     report = evaluate(predict_fn, dataset, limit=args.limit, max_disp=args.max_disp,

@@ -187,19 +187,14 @@ def run(args: argparse.Namespace) -> int:
                   "--format/--color/--depth are ignored", file=sys.stderr)
         out_dir.mkdir(parents=True, exist_ok=True)
         right = args.video[1] if len(args.video) == 2 else None
-        from ..inference.alignment import MisalignmentWarning
+        from ..inference.alignment import misalignment_notes
 
-        with warnings.catch_warnings(record=True) as noted:
-            warnings.simplefilter("always", MisalignmentWarning)
+        with misalignment_notes() as notes:
             summary = predict_video(predictor, out_dir / Path(args.video[0]).stem, args.video[0], right,
                                     args.side_by_side, max_disp, args.uncertainty, args.seed, progress)
-        misaligned = [w for w in noted if issubclass(w.category, MisalignmentWarning)]
-        for w in noted:
-            if w not in misaligned:
-                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
-        if misaligned:  # one line for the video, not one per frame
-            print(f"deeppruner predict: note: {len(misaligned)} of {summary.frames} frames; the first: "
-                  f"{misaligned[0].message}", file=sys.stderr)
+        if notes:  # one line for the video, not one per frame
+            print(f"deeppruner predict: note: {len(notes)} of {summary.frames} frames; the first: {notes[0]}",
+                  file=sys.stderr)
         if progress:
             print(f"{summary.frames} frames at {summary.fps:g} fps -> "
                   + ", ".join(str(p) for p in summary.paths))

@@ -42,7 +42,7 @@ def predict_pairs(predictor: Predictor, pairs: Iterable[tuple[PathLike, PathLike
     :class:`~deeppruner.inference.alignment.MisalignmentWarning` from the predictor is issued
     again with the left image's path in front, so that a run over many pairs says which one.
     """
-    from .alignment import MisalignmentWarning
+    from .alignment import MisalignmentWarning, misalignment_notes
 
     pairs = [(Path(a), Path(b)) for a, b in pairs]
     iterable: Iterable[tuple[Path, Path]] = pairs
@@ -53,14 +53,10 @@ def predict_pairs(predictor: Predictor, pairs: Iterable[tuple[PathLike, PathLike
     for left, right in iterable:
         left_rgb, right_rgb = read_pair(left, right)
         start = time.perf_counter()
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", MisalignmentWarning)
+        with misalignment_notes() as notes:
             disparity, uncertainty = predictor.predict(left_rgb, right_rgb, seed=seed)
-        for w in caught:
-            if issubclass(w.category, MisalignmentWarning):
-                warnings.warn(MisalignmentWarning(f"{left}: {w.message}"), stacklevel=2)
-            else:
-                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        for note in notes:
+            warnings.warn(MisalignmentWarning(f"{left}: {note}"), stacklevel=2)
         yield PairResult(left, right, left_rgb, disparity, uncertainty, time.perf_counter() - start)
 
 

@@ -44,7 +44,6 @@ import math
 import os
 import tempfile
 import time
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -52,7 +51,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import DeepPrunerInputError
-from ..inference.alignment import MisalignmentWarning
+from ..inference.alignment import misalignment_notes
 from ..inference.memory import check_predictor_memory
 from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
@@ -194,10 +193,8 @@ class Service:
             began = time.perf_counter()
             left_rgb, right_rgb = _decode("left", left_img), _decode("right", right_img)
             decoded = time.perf_counter()
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", MisalignmentWarning)
+            with misalignment_notes() as notes:
                 disparity, uncertainty = self.predictor.predict(left_rgb, right_rgb, seed=self.settings.seed)
-            notes = [str(w.message) for w in caught if issubclass(w.category, MisalignmentWarning)]
             predicted = time.perf_counter()
             result = PairResult(Path("left"), Path("right"), left_rgb, disparity, uncertainty,
                                 predicted - decoded)
