@@ -30,8 +30,8 @@ import torch
 from deeppruner.data import open_dataset
 from deeppruner.data.synthetic import SyntheticConfig
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
-from deeppruner.inference.alignment import (AlignConfig, AlignedPredictor, MisalignmentWarning,
-                                            VerticalMisalignment, resample_rows)
+from deeppruner.inference.alignment import (AlignConfig, AlignedPredictor, MisalignmentWarning, offset_field,
+                                            resample_rows)
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.predictor import Predictor
 
@@ -58,7 +58,7 @@ def _moved(right: np.ndarray, params: tuple[float, float, float]) -> np.ndarray:
     """``right`` with its content moved down by the field ``params`` (resampled at ``y - dy``)."""
     if not any(params):
         return right
-    return resample_rows(right, -VerticalMisalignment(*params, 0.0, 0.0, 0).field(*right.shape[:2]))
+    return resample_rows(right, -offset_field(np.array(params), *right.shape[:2]))
 
 
 def main() -> None:

@@ -10,8 +10,8 @@ import pytest
 from deeppruner import DeepPrunerInputError
 from deeppruner.data import generate_pair
 from deeppruner.inference.alignment import (AlignConfig, AlignedPredictor, MisalignmentWarning,
-                                            VerticalMisalignment, estimate_vertical_misalignment,
-                                            resample_rows, with_alignment)
+                                            estimate_vertical_misalignment, offset_field, resample_rows,
+                                            with_alignment)
 from deeppruner.inference.predictor import Predictor
 
 SIZE = (128, 256)
@@ -25,7 +25,7 @@ def pair():
 
 
 def _field(offset: float, slope_x: float = 0.0, slope_y: float = 0.0) -> np.ndarray:
-    return VerticalMisalignment(offset, slope_x, slope_y, 0.0, 0.0, 0).field(*SIZE)
+    return offset_field(np.array([offset, slope_x, slope_y]), *SIZE)
 
 
 def test_aligned_pair_reads_near_zero(pair):

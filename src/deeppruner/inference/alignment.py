@@ -32,7 +32,8 @@ import torch.nn.functional as F
 from .predictor import Predictor, WrappingPredictor
 
 __all__ = ["ALIGN_MODES", "AlignConfig", "AlignedPredictor", "MisalignmentWarning", "VerticalMisalignment",
-           "check_align", "estimate_vertical_misalignment", "misalignment_notes", "resample_rows", "with_alignment"]
+           "check_align", "estimate_vertical_misalignment", "misalignment_notes", "offset_field", "resample_rows",
+           "with_alignment"]
 
 ALIGN_MODES = ("auto", "off")
 """Values of ``--vertical-align``: ``auto`` measures and corrects (:class:`AlignedPredictor`), ``off`` never looks."""
@@ -123,9 +124,8 @@ class VerticalMisalignment:
         return np.array([self.offset, self.slope_x, self.slope_y], dtype=np.float64)
 
     def field(self, height: int, width: int) -> np.ndarray:
-        """``dy`` at every pixel of a ``height`` x ``width`` image, float32."""
-        u, v = _coordinates(height, width)
-        return (self.offset + self.slope_x * u + self.slope_y * v).numpy().astype(np.float32)
+        """``dy`` at every pixel of a ``height`` x ``width`` image, float32 (:func:`offset_field`)."""
+        return offset_field(self.params, height, width)
 
     def significant(self, config: AlignConfig) -> bool:
         """Whether this misalignment is large and certain enough for ``config`` to correct it,
@@ -134,7 +134,8 @@ class VerticalMisalignment:
                 and self.misfit <= config.max_misfit)
 
     def describe(self) -> str:
-        """A short human reading, e.g. ``"1.2 px (offset +1.1, +0.2 across, -0.1 down)"``."""
+        """A short human reading, e.g. ``"1.2 px (offset +1.10 px, +0.20 px left to right, -0.10 px
+        top to bottom)"``."""
         return (f"{self.max_abs:.1f} px (offset {self.offset:+.2f} px, {self.slope_x:+.2f} px left to right, "
                 f"{self.slope_y:+.2f} px top to bottom)")
 
@@ -143,6 +144,15 @@ def _coordinates(height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
     y = (torch.arange(height, dtype=torch.float32) - (height - 1) / 2) / height
     x = (torch.arange(width, dtype=torch.float32) - (width - 1) / 2) / width
     return x.view(1, width).expand(height, width), y.view(height, 1).expand(height, width)
+
+
+def offset_field(params: np.ndarray, height: int, width: int) -> np.ndarray:
+    """``dy = offset + slope_x * u + slope_y * v`` (``params`` = (offset, slope_x, slope_y), px;
+    ``u``, ``v`` as in :class:`VerticalMisalignment`) at every pixel of a ``height`` x ``width``
+    image, float32: what :func:`resample_rows` takes."""
+    u, v = _coordinates(height, width)
+    offset, slope_x, slope_y = (float(p) for p in params)
+    return (offset + slope_x * u + slope_y * v).numpy().astype(np.float32)
 
 
 def _grey(rgb: np.ndarray) -> torch.Tensor:
@@ -161,9 +171,11 @@ def _normalised(grey: torch.Tensor, window: int) -> torch.Tensor:
 
 
 def _sample(image: torch.Tensor, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """``image`` (1, C, H, W) sampled at (``x``, ``y``) ((H, W) px each; bilinear, border
+    replicated), (C, H, W)."""
     h, w = image.shape[-2:]
     grid = torch.stack([2.0 * x / max(w - 1, 1) - 1.0, 2.0 * y / max(h - 1, 1) - 1.0], -1)[None]
-    return F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=True)[0, 0]
+    return F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=True)[0]
 
 
 MIN_PIXELS = 1000
@@ -206,8 +218,8 @@ def estimate_vertical_misalignment(left_rgb: np.ndarray, right_rgb: np.ndarray, 
         used = int(ok.sum())
         if used < MIN_PIXELS:
             return None
-        residual = left - _sample(right, xs, ys)
-        gradient = _sample(right_dy, xs, ys)
+        residual = left - _sample(right, xs, ys)[0]
+        gradient = _sample(right_dy, xs, ys)[0]
         values = residual[ok]
         scale = float(1.4826 * (values - values.median()).abs().median()) + 1e-6
         if step == 0:
@@ -234,9 +246,7 @@ def resample_rows(right_rgb: np.ndarray, dy: np.ndarray) -> np.ndarray:
     image = torch.from_numpy(np.ascontiguousarray(right_rgb, dtype=np.float32)).permute(2, 0, 1)[None]
     xs = torch.arange(w, dtype=torch.float32).view(1, w).expand(h, w)
     ys = torch.arange(h, dtype=torch.float32).view(h, 1) + torch.from_numpy(np.asarray(dy, dtype=np.float32))
-    grid = torch.stack([2.0 * xs / max(w - 1, 1) - 1.0, 2.0 * ys / max(h - 1, 1) - 1.0], -1)[None]
-    out = F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=True)
-    return out[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+    return _sample(image, xs, ys).permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
 
 
 class AlignedPredictor(WrappingPredictor):
@@ -269,8 +279,7 @@ class AlignedPredictor(WrappingPredictor):
         best = None
         correction = found.params
         for _ in range(cfg.max_passes):
-            field = VerticalMisalignment(*correction, 0.0, 0.0, 0).field(h, w)
-            shifted = resample_rows(right_rgb, field)
+            shifted = resample_rows(right_rgb, offset_field(correction, h, w))
             d, unc = self.inner.predict(left_rgb, shifted, seed=seed)
             residual = estimate_vertical_misalignment(left_rgb, shifted, d, cfg)
             if residual is None:
@@ -286,11 +295,10 @@ class AlignedPredictor(WrappingPredictor):
                 "image's rows did not make them match better; kept the prediction of the pair as given "
                 "(check the rectification)"), stacklevel=2)
             return disparity, uncertainty
-        applied = VerticalMisalignment(*best[3], 0.0, 0.0, 0)
         left_over = f"; {best[2].max_abs:.1f} px remain: rectify the pair" if best[2].max_abs >= cfg.threshold else ""
         warnings.warn(MisalignmentWarning(
             f"the views were vertically misaligned by {found.describe()}; predicted again with the right "
-            f"image's rows resampled by {applied.offset:+.2f} px at the centre{left_over} "
+            f"image's rows resampled by {best[3][0]:+.2f} px at the centre{left_over} "
             "(--vertical-align off keeps the pair as given)"), stacklevel=2)
         return best[0], best[1]
 
