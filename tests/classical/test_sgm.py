@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from deeppruner.classical.sgm import (SGMConfig, _aggregate, _census_words, _grey, census_cost,
-                                      fill_from_background, left_right_difference, semi_global_matching)
+from deeppruner.classical.sgm import (SGMConfig, _aggregate, _census_words, census_cost, fill_from_background,
+                                      left_right_difference, luma, semi_global_matching)
 from deeppruner.inference.fusing import SGM_MAX_WIDTH, sgm_candidate, with_sgm_candidate
 
 
@@ -117,7 +117,7 @@ def test_the_scans_follow_the_path_recursion_exactly():
     disparity[3:7, 5:10] = 4
     left, right = _textured_pair(disparity, seed=6)
     config = SGMConfig(max_disparity=6)
-    gl, gr = _grey(left), _grey(right)
+    gl, gr = luma(left), luma(right)
     want = _reference_aggregate(census_cost(gl, gr, config)[0].numpy().astype(np.int64), gl.numpy(), config)
     for workers in (1, 3):  # paths on threads, adding into the same sums
         with torch.inference_mode():

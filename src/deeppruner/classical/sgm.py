@@ -33,7 +33,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["SGMConfig", "census_cost", "fill_from_background", "left_right_difference", "semi_global_matching"]
+__all__ = ["SGMConfig", "census_cost", "fill_from_background", "left_right_difference", "luma",
+           "semi_global_matching"]
 
 
 @dataclass(frozen=True)
@@ -67,8 +68,8 @@ class SGMConfig:
                              f"census_tolerance >= 0 are required, got {self}")
 
 
-def _grey(image: np.ndarray) -> torch.Tensor:
-    """(H, W) float32 luma (0-255) of an HxWx3 or HxW 8-bit image."""
+def luma(image: np.ndarray) -> torch.Tensor:
+    """(H, W) float32 luma (0-255, ITU-R BT.601 weights) of an HxWx3 or HxW 8-bit image."""
     a = torch.from_numpy(np.array(image, dtype=np.float32))  # a copy: Pillow arrays are read-only
     if a.dim() == 3:
         a = a[..., 0] * 0.299 + a[..., 1] * 0.587 + a[..., 2] * 0.114
@@ -379,7 +380,7 @@ def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SG
     torch.set_num_threads(1)
     try:
         with torch.inference_mode():
-            grey_l, grey_r = _grey(left_rgb), _grey(right_rgb)
+            grey_l, grey_r = luma(left_rgb), luma(right_rgb)
             total = _aggregate(grey_l, grey_r, config, workers)
             h, _, w = total.shape
             disparity, difference = torch.empty((h, w)), torch.empty((h, w))

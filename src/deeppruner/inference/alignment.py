@@ -29,6 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..classical.sgm import luma
 from .predictor import Predictor, WrappingPredictor
 
 __all__ = ["ALIGN_MODES", "AlignConfig", "AlignedPredictor", "MisalignmentWarning", "VerticalMisalignment",
@@ -155,11 +156,6 @@ def offset_field(params: np.ndarray, height: int, width: int) -> np.ndarray:
     return (offset + slope_x * u + slope_y * v).numpy().astype(np.float32)
 
 
-def _grey(rgb: np.ndarray) -> torch.Tensor:
-    image = torch.from_numpy(np.ascontiguousarray(rgb, dtype=np.float32))
-    return (image @ torch.tensor([0.299, 0.587, 0.114]))[None, None]
-
-
 def _normalised(grey: torch.Tensor, window: int) -> torch.Tensor:
     """Grey values minus their local mean over their local contrast: blind to gain, offset and
     vignetting, which vary slowly.  The variance floor (2 grey levels squared) keeps flat,
@@ -194,8 +190,8 @@ def estimate_vertical_misalignment(left_rgb: np.ndarray, right_rgb: np.ndarray, 
     h, w = disparity.shape
     if left_rgb.shape[:2] != (h, w) or right_rgb.shape[:2] != (h, w):
         raise ValueError("estimate_vertical_misalignment: images and disparity differ in size")
-    left = _normalised(_grey(left_rgb), config.window)[0, 0]
-    right = _normalised(_grey(right_rgb), config.window)
+    left = _normalised(luma(left_rgb)[None, None], config.window)[0, 0]
+    right = _normalised(luma(right_rgb)[None, None], config.window)
     right_dy = torch.zeros_like(right)
     right_dy[..., 1:-1, :] = (right[..., 2:, :] - right[..., :-2, :]) / 2.0
     d = torch.from_numpy(np.ascontiguousarray(disparity, dtype=np.float32))
