@@ -70,22 +70,23 @@ class ScaledPredictor(WrappingPredictor):
             return upsample_map(maps, height, width, factor)
         return np.stack([upsample_map(m, height, width, factor) for m in maps])
 
+    def _scaled(self, run: Any, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """``run`` (the inner ``predict`` or ``predict_candidates``) on the resized pair, its maps at the input size."""
+        h, w = left_rgb.shape[:2]
+        sh, sw = self.scaled_size(h, w)
+        d, u = run(resize_image(left_rgb, sh, sw), resize_image(right_rgb, sh, sw), seed=seed)
+        return self._back(d, h, w), self._back(u, h, w)
+
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The base's (disparity, uncertainty) of the resized pair, at the input size."""
-        h, w = left_rgb.shape[:2]
-        sh, sw = self.scaled_size(h, w)
-        d, u = self.inner.predict(resize_image(left_rgb, sh, sw), resize_image(right_rgb, sh, sw), seed=seed)
-        return self._back(d, h, w), self._back(u, h, w)
+        return self._scaled(self.inner.predict, left_rgb, right_rgb, seed)
 
     def predict_candidates(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                            seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """The base's candidate maps of the resized pair, each at the input size."""
-        h, w = left_rgb.shape[:2]
-        sh, sw = self.scaled_size(h, w)
-        d, u = self.inner.predict_candidates(resize_image(left_rgb, sh, sw), resize_image(right_rgb, sh, sw),
-                                             seed=seed)
-        return self._back(d, h, w), self._back(u, h, w)
+        return self._scaled(self.inner.predict_candidates, left_rgb, right_rgb, seed)
 
     def max_image_size(self) -> tuple[int, int] | None:
         """The base's limit, in input pixels."""
