@@ -167,14 +167,15 @@ def test_align_config_checks(bad):
         AlignConfig(**bad)
 
 
-def test_misalignment_notes_collect_every_note_and_pass_other_warnings_on():
-    from deeppruner.inference.alignment import misalignment_notes
+def test_prediction_notes_collect_every_note_and_pass_other_warnings_on():
+    from deeppruner.inference.notes import prediction_notes
 
     with warnings.catch_warnings(record=True) as outer:
         warnings.simplefilter("always")
-        with misalignment_notes() as notes:
+        with prediction_notes() as notes:
             for k in range(2):
                 warnings.warn(MisalignmentWarning(f"pair {k}"))
             warnings.warn("something else", RuntimeWarning)
-        assert notes == ["pair 0", "pair 1"]
+        assert [str(n) for n in notes] == ["pair 0", "pair 1"]
+        assert all(isinstance(n, MisalignmentWarning) for n in notes)
     assert [(w.category, str(w.message)) for w in outer] == [(RuntimeWarning, "something else")]

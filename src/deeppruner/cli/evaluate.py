@@ -97,15 +97,16 @@ def run(args: argparse.Namespace) -> int:
     predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision,
                                random_weights=args.random_weights, filter=args.filter,
                                align=args.vertical_align, scale=args.scale)
-    from ..inference.alignment import misalignment_notes
+    from ..inference.alignment import MisalignmentWarning
+    from ..inference.notes import prediction_notes
 
     seed = args.seed
     realigned = [0]
 
     def predict_fn(left, right):
-        with misalignment_notes() as notes:
+        with prediction_notes() as notes:
             out = predictor.predict(left, right, seed=seed)
-        realigned[0] += bool(notes)
+        realigned[0] += any(isinstance(n, MisalignmentWarning) for n in notes)
         return out
 
     report = evaluate(predict_fn, dataset, limit=args.limit, max_disp=args.max_disp,

@@ -187,9 +187,9 @@ def run(args: argparse.Namespace) -> int:
                   "--format/--color/--depth are ignored", file=sys.stderr)
         out_dir.mkdir(parents=True, exist_ok=True)
         right = args.video[1] if len(args.video) == 2 else None
-        from ..inference.alignment import misalignment_notes
+        from ..inference.notes import prediction_notes
 
-        with misalignment_notes() as notes:
+        with prediction_notes() as notes:
             summary = predict_video(predictor, out_dir / Path(args.video[0]).stem, args.video[0], right,
                                     args.side_by_side, max_disp, args.uncertainty, args.seed, progress)
         if notes:  # one line for the video, not one per frame
@@ -206,12 +206,12 @@ def run(args: argparse.Namespace) -> int:
 
         todo = pending_pairs(pairs, out_dir, options)
         skipped, pairs = len(pairs) - len(todo), todo
-    from ..inference.alignment import MisalignmentWarning
+    from ..inference.notes import PredictionNote
     from ..io import OutputRangeWarning
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", OutputRangeWarning)
-        warnings.simplefilter("always", MisalignmentWarning)
+        warnings.simplefilter("always", PredictionNote)
         if args.ray is not None:
             from ..inference.distributed import run_pairs_ray
 
@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
     for w in caught:
         if issubclass(w.category, OutputRangeWarning):
             print(f"deeppruner predict: warning: {w.message}", file=sys.stderr)
-        elif issubclass(w.category, MisalignmentWarning):
+        elif issubclass(w.category, PredictionNote):
             print(f"deeppruner predict: note: {w.message}", file=sys.stderr)
         else:
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)

@@ -21,8 +21,6 @@ right view's content lies lower than the left's.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,34 +28,19 @@ import torch
 import torch.nn.functional as F
 
 from ..classical.sgm import luma
+from .notes import PredictionNote
 from .predictor import Predictor, WrappingPredictor
 
 __all__ = ["ALIGN_MODES", "AlignConfig", "AlignedPredictor", "MisalignmentWarning", "VerticalMisalignment",
-           "check_align", "estimate_vertical_misalignment", "misalignment_notes", "offset_field", "resample_rows",
+           "check_align", "estimate_vertical_misalignment", "offset_field", "resample_rows",
            "with_alignment"]
 
 ALIGN_MODES = ("auto", "off")
 """Values of ``--vertical-align``: ``auto`` measures and corrects (:class:`AlignedPredictor`), ``off`` never looks."""
 
 
-class MisalignmentWarning(UserWarning):
+class MisalignmentWarning(PredictionNote):
     """Issued by :class:`AlignedPredictor` for a pair whose views were (or stay) vertically misaligned."""
-
-
-@contextmanager
-def misalignment_notes() -> Iterator[list[str]]:
-    """Collect the :class:`MisalignmentWarning` messages issued inside the block (every one, not
-    only the first per place) into the yielded list, filled when the block ends; any other
-    warning is issued again unchanged.  What ``predict``, ``evaluate`` and ``serve`` report."""
-    notes: list[str] = []
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", MisalignmentWarning)
-        yield notes
-    for w in caught:
-        if issubclass(w.category, MisalignmentWarning):
-            notes.append(str(w.message))
-        else:
-            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 @dataclass(frozen=True)

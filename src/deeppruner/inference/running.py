@@ -39,10 +39,10 @@ def predict_pairs(predictor: Predictor, pairs: Iterable[tuple[PathLike, PathLike
     """Yield a :class:`PairResult` per pair, reading and predicting lazily.
 
     ``progress`` shows a tqdm bar (on stderr) when there is more than one pair.  A
-    :class:`~deeppruner.inference.alignment.MisalignmentWarning` from the predictor is issued
+    :class:`~deeppruner.inference.notes.PredictionNote` from the predictor is issued
     again with the left image's path in front, so that a run over many pairs says which one.
     """
-    from .alignment import MisalignmentWarning, misalignment_notes
+    from .notes import prediction_notes
 
     pairs = [(Path(a), Path(b)) for a, b in pairs]
     iterable: Iterable[tuple[Path, Path]] = pairs
@@ -53,10 +53,10 @@ def predict_pairs(predictor: Predictor, pairs: Iterable[tuple[PathLike, PathLike
     for left, right in iterable:
         left_rgb, right_rgb = read_pair(left, right)
         start = time.perf_counter()
-        with misalignment_notes() as notes:
+        with prediction_notes() as notes:
             disparity, uncertainty = predictor.predict(left_rgb, right_rgb, seed=seed)
         for note in notes:
-            warnings.warn(MisalignmentWarning(f"{left}: {note}"), stacklevel=2)
+            warnings.warn(type(note)(f"{left}: {note}"), stacklevel=2)
         yield PairResult(left, right, left_rgb, disparity, uncertainty, time.perf_counter() - start)
 
 

@@ -51,7 +51,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import DeepPrunerInputError
-from ..inference.alignment import misalignment_notes
+from ..inference.notes import prediction_notes
 from ..inference.memory import check_predictor_memory
 from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
@@ -193,7 +193,7 @@ class Service:
             began = time.perf_counter()
             left_rgb, right_rgb = _decode("left", left_img), _decode("right", right_img)
             decoded = time.perf_counter()
-            with misalignment_notes() as notes:
+            with prediction_notes() as notes:
                 disparity, uncertainty = self.predictor.predict(left_rgb, right_rgb, seed=self.settings.seed)
             predicted = time.perf_counter()
             result = PairResult(Path("left"), Path("right"), left_rgb, disparity, uncertainty,
@@ -208,7 +208,7 @@ class Service:
             self.served += 1
             return Computed(files, result, {"queue_s": began - queued, "decode_s": decoded - began,
                                             "inference_s": predicted - decoded,
-                                            "encode_s": done - predicted}, points, notes)
+                                            "encode_s": done - predicted}, points, [str(n) for n in notes])
 
         try:
             computed = await self.queue.run(work)
