@@ -56,6 +56,9 @@ def _run(capsys: pytest.CaptureFixture[str], *argv: object) -> str:
     (["predict", "L.png", "R.png", "--backend", "onnxruntime", "--onnx", "m.onnx", "--preset", "fast-kitti"],
      "--preset: only used with --backend torch"),
     (["predict", "L.png", "R.png", "--side-by-side"], "--side-by-side: only used with --video"),
+    (["predict", "L.png", "R.png", "--scale", "half"], "--scale: must be 'auto' or a number above 0 and at most 1"),
+    (["predict", "L.png", "R.png", "--scale", "1.5"], "--scale: must be above 0 and at most 1, got 1.5"),
+    (["evaluate", "--dataset", "synthetic", "--scale", "0"], "--scale: must be above 0 and at most 1, got 0"),
 ], ids=lambda v: " ".join(v) if isinstance(v, list) else None)
 def test_unchecked_options_are_refused(tmp_path, capsys, monkeypatch, argv, expected):
     monkeypatch.chdir(tmp_path)  # relative names: nothing may be created, nothing is found

@@ -549,6 +549,27 @@ def test_scale_writes_input_size_maps_and_refuses_bad_values(tmp_path, ckpt, cap
     assert err[-1].endswith("--scale: must be above 0 and at most 1, got 0") and not (tmp_path / "bad").exists()
 
 
+def test_scale_auto_shrinks_a_far_reaching_pair_with_a_note_and_leaves_a_near_one(tmp_path, ckpt, capsys):
+    """``--scale auto`` gives ``--scale 0.5``'s maps for a 200 px pair and ``--scale 1``'s for a 60 px one."""
+    common = ("--model", ckpt, "--format", "npy", "--quiet", "--precision", "exact", "--filter", "none",
+              "--vertical-align", "off")
+    for shift, same_as in ((200, "0.5"), (60, "1")):
+        lp, rp = _save_pair(tmp_path, f"d{shift}.png", 256, 768, disparity=shift)
+        maps = {}
+        for scale in ("auto", same_as):
+            out = tmp_path / f"{shift}_{scale}"
+            assert _main("predict", lp, rp, "-o", out, "--scale", scale, *common) == 0
+            err = capsys.readouterr().err
+            if scale == "auto" and shift == 200:
+                assert f"deeppruner predict: note: {lp}: disparities reach about 200 px" in err
+                assert "predicted at --scale 0.5" in err
+            else:
+                assert "note:" not in err, err
+            maps[scale] = np.load(out / f"d{shift}_disp.npy")
+        assert maps["auto"].shape == (256, 768)
+        np.testing.assert_array_equal(maps["auto"], maps[same_as])
+
+
 def test_a_misaligned_video_gets_one_note(tmp_path, capsys):
     iio = pytest.importorskip("imageio.v2", reason="video extra (imageio) not installed")
     pytest.importorskip("imageio_ffmpeg", reason="video extra (imageio-ffmpeg) not installed")
@@ -567,3 +588,20 @@ def test_a_misaligned_video_gets_one_note(tmp_path, capsys):
     notes = [line for line in capsys.readouterr().err.splitlines() if "note:" in line]
     assert len(notes) == 1 and notes[0].startswith("deeppruner predict: note: 2 of 2 frames; the first: the views "
                                                    "were vertically misaligned by"), notes
+
+
+def test_scale_auto_chooses_once_for_a_whole_video(tmp_path, ckpt, capsys):
+    iio = pytest.importorskip("imageio.v2", reason="video extra (imageio) not installed")
+    pytest.importorskip("imageio_ffmpeg", reason="video extra (imageio-ffmpeg) not installed")
+    far, near = _pair(256, 768, disparity=200, seed=1), _pair(256, 768, disparity=60, seed=2)
+    for name, views in (("left.mp4", (far[0], near[0])), ("right.mp4", (far[1], near[1]))):
+        with iio.get_writer(tmp_path / name, format="FFMPEG", fps=4, macro_block_size=1, quality=10,
+                            ffmpeg_log_level="error") as w:
+            for view in views:
+                w.append_data(view)
+    assert _main("predict", "--video", tmp_path / "left.mp4", tmp_path / "right.mp4", "-o", tmp_path / "o",
+                 "--model", ckpt, "--filter", "none", "--vertical-align", "off", "--scale", "auto",
+                 "--quiet") == 0
+    notes = [line for line in capsys.readouterr().err.splitlines() if "note:" in line]
+    # the first (far) frame fixes 1/2 for both; the near second frame is not probed again
+    assert len(notes) == 1 and "every frame predicted at --scale 0.5" in notes[0], notes

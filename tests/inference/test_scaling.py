@@ -8,7 +8,10 @@ import pytest
 from deeppruner import DeepPrunerInputError
 from deeppruner.inference.memory import estimate_memory_bytes
 from deeppruner.inference.predictor import Predictor
-from deeppruner.inference.scaling import ScaledPredictor, resize_image, upsample_map, with_scale
+from deeppruner.inference.notes import prediction_notes
+from deeppruner.inference.scaling import (AutoScaledPredictor, DisparityRangeNote, RangeEstimate, RangeProbeConfig,
+                                          ScaledPredictor, check_scale, choose_scale, colour_top, parse_scale,
+                                          probe_disparity_range, resize_image, upsample_map, with_scale)
 
 
 class _Ramp(Predictor):
@@ -71,3 +74,93 @@ def test_resize_and_upsample_helpers():
     assert small.shape == (20, 30, 3) and (small == 77).all()
     up = upsample_map(np.full((20, 30), 3.0, np.float32), 40, 60, 2.0)
     assert up.shape == (40, 60) and np.allclose(up, 6.0)
+
+
+def _shifted_pair(shift: int, height: int = 256, width: int = 768, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A fronto-parallel pair: every left pixel x is the right view's x - ``shift``."""
+    rng = np.random.default_rng(seed)
+    coarse = rng.integers(0, 256, (height // 2, (width + shift) // 2 + 1, 3), dtype=np.uint8)
+    texture = np.repeat(np.repeat(coarse, 2, axis=0), 2, axis=1)[:height]  # 2x2 cells survive the probe's 1/2
+    return np.ascontiguousarray(texture[:, :width]), np.ascontiguousarray(texture[:, shift:shift + width])
+
+
+@pytest.mark.parametrize("shift", [60, 200])
+def test_the_probe_reads_how_far_the_disparities_reach(shift):
+    left, right = _shifted_pair(shift)
+    found = probe_disparity_range(left, right)
+    assert found.valid > 0.5 and found.searched >= 2 * 192 - 1  # 768 px wide: probed at 1/2, up to 192
+    assert abs(found.disparity - shift) <= 3, found
+
+
+def test_choose_scale_takes_the_largest_ladder_step_within_reach():
+    def at(d):
+        return choose_scale(RangeEstimate(d, 0.9, 384.0))
+
+    assert at(60.0) == 1.0 and at(144.0) == 1.0
+    assert at(150.0) == 0.75 and at(192.0) == 0.75 and at(200.0) == 0.5 and at(288.0) == 0.5
+    assert at(300.0) == 0.375 and at(5000.0) == 0.125  # beyond the ladder: its last step
+    assert choose_scale(RangeEstimate(None, 0.01, 384.0)) == 1.0  # the probe read nothing: unchanged
+    assert choose_scale(RangeEstimate(200.0, 0.9, 384.0), RangeProbeConfig(reach=250.0)) == 1.0
+    for bad in (dict(reach=0.0), dict(quantile=0.0), dict(ladder=(0.5, 0.25)), dict(ladder=(1.0, 1.0)),
+                dict(probe_factor=1.5), dict(min_valid=1.0)):
+        with pytest.raises(ValueError, match="RangeProbeConfig"):
+            RangeProbeConfig(**bad)
+
+
+def test_auto_scale_shrinks_only_far_reaching_pairs_and_says_so():
+    base = _Ramp()
+    auto = with_scale(base, "auto")
+    assert isinstance(auto, AutoScaledPredictor)
+    near, far = _shifted_pair(60), _shifted_pair(200)
+    with prediction_notes() as notes:
+        d, u = auto.predict(*near)
+    assert notes == [] and base.sizes == [(256, 768)] and d.shape == (256, 768)
+    with prediction_notes() as notes:
+        d, u = auto.predict(*far)
+    assert base.sizes[-1] == (128, 384) and d.shape == u.shape == (256, 768)  # 200 px x 0.5 <= 144
+    assert len(notes) == 1 and isinstance(notes[0], DisparityRangeNote)
+    assert "about 200 px" in str(notes[0]) and "--scale 0.5" in str(notes[0])
+
+
+def test_fix_scale_keeps_one_scale_for_every_later_pair():
+    base = _Ramp()
+    auto = AutoScaledPredictor(base)
+    with prediction_notes() as notes:
+        assert auto.fix_scale(*_shifted_pair(200)) == 0.5
+    assert "every frame predicted at --scale 0.5" in str(notes[0])
+    with prediction_notes() as notes:
+        auto.predict(*_shifted_pair(60))  # a near pair, still at the fixed 1/2: no new probe, no note
+    assert notes == [] and base.sizes == [(128, 384)]
+
+
+def test_auto_scale_does_not_choose_a_size_the_base_refuses():
+    class _FixedSize(_Ramp):
+        def check_image_size(self, name, height, width):
+            if (height, width) != (256, 768):
+                raise DeepPrunerInputError(f"{name}: this export runs at 768x256 only")
+
+    base = _FixedSize()
+    with prediction_notes() as notes:
+        AutoScaledPredictor(base).predict(*_shifted_pair(200))
+    assert notes == [] and base.sizes == [(256, 768)]
+
+
+def test_parse_and_check_scale():
+    assert parse_scale("auto") == "auto" and parse_scale(" AUTO ") == "auto" and parse_scale("0.5") == 0.5
+    assert parse_scale("half") == "half"  # left for check_scale's one-line error
+    check_scale("auto")
+    with pytest.raises(DeepPrunerInputError, match="--scale: must be 'auto' or a number above 0 and at most 1, got 'half'"):
+        check_scale("half")
+    with pytest.raises(DeepPrunerInputError, match="needs a number"):
+        ScaledPredictor(_Ramp(), "auto")
+
+
+def test_the_colour_top_follows_a_fixed_scale_only():
+    class _Config:
+        max_disp = 192
+
+    base = _Ramp()
+    base.config = _Config()
+    assert colour_top(base) == 192.0
+    assert colour_top(with_scale(base, 0.5)) == 384.0
+    assert colour_top(with_scale(base, "auto")) == 192.0

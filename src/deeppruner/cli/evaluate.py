@@ -99,14 +99,16 @@ def run(args: argparse.Namespace) -> int:
                                align=args.vertical_align, scale=args.scale)
     from ..inference.alignment import MisalignmentWarning
     from ..inference.notes import prediction_notes
+    from ..inference.scaling import DisparityRangeNote
 
     seed = args.seed
-    realigned = [0]
+    realigned, downscaled = [0], [0]
 
     def predict_fn(left, right):
         with prediction_notes() as notes:
             out = predictor.predict(left, right, seed=seed)
         realigned[0] += any(isinstance(n, MisalignmentWarning) for n in notes)
+        downscaled[0] += any(isinstance(n, DisparityRangeNote) for n in notes)
         return out
 
     report = evaluate(predict_fn, dataset, limit=args.limit, max_disp=args.max_disp,
@@ -122,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
                        "scale": args.scale}
     # How many pairs --vertical-align auto found misaligned (and predicted again from resampled rows).
     report["vertically_misaligned_pairs"] = realigned[0]
+    report["downscaled_pairs"] = downscaled[0]  # --scale auto shrank them (DisparityRangeNote)
     report["split"] = args.split
     if not args.quiet:
         print("\n".join(summary_lines(report)))

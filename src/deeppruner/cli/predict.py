@@ -119,6 +119,9 @@ def check_options(args: argparse.Namespace) -> None:
     if args.side_by_side and args.video is None:
         raise DeepPrunerInputError("--side-by-side: only used with --video SBS.mp4")
     from ..inference.loading import resolve_backend
+    from ..inference.scaling import check_scale
+
+    check_scale(args.scale)
 
     backend, _ = resolve_backend(args.model, args.backend, args.onnx)  # --onnx / --model x.onnx: onnxruntime
     if backend == "onnxruntime":
@@ -173,8 +176,9 @@ def run(args: argparse.Namespace) -> int:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
                                    args.precision or "auto", random_weights=args.random_weights,
                                    filter=args.filter, align=args.vertical_align, scale=args.scale)
-    # With --scale the maps come back in input pixels, so the colour scale's top grows with them.
-    max_disp = float(args.max_disp or predictor.config.max_disp / args.scale)
+    from ..inference.scaling import colour_top
+
+    max_disp = float(args.max_disp or colour_top(predictor))  # with --scale, input pixels reach further
     options = dataclasses.replace(options, max_disp=max_disp)
     out_dir = Path(args.output_dir)
     progress = not args.quiet
@@ -192,9 +196,15 @@ def run(args: argparse.Namespace) -> int:
         with prediction_notes() as notes:
             summary = predict_video(predictor, out_dir / Path(args.video[0]).stem, args.video[0], right,
                                     args.side_by_side, max_disp, args.uncertainty, args.seed, progress)
-        if notes:  # one line for the video, not one per frame
-            print(f"deeppruner predict: note: {len(notes)} of {summary.frames} frames; the first: {notes[0]}",
-                  file=sys.stderr)
+        from ..inference.scaling import DisparityRangeNote
+
+        for note in notes:  # --scale auto chose once, for every frame
+            if isinstance(note, DisparityRangeNote):
+                print(f"deeppruner predict: note: {note}", file=sys.stderr)
+        per_frame = [n for n in notes if not isinstance(n, DisparityRangeNote)]
+        if per_frame:  # one line for the video, not one per frame
+            print(f"deeppruner predict: note: {len(per_frame)} of {summary.frames} frames; the first: "
+                  f"{per_frame[0]}", file=sys.stderr)
         if progress:
             print(f"{summary.frames} frames at {summary.fps:g} fps -> "
                   + ", ".join(str(p) for p in summary.paths))

@@ -123,7 +123,7 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
                    backend: str | None = None, onnx_path: PathLike | None = None,
                    precision: str = "auto", random_weights: bool = False,
                    filter: str = DEFAULT_FILTER,  # noqa: A002 - the --filter option
-                   align: str = "auto", scale: float = 1.0) -> Predictor:
+                   align: str = "auto", scale: float | str = 1.0) -> Predictor:
     """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights/--filter``.
 
     ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`),
@@ -140,7 +140,9 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     which measures each pair's vertical misalignment after predicting and predicts again from a
     row-corrected right image when it reaches 0.5 px; ``"off"`` leaves the pair as given.
     ``scale`` (``--scale``, in (0, 1]) below 1 runs everything but the alignment check on both
-    images resized by it (:class:`~deeppruner.inference.scaling.ScaledPredictor`).
+    images resized by it (:class:`~deeppruner.inference.scaling.ScaledPredictor`); ``"auto"``
+    chooses it per pair from a classical probe of the pair's disparity range
+    (:class:`~deeppruner.inference.scaling.AutoScaledPredictor`).
     """
     from ..network.devices import check_device
     from .alignment import check_align, with_alignment

@@ -7,10 +7,20 @@ than a laptop has; halving both images halves every disparity and quarters the w
 the wrapped predictor and upsamples its disparity and uncertainty bilinearly to the input size,
 multiplied by the horizontal size ratio, so the outputs stay in input pixels (the layout of
 :class:`~deeppruner.inference.predictor.Predictor`).
+
+``--scale auto`` (:class:`AutoScaledPredictor`) chooses the scale per pair.  The embedded
+networks were trained on 256x512 crops whose disparities stop at 128 px, so they match poorly
+well before their 192 px search ends (``benchmarks/scale_large_disparity.py``).  A cheap
+classical probe (:func:`probe_disparity_range`: the package's SGM on both images shrunk to
+about 384 px wide) reads how far the pair's disparities reach, and :func:`choose_scale` takes
+the largest scale of a fixed ladder that brings them within ``reach`` (144 px); a pair already
+within it runs at its own size, unchanged.
 """
 
 from __future__ import annotations
 
+import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,15 +29,38 @@ import torch.nn.functional as F
 from PIL import Image
 
 from ..errors import DeepPrunerInputError
+from .notes import PredictionNote
 from .predictor import Predictor, WrappingPredictor
 
-__all__ = ["ScaledPredictor", "check_scale", "resize_image", "upsample_map", "with_scale"]
+__all__ = ["AutoScaledPredictor", "DisparityRangeNote", "RangeEstimate", "RangeProbeConfig",
+           "ScaledPredictor", "check_scale", "choose_scale", "colour_top", "parse_scale", "probe_disparity_range",
+           "resize_image", "upsample_map", "with_scale"]
+
+Scale = float | str
+"""A ``--scale``: a number in (0, 1] or ``"auto"``."""
 
 
-def check_scale(scale: float) -> None:
-    """Refuse a ``--scale`` outside (0, 1] with a one-line :class:`~deeppruner.DeepPrunerInputError`."""
+def check_scale(scale: Scale) -> None:
+    """Refuse a ``--scale`` that is neither ``"auto"`` nor in (0, 1] with a one-line
+    :class:`~deeppruner.DeepPrunerInputError`."""
+    if isinstance(scale, str):
+        if scale != "auto":
+            raise DeepPrunerInputError(f"--scale: must be 'auto' or a number above 0 and at most 1, got {scale!r}")
+        return
     if not (0.0 < scale <= 1.0):
         raise DeepPrunerInputError(f"--scale: must be above 0 and at most 1, got {scale:g}")
+
+
+def parse_scale(text: str) -> Scale:
+    """A ``--scale`` argument as argparse's ``type``: ``"auto"``, the number it spells, or the
+    text itself when it is neither, for :func:`check_scale` to refuse in one line (argparse's
+    own error would add its usage)."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        return float(text)
+    except ValueError:
+        return text
 
 
 def resize_image(rgb: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -52,6 +85,8 @@ class ScaledPredictor(WrappingPredictor):
     """
 
     def __init__(self, base: Predictor, scale: float) -> None:
+        if isinstance(scale, str):
+            raise DeepPrunerInputError(f"ScaledPredictor: needs a number, got {scale!r} (AutoScaledPredictor is 'auto')")
         check_scale(scale)
         super().__init__(base)
         self.scale = float(scale)
@@ -98,7 +133,161 @@ class ScaledPredictor(WrappingPredictor):
         self.inner.check_image_size(name, *self.scaled_size(height, width))
 
 
-def with_scale(predictor: Predictor, scale: float) -> Predictor:
-    """``predictor`` as ``--scale`` asks: unchanged at 1, in a :class:`ScaledPredictor` below."""
+@dataclass(frozen=True)
+class RangeProbeConfig:
+    """Settings of ``--scale auto`` (:func:`probe_disparity_range`, :func:`choose_scale`).
+
+    * ``reach``: the disparity (input px after scaling) the networks still match well; the
+      embedded ones were trained up to 128 px and degrade beyond about 144.
+    * ``quantile``: the percentile of the probe's disparities taken as the pair's reach (95:
+      the nearest few percent of the scene may stay above ``reach``).
+    * ``ladder``: the scales tried, largest first; the first that brings the reach within
+      ``reach`` is used, else the last.
+    * ``probe_width``: the width (px) the probe shrinks both images to, at most by
+      ``probe_factor`` (a smaller image is shrunk by ``probe_factor``).
+    * ``max_difference``: the left-right check (px at the probe's size) a probe pixel must pass.
+    * ``min_valid``: below this share of probe pixels passing it, the probe has read nothing
+      and the pair runs at its own size.
+    """
+
+    reach: float = 144.0
+    quantile: float = 95.0
+    ladder: tuple[float, ...] = (1.0, 0.75, 0.5, 0.375, 0.25, 0.1875, 0.125)
+    probe_width: int = 384
+    probe_factor: float = 0.5
+    max_difference: float = 1.0
+    min_valid: float = 0.05
+
+    def __post_init__(self) -> None:
+        ladder = self.ladder
+        if (not self.reach > 0 or not 0 < self.quantile <= 100 or not ladder or ladder[0] != 1.0
+                or any(not 0 < b < a for a, b in zip(ladder, ladder[1:])) or self.probe_width < 32
+                or not 0 < self.probe_factor <= 1 or self.max_difference < 0 or not 0 <= self.min_valid < 1):
+            raise ValueError(f"RangeProbeConfig: reach > 0, 0 < quantile <= 100, a decreasing ladder "
+                             f"from 1, probe_width >= 32, 0 < probe_factor <= 1, max_difference >= 0 "
+                             f"and 0 <= min_valid < 1 are required, got {self}")
+
+
+@dataclass(frozen=True)
+class RangeEstimate:
+    """What :func:`probe_disparity_range` read: ``disparity`` (input px; None when too few probe
+    pixels passed the left-right check), ``valid`` (the share that did) and ``searched`` (the
+    largest disparity the probe could see, input px)."""
+
+    disparity: float | None
+    valid: float
+    searched: float
+
+
+def probe_disparity_range(left_rgb: np.ndarray, right_rgb: np.ndarray,
+                          config: RangeProbeConfig = RangeProbeConfig()) -> RangeEstimate:
+    """How far a rectified H x W x 3 uint8 pair's disparities reach, in input pixels.
+
+    Both images are shrunk to about ``config.probe_width`` px wide and matched by the package's
+    SGM (ternary census, searching up to half the shrunk width, at most 192 px); of the pixels
+    passing the left-right check, the ``config.quantile`` percentile, scaled back to the input,
+    is the estimate.  About 0.1-0.3 s on 2 CPU cores, a few percent of a prediction.
+    """
+    from ..classical.sgm import SGMConfig, semi_global_matching
+
+    h, w = left_rgb.shape[:2]
+    factor = min(config.probe_factor, config.probe_width / w)
+    ph, pw = max(8, round(h * factor)), max(8, round(w * factor))
+    searched = max(16, min(192, round(pw / 2)))
+    sgm = SGMConfig(max_disparity=searched, census_tolerance=2.0)
+    disparity, difference = semi_global_matching(resize_image(left_rgb, ph, pw), resize_image(right_rgb, ph, pw),
+                                                 sgm, max_difference=config.max_difference)
+    valid = difference <= config.max_difference
+    share = float(valid.mean())
+    back = w / pw
+    if share < config.min_valid:
+        return RangeEstimate(None, share, searched * back)
+    return RangeEstimate(float(np.percentile(disparity[valid], config.quantile)) * back, share, searched * back)
+
+
+def choose_scale(estimate: RangeEstimate, config: RangeProbeConfig = RangeProbeConfig()) -> float:
+    """The largest scale of ``config.ladder`` that brings ``estimate`` within ``config.reach``
+    (the last when none does; 1 when the probe read nothing)."""
+    if estimate.disparity is None:
+        return 1.0
+    for scale in config.ladder:
+        if estimate.disparity * scale <= config.reach:
+            return scale
+    return config.ladder[-1]
+
+
+class DisparityRangeNote(PredictionNote):
+    """``--scale auto`` shrank a pair whose disparities reach beyond what the networks match well."""
+
+
+class AutoScaledPredictor(WrappingPredictor):
+    """``base`` run at the scale :func:`choose_scale` picks for each pair (``--scale auto``).
+
+    A pair whose disparities the probe finds within ``config.reach`` runs at its own size, as
+    without the wrapper; a farther-reaching one runs in a :class:`ScaledPredictor` and a
+    :class:`DisparityRangeNote` says so.  Sizes are checked, and memory counted, at scale 1
+    (the most a pair can need); a scale whose size the base refuses (a fixed-size ONNX export)
+    is not chosen.  After :meth:`fix_scale` every pair runs at the scale chosen for one (a
+    video's frames).  The wrapped predictor is :attr:`inner`.
+    """
+
+    def __init__(self, base: Predictor, config: RangeProbeConfig = RangeProbeConfig()) -> None:
+        super().__init__(base)
+        self.probe_config = config
+        self.fixed: Predictor | None = None
+
+    def choose(self, left_rgb: np.ndarray, right_rgb: np.ndarray, every: str = "") -> Predictor:
+        """The predictor for this pair: :attr:`inner` itself, or a :class:`ScaledPredictor` of it
+        and a :class:`DisparityRangeNote` saying so (``every`` names what else runs at that
+        scale, e.g. ``"every frame"``)."""
+        h, w = left_rgb.shape[:2]
+        estimate = probe_disparity_range(left_rgb, right_rgb, self.probe_config)
+        scale = choose_scale(estimate, self.probe_config)
+        if scale == 1.0:
+            return self.inner
+        scaled = ScaledPredictor(self.inner, scale)
+        try:
+            self.inner.check_image_size("image", *scaled.scaled_size(h, w))
+        except DeepPrunerInputError:
+            return self.inner
+        what = f"{every} predicted" if every else "predicted"
+        warnings.warn(DisparityRangeNote(
+            f"disparities reach about {estimate.disparity:.0f} px, beyond the "
+            f"{self.probe_config.reach:.0f} px the networks match well; {what} at --scale {scale:g} "
+            "(--scale 1 keeps the input size)"), stacklevel=3)
+        return scaled
+
+    def fix_scale(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> float:
+        """Choose the scale from this pair (a video's first frame) and use it for every later
+        pair, so a video's frames do not switch between scales; returns it."""
+        self.fixed = self.choose(left_rgb, right_rgb, every="every frame")
+        return getattr(self.fixed, "scale", 1.0)
+
+    def _for(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> Predictor:
+        return self.fixed if self.fixed is not None else self.choose(left_rgb, right_rgb)
+
+    def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The base's (disparity, uncertainty) at the chosen scale, at the input size, in input pixels."""
+        return self._for(left_rgb, right_rgb).predict(left_rgb, right_rgb, seed=seed)
+
+    def predict_candidates(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
+                           seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The base's candidate maps at the chosen scale, each at the input size."""
+        return self._for(left_rgb, right_rgb).predict_candidates(left_rgb, right_rgb, seed=seed)
+
+
+def colour_top(predictor: Predictor) -> float:
+    """The top (px) of the colour scale for ``predictor``'s maps: its network's ``max_disp``,
+    over a fixed ``--scale`` (whose maps reach that much further); with ``auto``, where the
+    scale varies by pair, the ``max_disp`` itself, the range most pairs keep."""
+    return float(predictor.config.max_disp) / getattr(predictor, "scale", 1.0)
+
+
+def with_scale(predictor: Predictor, scale: Scale) -> Predictor:
+    """``predictor`` as ``--scale`` asks: unchanged at 1, in a :class:`ScaledPredictor` below, in
+    an :class:`AutoScaledPredictor` for ``"auto"``."""
     check_scale(scale)
-    return predictor if scale == 1.0 else ScaledPredictor(predictor, scale)
+    if scale == "auto":
+        return AutoScaledPredictor(predictor)
+    return predictor if scale == 1.0 else ScaledPredictor(predictor, float(scale))

@@ -52,6 +52,7 @@ import numpy as np
 
 from ..errors import DeepPrunerInputError
 from ..inference.notes import prediction_notes
+from ..inference.scaling import colour_top
 from ..inference.memory import check_predictor_memory
 from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
@@ -145,7 +146,7 @@ class Service:
         self.predictor = predictor
         self.settings = settings
         self.queue = InferenceQueue(settings.max_queue)
-        self.max_disp = float(predictor.config.max_disp)
+        self.max_disp = colour_top(predictor)  # the colour maps' top, in input pixels
         self.served = 0
         self._mean_seconds = 1.0
 
