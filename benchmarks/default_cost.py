@@ -12,7 +12,10 @@ combination).  Usage::
 Every model runs with every ``--filters`` entry (``median fusion`` times the default pair with
 and without the learned fusion in one run; a filter a model does not take is skipped) and every
 ``--aligns`` entry (``--vertical-align``; ``off auto`` times what the misalignment check costs on
-this well-rectified pair: one estimate, no second prediction).
+this well-rectified pair: one estimate, no second prediction) and every ``--scales`` entry
+(``--scale``; ``1 auto`` times the range probe with what it chooses: this pair's
+disparities reach about 166 px at the default size, so ``auto`` runs it at 3/4; with
+``--max-disp 128`` it stays at its own size and the difference is the probe's cost alone).
 
 The runs are timed in interleaved rounds (every spec once per round), so a drift of the VM's
 speed affects them alike.  Timings are only meaningful on an otherwise idle machine (stop any
@@ -32,6 +35,7 @@ def main() -> None:
     from deeppruner.inference.combine import split_model_spec
     from deeppruner.inference.fusing import fusion_applies
     from deeppruner.inference.loading import load_predictor
+    from deeppruner.inference.scaling import parse_scale
 
     parser = size_parser(__doc__.splitlines()[0], repeats=3)
     parser.add_argument("--precision", nargs="+", default=["fp32"],
@@ -39,22 +43,28 @@ def main() -> None:
     parser.add_argument("--filters", nargs="+", default=["median"])
     parser.add_argument("--models", nargs="+", default=["best-kitti", "fast-kitti", "best-kitti+fast-kitti"])
     parser.add_argument("--aligns", nargs="+", default=["auto"], choices=("auto", "off"))
+    parser.add_argument("--scales", nargs="+", default=["auto"], type=parse_scale)
+    parser.add_argument("--max-disp", type=float, default=None,
+                        help="the synthetic pair's largest disparity (default: the generator's, "
+                             "min(192, width / 4))")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
+    extra = {} if args.max_disp is None else {"max_disp": args.max_disp}
+    sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1, **extra)[0]
     h, w = args.size
     print(f"{h}x{w}, {args.threads} threads, {' '.join(args.precision)}, "
           f"median of {args.repeats} interleaved rounds (after one warm-up each)")
     base = None
-    runs = [(spec, f, a, p) for p in args.precision for spec in args.models for f in args.filters
-            for a in args.aligns if f != "fusion" or fusion_applies(split_model_spec(spec))]
+    runs = [(spec, f, a, p, s) for p in args.precision for spec in args.models for f in args.filters
+            for a in args.aligns for s in args.scales if f != "fusion" or fusion_applies(split_model_spec(spec))]
 
-    def label(spec: str, filter_name: str, align: str, precision: str) -> str:
+    def label(spec: str, filter_name: str, align: str, precision: str, scale: object) -> str:
         return (f"{spec} --filter {filter_name}" + (f" --vertical-align {align}" if len(args.aligns) > 1 else "")
-                + (f" --precision {precision}" if len(args.precision) > 1 else ""))
+                + (f" --precision {precision}" if len(args.precision) > 1 else "")
+                + (f" --scale {scale}" if len(args.scales) > 1 else ""))
 
-    predictors = [load_predictor(spec, precision=precision, filter=filter_name, align=align)
-                  for spec, filter_name, align, precision in runs]
+    predictors = [load_predictor(spec, precision=precision, filter=filter_name, align=align, scale=scale)
+                  for spec, filter_name, align, precision, scale in runs]
     seconds = interleaved_median_seconds(
         [lambda p=p: p.predict(sample.left, sample.right) for p in predictors], args.repeats)
     for run, t in zip(runs, seconds):

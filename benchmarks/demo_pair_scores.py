@@ -32,7 +32,7 @@ def main() -> None:
     truth, valid = read_kitti_disparity(paths["gt"])
     for spec in args.specs:
         # One network run per spec, filtered the ways --filter median / joint / fusion would filter it.
-        network = load_predictor(spec, precision=args.precision, filter="none")
+        network = load_predictor(spec, precision=args.precision, filter="none", scale=1.0)
         maps, uncertainties = network.predict_candidates(left, right, seed=args.seed)
         rows = [("median", FilteredPredictor(network).filter_candidates(left, maps, uncertainties)[0])]
         if len(maps) > 1:

@@ -44,7 +44,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
-    predictor = load_predictor(args.preset, precision=args.precision, filter="none")
+    predictor = load_predictor(args.preset, precision=args.precision, filter="none", scale=1.0)
     disp, unc = predictor.predict(sample.left, sample.right)
     d = torch.from_numpy(disp)[None, None]
     u = torch.from_numpy(unc)[None, None]

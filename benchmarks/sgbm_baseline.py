@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for spec in args.models:
             # The product's own --filter (with_filter, as predict applies it) on one loaded model.
-            network = load_predictor(spec, precision="exact", filter="none")
+            network = load_predictor(spec, precision="exact", filter="none", scale=1.0)
             for filter_name, suffix in (("none", ""), ("median", " + median"), ("joint", " + joint median"),
                                         ("fusion", " + median + fusion")):
                 if filter_name in args.filters:

@@ -104,7 +104,7 @@ def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[n
             if len(z["d"]) >= len(samples):
                 return z["d"][: len(samples)], z["u"][: len(samples)]
             ds, us = list(z["d"]), list(z["u"])
-    network = load_predictor(spec, precision="exact", filter="none")
+    network = load_predictor(spec, precision="exact", filter="none", scale=1.0)
     start = time.perf_counter()
     for i, sample in enumerate(samples):
         if i < len(ds):

@@ -73,7 +73,7 @@ def main() -> None:
     clean = open_dataset("synthetic", count=args.count, size=SIZE, seed=SEED,
                          config=SyntheticConfig(version=args.version, vertical_shift=0.0))
     natural = open_dataset("synthetic", count=args.count, size=SIZE, seed=SEED, config=base_cfg)
-    predictor = load_predictor(precision="fp32", align="off")
+    predictor = load_predictor(precision="fp32", align="off", scale=1.0)
     modes = {"auto": AlignConfig(), "offset": AlignConfig(model="offset")}
     rows: dict[str, list[list[float]]] = {}
     start = time.time()

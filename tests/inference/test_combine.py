@@ -16,6 +16,7 @@ from deeppruner.inference.demo import demo_asset_paths
 from deeppruner.inference.loading import default_model_spec, load_predictor, model_label
 from deeppruner.inference.pairs import read_pair
 from deeppruner.inference.predictor import FilteredPredictor, Predictor, TorchPredictor
+from deeppruner.inference.scaling import AutoScaledPredictor
 from deeppruner.io import read_kitti_disparity
 from deeppruner.network.config import DEFAULT_MODEL, DEFAULT_PRESET
 
@@ -165,11 +166,12 @@ def test_default_model_spec_keeps_the_single_model_options():
 def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_networks():
     default = load_predictor(precision="exact")
     assert isinstance(default, AlignedPredictor)  # --vertical-align auto, around the rest
-    default = default.inner
+    assert isinstance(default.inner, AutoScaledPredictor)  # --scale auto, around the filter
+    default = default.inner.inner
     assert isinstance(default, FilteredPredictor) and isinstance(default.base, CombinedPredictor)
     assert [p.config.variant for p in default.base.parts] == ["best", "fast"]
     assert all(isinstance(p, TorchPredictor) for p in default.base.parts)
-    single = load_predictor(preset="fast-kitti", precision="exact", filter="none", align="off")
+    single = load_predictor(preset="fast-kitti", precision="exact", filter="none", align="off", scale=1.0)
     assert isinstance(single, TorchPredictor)
     with pytest.raises(DeepPrunerInputError, match="takes no --preset or --onnx"):
         load_predictor("best-kitti+fast-kitti", preset="best-kitti")
@@ -238,6 +240,6 @@ def test_evaluate_filter_joint_reaches_the_predictor(tmp_path):
     assert report["model"]["filter"] == "joint"
     sample = SyntheticStereo(1, (256, 256), seed=0, version=1)[0]
     joint = load_predictor(spec, filter="joint")
-    assert isinstance(joint.inner, FilteredPredictor) and joint.joint
+    assert isinstance(joint.inner.inner, FilteredPredictor) and joint.joint
     want = epe(joint.predict(sample.left, sample.right, seed=0)[0], sample.disparity, sample.valid)
     assert report["mean"]["epe_all"] == pytest.approx(want, rel=1e-5)

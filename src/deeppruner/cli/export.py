@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     model = args.model if args.model is not None or args.preset is not None else DEFAULT_PRESET
     # Export traces the model with the reference float operations.
     predictor = load_predictor(model, args.preset, precision="exact", random_weights=args.random_weights,
-                               filter="none", align="off")
+                               filter="none", align="off", scale=1.0)
     assert isinstance(predictor, TorchPredictor)
     height, width = predictor.config.padded_size(args.height, args.width)
     path = export_model(predictor.model, args.output, args.format, args.height, args.width)

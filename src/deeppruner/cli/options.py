@@ -44,15 +44,16 @@ def add_scale_option(parser: Any) -> None:
     """The ``--scale`` option shared by predict, evaluate, demo and serve."""
     from ..inference.scaling import parse_scale
 
-    parser.add_argument("--scale", type=parse_scale, default=1.0, metavar="S",
-                        help="run on both images resized by S (0 < S <= 1; default 1) and bring the "
+    parser.add_argument("--scale", type=parse_scale, default="auto", metavar="S",
+                        help="run on both images resized by S (0 < S <= 1) and bring the "
                              "maps back to the input size, in input pixels: for large photographs, whose "
                              "near points lie beyond what the networks match well (trained to 128 px, "
                              "searching 192; S = 0.5 doubles both) and which need more memory and time "
-                             "(about S^2 of it); auto: per pair, a classical probe (SGM on the images "
-                             "shrunk to 384 px wide, about 0.1-0.3 s) reads how far its disparities reach "
+                             "(about S^2 of it); auto (default): per pair, a classical probe (SGM on the images "
+                             "shrunk to 384 px wide, about 1 %% of a prediction's time) reads how far its disparities reach "
                              "and the largest of 1, 3/4, 1/2, 3/8, 1/4, 3/16, 1/8 that brings 95 %% of "
-                             "them within 144 px is used (a note says so when below 1)")
+                             "them within 144 px is used (a note says so when below 1; a pair within it runs unchanged, "
+                             "as with S = 1)")
 
 
 def add_filter_option(parser: Any) -> None:

@@ -32,9 +32,9 @@ def held_out_accuracy(names: Sequence[str], count: int, precision: str, device: 
             if psmnet_weights is None:
                 continue
             predictor = load_predictor(psmnet_weights, "psmnet", device=device, precision=precision,
-                                       filter="none", align="off")
+                                       filter="none", align="off", scale=1.0)
         else:
-            predictor = load_predictor(name, device=device, precision=precision, filter="none", align="off")
+            predictor = load_predictor(name, device=device, precision=precision, filter="none", align="off", scale=1.0)
         if predictor.weights_source == "random initialisation":
             continue
         scores = []

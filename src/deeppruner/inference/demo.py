@@ -76,7 +76,7 @@ class DemoReport:
 
 def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
              precision: str = "auto", filter: str = DEFAULT_FILTER,  # noqa: A002
-             align: str = "auto", scale: float = 1.0) -> DemoReport:
+             align: str = "auto", scale: float | str = "auto") -> DemoReport:
     """Run ``model`` (a preset or ``+``-joined presets, as ``predict --model`` takes them) on the
     shipped pair and write disparity, colour and uncertainty.
 

@@ -77,7 +77,7 @@ class _PredictActor:
     def __init__(self, model: str | None, preset: str | None, device: str, backend: str,
                  onnx: str | None, precision: str, seed: int, random_weights: bool = False,
                  filter: str = DEFAULT_FILTER, align: str = "auto",  # noqa: A002 - the --filter option
-                 scale: float = 1.0) -> None:
+                 scale: float | str = "auto") -> None:
         self.predictor = load_predictor(model, preset, device, backend, onnx, precision,
                                         random_weights=random_weights, filter=filter, align=align, scale=scale)
         self.seed = seed
@@ -122,7 +122,7 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                   precision: str = "fp32", seed: int = 0, workers: int = 1,
                   address: str | None = LOCAL, progress: bool = True,
                   random_weights: bool = False, filter: str = DEFAULT_FILTER,  # noqa: A002
-                  align: str = "auto", scale: float = 1.0) -> list[Path]:
+                  align: str = "auto", scale: float | str = "auto") -> list[Path]:
     """Predict and save ``pairs`` on Ray; returns the written paths (like ``run_pairs``).
 
     ``checker`` is a predictor used on the driver only to validate the pairs (its config);

@@ -123,7 +123,7 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
                    backend: str | None = None, onnx_path: PathLike | None = None,
                    precision: str = "auto", random_weights: bool = False,
                    filter: str = DEFAULT_FILTER,  # noqa: A002 - the --filter option
-                   align: str = "auto", scale: float | str = 1.0) -> Predictor:
+                   align: str = "auto", scale: float | str = "auto") -> Predictor:
     """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights/--filter``.
 
     ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`),

@@ -186,7 +186,7 @@ def probe_disparity_range(left_rgb: np.ndarray, right_rgb: np.ndarray,
     Both images are shrunk to about ``config.probe_width`` px wide and matched by the package's
     SGM (ternary census, searching up to half the shrunk width, at most 192 px); of the pixels
     passing the left-right check, the ``config.quantile`` percentile, scaled back to the input,
-    is the estimate.  About 0.1-0.3 s on 2 CPU cores, a few percent of a prediction.
+    is the estimate.  About 1 % of a prediction's time at 384x1248 (``benchmarks/default_cost.py``).
     """
     from ..classical.sgm import SGMConfig, semi_global_matching
 
@@ -236,10 +236,11 @@ class AutoScaledPredictor(WrappingPredictor):
         self.probe_config = config
         self.fixed: Predictor | None = None
 
-    def choose(self, left_rgb: np.ndarray, right_rgb: np.ndarray, every: str = "") -> Predictor:
+    def choose(self, left_rgb: np.ndarray, right_rgb: np.ndarray, every: str = "",
+               stacklevel: int = 2) -> Predictor:
         """The predictor for this pair: :attr:`inner` itself, or a :class:`ScaledPredictor` of it
         and a :class:`DisparityRangeNote` saying so (``every`` names what else runs at that
-        scale, e.g. ``"every frame"``)."""
+        scale, e.g. ``"every frame"``; ``stacklevel`` as ``warnings.warn``'s, counted from the caller)."""
         h, w = left_rgb.shape[:2]
         estimate = probe_disparity_range(left_rgb, right_rgb, self.probe_config)
         scale = choose_scale(estimate, self.probe_config)
@@ -254,17 +255,17 @@ class AutoScaledPredictor(WrappingPredictor):
         warnings.warn(DisparityRangeNote(
             f"disparities reach about {estimate.disparity:.0f} px, beyond the "
             f"{self.probe_config.reach:.0f} px the networks match well; {what} at --scale {scale:g} "
-            "(--scale 1 keeps the input size)"), stacklevel=3)
+            "(--scale 1 keeps the input size)"), stacklevel=stacklevel)
         return scaled
 
     def fix_scale(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> float:
         """Choose the scale from this pair (a video's first frame) and use it for every later
         pair, so a video's frames do not switch between scales; returns it."""
-        self.fixed = self.choose(left_rgb, right_rgb, every="every frame")
+        self.fixed = self.choose(left_rgb, right_rgb, every="every frame", stacklevel=3)
         return getattr(self.fixed, "scale", 1.0)
 
     def _for(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> Predictor:
-        return self.fixed if self.fixed is not None else self.choose(left_rgb, right_rgb)
+        return self.fixed if self.fixed is not None else self.choose(left_rgb, right_rgb, stacklevel=4)
 
     def predict(self, left_rgb: np.ndarray, right_rgb: np.ndarray,
                 seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
