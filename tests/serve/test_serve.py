@@ -236,3 +236,19 @@ def test_a_vertically_misaligned_pair_is_noted(predictor, pair, tmp_path):
         assert len(j["notes"]) == 1 and "predicted again" in j["notes"][0]
         plain = c.post("/v1/predict", files=_files(pair)).json()
         assert plain["notes"] == []
+
+
+def test_a_pair_reaching_beyond_the_networks_is_shrunk_with_a_note(predictor, tmp_path):
+    """Random texture seen 200 px apart: ``--scale auto`` (the default) predicts it at 1/2 and says so."""
+    rng = np.random.default_rng(3)
+    coarse = rng.integers(0, 256, (128, 485, 3), dtype=np.uint8)
+    scene = np.repeat(np.repeat(coarse, 2, axis=0), 2, axis=1)  # 256 x 970
+    files = {}
+    for side, view in (("left", scene[:, :768]), ("right", scene[:, 200:968])):
+        buf = io.BytesIO()
+        Image.fromarray(np.ascontiguousarray(view)).save(buf, format="PNG")
+        files[side] = (f"{side}.png", buf.getvalue(), "image/png")
+    with TestClient(create_app(predictor, ServeSettings())) as c:
+        r = c.post("/v1/disparity", files=files)
+    assert r.status_code == 200, r.text
+    assert "disparities reach about 200 px" in r.headers["X-Notes"] and "--scale 0.5" in r.headers["X-Notes"]
