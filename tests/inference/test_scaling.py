@@ -164,3 +164,20 @@ def test_the_colour_top_follows_a_fixed_scale_only():
     assert colour_top(base) == 192.0
     assert colour_top(with_scale(base, 0.5)) == 384.0
     assert colour_top(with_scale(base, "auto")) == 192.0
+
+
+def test_a_textureless_pair_runs_at_its_own_size():
+    flat = np.full((256, 768, 3), 128, np.uint8)  # every disparity matches equally: SGM keeps 0
+    base = _Ramp()
+    with prediction_notes() as notes:
+        AutoScaledPredictor(base).predict(flat, flat.copy())
+    assert notes == [] and base.sizes == [(256, 768)]
+
+
+def test_too_few_pixels_passing_the_check_reads_as_nothing():
+    rng = np.random.default_rng(0)
+    a, b = (np.repeat(np.repeat(rng.integers(0, 256, (128, 384, 3), dtype=np.uint8), 2, 0), 2, 1) for _ in range(2))
+    loose = probe_disparity_range(a, b)  # unrelated views: SGM's smooth guesses pass the check at times
+    assert 0.05 < loose.valid < 0.9 and loose.disparity is not None
+    strict = probe_disparity_range(a, b, RangeProbeConfig(min_valid=0.9))
+    assert strict.disparity is None and strict.valid == loose.valid and choose_scale(strict) == 1.0
