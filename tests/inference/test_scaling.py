@@ -10,8 +10,9 @@ from deeppruner.inference.memory import estimate_memory_bytes
 from deeppruner.inference.predictor import Predictor
 from deeppruner.inference.notes import prediction_notes
 from deeppruner.inference.scaling import (AutoScaledPredictor, DisparityRangeNote, RangeEstimate, RangeProbeConfig,
-                                          ScaledPredictor, check_scale, choose_scale, colour_top, parse_scale,
-                                          probe_disparity_range, resize_image, upsample_map, with_scale)
+                                          ScaledPredictor, check_scale, choose_scale, colour_top, is_auto_scaled,
+                                          parse_scale, probe_disparity_range, resize_image, upsample_map,
+                                          with_scale)
 
 
 class _Ramp(Predictor):
@@ -181,3 +182,25 @@ def test_too_few_pixels_passing_the_check_reads_as_nothing():
     assert 0.05 < loose.valid < 0.9 and loose.disparity is not None
     strict = probe_disparity_range(a, b, RangeProbeConfig(min_valid=0.9))
     assert strict.disparity is None and strict.valid == loose.valid and choose_scale(strict) == 1.0
+
+
+def test_is_auto_scaled_sees_through_the_wrappers():
+    from deeppruner.inference.alignment import with_alignment
+
+    base = _Ramp()
+    assert is_auto_scaled(with_alignment(with_scale(base, "auto"), "auto"))
+    assert not is_auto_scaled(with_alignment(with_scale(base, 0.5), "auto")) and not is_auto_scaled(base)
+
+
+def test_a_stretched_colour_scale_grows_only_past_max_disp():
+    from deeppruner.inference.running import SaveOptions
+
+    far = np.tile(np.linspace(0.0, 300.0, 1000, dtype=np.float32), (4, 1))
+    near = far * 0.5  # up to 150 px: within the fixed top
+    assert SaveOptions(max_disp=192.0).color_top(far) == 192.0  # fixed unless asked
+    stretched = SaveOptions(max_disp=192.0, stretch_color=True)
+    assert stretched.color_top(near) == 192.0
+    assert stretched.color_top(far) == pytest.approx(np.percentile(far, 99.5))
+    far[0, :10] = np.nan
+    assert 290.0 < stretched.color_top(far) <= 300.0
+    assert stretched.color_top(np.full((2, 2), np.nan, np.float32)) == 192.0

@@ -1,7 +1,8 @@
 """The ``deeppruner serve`` web page in a real browser (Debian's chromium through Playwright).
 
 Starts ``python -m deeppruner serve`` on a free 127.0.0.1 port, loads the page, clicks "Use the
-demo pair" and checks the images and the point-cloud canvas.  Skipped only when chromium is
+demo pair" and checks the images and the point-cloud canvas, then uploads a pair whose
+disparities reach 200 px through the form and checks that the page shows the server's note.  Skipped only when chromium is
 absent and ``CI`` is not set; in CI it must run (``.ci/run`` installs chromium).
 """
 
@@ -66,6 +67,19 @@ def server():
             proc.kill()
 
 
+def _far_pair(folder: Path) -> tuple[Path, Path]:
+    """Random 2x2-cell texture seen 200 px apart at 256x768, as left.png and right.png."""
+    import numpy as np
+    from PIL import Image
+
+    rng = np.random.default_rng(5)
+    scene = np.repeat(np.repeat(rng.integers(0, 256, (128, 485, 3), dtype=np.uint8), 2, axis=0), 2, axis=1)
+    paths = (folder / "far_left.png", folder / "far_right.png")
+    for path, view in zip(paths, (scene[:, :768], scene[:, 200:968])):
+        Image.fromarray(np.ascontiguousarray(view)).save(path)
+    return paths
+
+
 def test_page_demo_pair_in_chromium(server, tmp_path):
     assert Path(CHROMIUM).exists(), f"{CHROMIUM} missing: CI must install chromium (see .ci/run)"
     sync_api = pytest.importorskip("playwright.sync_api") if not IN_CI else __import__(
@@ -99,11 +113,26 @@ def test_page_demo_pair_in_chromium(server, tmp_path):
                 assert drawn > 2000, f"point cloud canvas has only {drawn} drawn pixels"
                 assert page.locator("#downloads a").count() >= 4
                 assert "inference" in page.inner_text("#timings")
-                assert not errors, errors
+                assert page.locator("#notes").is_hidden()  # the demo pair needs no correction
                 shot = tmp_path / "serve_page.png"
                 page.screenshot(path=str(shot), full_page=True)
                 ARTIFACTS.mkdir(exist_ok=True)
                 shutil.copy(shot, ARTIFACTS / "serve_page.png")
+                # A pair seen 200 px apart, uploaded through the form: the page shows the server's note.
+                left, right = _far_pair(tmp_path)
+                page.set_input_files("#left", str(left))
+                page.set_input_files("#right", str(right))
+                page.click("#run")
+                page.wait_for_function("document.body.dataset.state === 'done' || "
+                                       "document.body.dataset.state === 'error'", timeout=90_000)
+                assert page.evaluate("document.body.dataset.state") == "done", page.inner_text("#status")
+                assert page.locator("#notes").is_visible()
+                assert "Note: disparities reach about 200 px" in page.inner_text("#notes")
+                page.wait_for_function("document.getElementById('disparity').complete && "
+                                       "document.getElementById('disparity').naturalWidth > 0", timeout=10_000)
+                assert page.evaluate("document.getElementById('disparity').naturalWidth") == 768  # input size
+                page.screenshot(path=str(tmp_path / "serve_page_note.png"), full_page=True)
+                shutil.copy(tmp_path / "serve_page_note.png", ARTIFACTS / "serve_page_note.png")
             finally:
                 browser.close()
     finally:

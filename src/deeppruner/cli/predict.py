@@ -58,8 +58,9 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--ply", action="store_true", help="also write a coloured point cloud <stem>.ply (needs --depth)")
     p.add_argument("--ply-ascii", action="store_true", help="write the PLY as ASCII instead of binary")
     p.add_argument("--max-disp", type=float, default=None, metavar="D",
-                   help="top of the colour scale in pixels (default: the model's max_disp, 192, "
-                        "over --scale)")
+                   help="top of the colour scale in pixels, for every pair (default: the model's "
+                        "max_disp, 192, over a numeric --scale; with --scale auto 192, or the map's "
+                        "99.5th percentile for a pair it shrank whose map reaches further)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default: cpu)")
     p.add_argument("--backend", default=None, choices=("torch", "onnxruntime"),
                    help="run the PyTorch model or an exported ONNX file (default: onnxruntime for "
@@ -179,7 +180,9 @@ def run(args: argparse.Namespace) -> int:
     from ..inference.scaling import colour_top
 
     max_disp = float(args.max_disp or colour_top(predictor))  # with --scale, input pixels reach further
-    options = dataclasses.replace(options, max_disp=max_disp)
+    # --scale auto without --max-disp: a pair it shrank gets a colour scale as long as its map
+    stretch = args.max_disp is None and args.scale == "auto"
+    options = dataclasses.replace(options, max_disp=max_disp, stretch_color=stretch)
     out_dir = Path(args.output_dir)
     progress = not args.quiet
 
@@ -195,7 +198,8 @@ def run(args: argparse.Namespace) -> int:
 
         with prediction_notes() as notes:
             summary = predict_video(predictor, out_dir / Path(args.video[0]).stem, args.video[0], right,
-                                    args.side_by_side, max_disp, args.uncertainty, args.seed, progress)
+                                    args.side_by_side, max_disp, args.uncertainty, args.seed, progress,
+                                    stretch_color=stretch)
         from ..inference.scaling import DisparityRangeNote
 
         for note in notes:  # --scale auto chose once, for every frame

@@ -76,6 +76,16 @@ class SaveOptions:
     ply: bool = False
     ply_binary: bool = True
     max_disp: float = 192.0
+    stretch_color: bool = False
+
+    def color_top(self, disparity: np.ndarray) -> float:
+        """The colour maps' top for this disparity map: ``max_disp``, or with ``stretch_color``
+        the map's 99.5th percentile where that lies above it (a pair ``--scale auto`` shrank
+        reaches past the networks' 192 px, which a fixed top would show as one colour)."""
+        if not self.stretch_color:
+            return self.max_disp
+        finite = disparity[np.isfinite(disparity)]
+        return max(self.max_disp, float(np.percentile(finite, 99.5))) if finite.size else self.max_disp
 
 
 def save_prediction(stem: PathLike, result: PairResult, options: SaveOptions) -> list[Path]:
@@ -83,7 +93,8 @@ def save_prediction(stem: PathLike, result: PairResult, options: SaveOptions) ->
 
     ============================== ===========================================================
     ``<stem>_disp.png|.pfm|.npy``  disparity in ``options.formats`` (png16 = KITTI x256)
-    ``<stem>_disp_color.png``      colour-mapped disparity, 0..max_disp (``color``)
+    ``<stem>_disp_color.png``      colour-mapped disparity, 0..max_disp (``color``; see
+                                   :meth:`SaveOptions.color_top`)
     ``<stem>_unc.png|.pfm|.npy``   uncertainty (px), same formats (``uncertainty``)
     ``<stem>_unc_color.png``       colour-mapped uncertainty, 0..max_disp/4 (``uncertainty``)
     ``<stem>_depth.png|.pfm|.npy`` depth in the baseline's unit (metres with a calibration
@@ -101,14 +112,15 @@ def save_prediction(stem: PathLike, result: PairResult, options: SaveOptions) ->
     try:
         for fmt in options.formats:
             written += outputs.save_disparity(stem + "_disp", result.disparity, (fmt,))
+        top = options.color_top(result.disparity)
         if options.color:
             written.append(outputs.save_colormap(
-                stem + "_disp_color.png", outputs.colorize_disparity(result.disparity, options.max_disp)))
+                stem + "_disp_color.png", outputs.colorize_disparity(result.disparity, top)))
         if options.uncertainty:
             for fmt in options.formats:
                 written += outputs.save_array(stem + "_unc", result.uncertainty, (fmt,))
             written.append(outputs.save_colormap(
-                stem + "_unc_color.png", outputs.colorize_uncertainty(result.uncertainty, options.max_disp)))
+                stem + "_unc_color.png", outputs.colorize_uncertainty(result.uncertainty, top)))
         calib = options.calibration
         if calib is not None:
             depth = outputs.disparity_to_depth(result.disparity, calib.focal, calib.baseline, calib.doffs)

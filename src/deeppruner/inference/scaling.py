@@ -33,7 +33,7 @@ from .notes import PredictionNote
 from .predictor import Predictor, WrappingPredictor
 
 __all__ = ["AutoScaledPredictor", "DisparityRangeNote", "RangeEstimate", "RangeProbeConfig",
-           "ScaledPredictor", "check_scale", "choose_scale", "colour_top", "parse_scale", "probe_disparity_range",
+           "ScaledPredictor", "check_scale", "choose_scale", "colour_top", "is_auto_scaled", "parse_scale", "probe_disparity_range",
            "resize_image", "upsample_map", "with_scale"]
 
 Scale = float | str
@@ -283,6 +283,16 @@ def colour_top(predictor: Predictor) -> float:
     over a fixed ``--scale`` (whose maps reach that much further); with ``auto``, where the
     scale varies by pair, the ``max_disp`` itself, the range most pairs keep."""
     return float(predictor.config.max_disp) / getattr(predictor, "scale", 1.0)
+
+
+def is_auto_scaled(predictor: Predictor) -> bool:
+    """Whether ``predictor`` or one it wraps (:attr:`WrappingPredictor.inner`, all the way
+    down) is an :class:`AutoScaledPredictor`, i.e. runs with ``--scale auto``."""
+    while predictor is not None:
+        if isinstance(predictor, AutoScaledPredictor):
+            return True
+        predictor = vars(predictor).get("inner")  # not getattr: a wrapper passes unknown names on
+    return False
 
 
 def with_scale(predictor: Predictor, scale: Scale) -> Predictor:

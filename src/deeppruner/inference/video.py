@@ -126,11 +126,13 @@ class VideoSummary:
 
 def predict_video(predictor: Any, out_stem: PathLike, left: PathLike, right: PathLike | None = None,
                   side_by_side: bool = False, max_disp: float = 192.0, uncertainty: bool = False,
-                  seed: int = 0, progress: bool = True) -> VideoSummary:
+                  seed: int = 0, progress: bool = True, stretch_color: bool = False) -> VideoSummary:
     """Predict every frame and write ``<out_stem>_disp.mp4`` (colour-mapped, 0..max_disp).
 
     With ``uncertainty`` also ``<out_stem>_unc.mp4`` (0..max_disp/4).  ``predictor`` is an
-    :class:`deeppruner.inference.predictor.Predictor`.
+    :class:`deeppruner.inference.predictor.Predictor`; with ``--scale auto`` its scale is fixed
+    from the first frame, and with ``stretch_color`` the colour scale's top is ``max_disp``
+    over that scale (the frames' disparities reach that much further).
     """
     from .pairs import MIN_IMAGE_SIDE
     from .memory import check_predictor_memory
@@ -159,7 +161,8 @@ def predict_video(predictor: Any, out_stem: PathLike, left: PathLike, right: Pat
                     check_predictor_memory(left, predictor, lf.shape[0], lf.shape[1])
                     fix_scale = getattr(predictor, "fix_scale", None)
                     if fix_scale is not None:  # --scale auto: one scale for the whole video
-                        fix_scale(lf, rf)
+                        scale = fix_scale(lf, rf)
+                        max_disp = max_disp / scale if stretch_color else max_disp
                 disp, unc = predictor.predict(lf, rf, seed=seed)
                 writers[0].append_data(_even(outputs.colorize_disparity(disp, max_disp)))
                 if uncertainty:

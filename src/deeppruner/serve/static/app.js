@@ -1,5 +1,5 @@
 // The deeppruner serve page: send a pair to POST /v1/predict, show the maps, the point
-// cloud, timings and downloads.
+// cloud, timings, downloads and the server's notes on the pair.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -35,6 +35,7 @@ async function predict(left, right, leftName) {
     params.set("baseline", $("baseline").value);
   }
   for (const b of [$("run"), $("demo")]) b.disabled = true;
+  showNotes([]);
   document.body.dataset.state = "running";
   setStatus("Computing…");
   const t0 = performance.now();
@@ -54,7 +55,21 @@ async function predict(left, right, leftName) {
   }
 }
 
+// What the server did beyond predicting (a corrected vertical misalignment, a pair shrunk
+// because its disparities reach too far), as predict's "note:" lines; text only, never HTML.
+function showNotes(notes) {
+  const list = $("notes");
+  list.innerHTML = "";
+  for (const n of notes) {
+    const li = document.createElement("li");
+    li.textContent = "Note: " + n;
+    list.appendChild(li);
+  }
+  list.hidden = notes.length === 0;
+}
+
 function show(body, leftBlob, roundTrip) {
+  showNotes(body.notes || []);
   for (const u of objectUrls) URL.revokeObjectURL(u);
   objectUrls = [URL.createObjectURL(leftBlob)];
   $("results").hidden = false;
