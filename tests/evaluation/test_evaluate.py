@@ -193,3 +193,15 @@ def test_evaluate_cli_refuses_before_the_run(tmp_path, capsys, monkeypatch, case
     err = capsys.readouterr().err
     assert err.startswith("deeppruner evaluate: error: ") and err.count("\n") == 1, err
     assert expected in err, err
+
+
+def test_the_summary_counts_the_pairs_the_wrappers_changed(tmp_path):
+    from deeppruner.data import Kitti2015
+
+    _kitti2015(tmp_path, ids=(0, 1))
+    report = evaluate(lambda l, r: np.full(l.shape[:2], 5.0, np.float32), Kitti2015(tmp_path), progress=False)
+    assert not any("shrunk" in line or "misaligned" in line for line in summary_lines(report))
+    report.update(vertically_misaligned_pairs=1, downscaled_pairs=2)
+    lines = summary_lines(report)
+    assert any("vertically misaligned" in line and line.endswith(": 1 pairs") for line in lines), lines
+    assert any("shrunk by --scale auto" in line and line.endswith(": 2 pairs") for line in lines), lines

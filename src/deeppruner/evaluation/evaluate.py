@@ -161,6 +161,9 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
     if report.get("vertically_misaligned_pairs"):
         lines.append(f"  vertically misaligned (predicted again from resampled rows): "
                      f"{report['vertically_misaligned_pairs']} pairs")
+    if report.get("downscaled_pairs"):
+        lines.append(f"  shrunk by --scale auto (disparities beyond the networks' reach): "
+                     f"{report['downscaled_pairs']} pairs")
     return lines
 
 
