@@ -10,9 +10,9 @@ from deeppruner.inference.memory import estimate_memory_bytes
 from deeppruner.inference.predictor import Predictor
 from deeppruner.inference.notes import prediction_notes
 from deeppruner.inference.scaling import (AutoScaledPredictor, DisparityRangeNote, RangeEstimate, RangeProbeConfig,
-                                          ScaledPredictor, check_scale, choose_scale, colour_top, is_auto_scaled,
-                                          parse_scale, probe_disparity_range, resize_image, upsample_map,
-                                          with_scale)
+                                          ScaledPredictor, check_scale, choose_scale, colour_settings, colour_top,
+                                          is_auto_scaled, parse_scale, probe_disparity_range, resize_image,
+                                          upsample_map, with_scale)
 
 
 class _Ramp(Predictor):
@@ -123,15 +123,16 @@ def test_auto_scale_shrinks_only_far_reaching_pairs_and_says_so():
     assert "about 200 px" in str(notes[0]) and "--scale 0.5" in str(notes[0])
 
 
-def test_fix_scale_keeps_one_scale_for_every_later_pair():
+def test_fixed_scale_keeps_one_scale_for_every_pair_inside_the_block():
     base = _Ramp()
     auto = AutoScaledPredictor(base)
-    with prediction_notes() as notes:
-        assert auto.fix_scale(*_shifted_pair(200)) == 0.5
-    assert "every frame predicted at --scale 0.5" in str(notes[0])
-    with prediction_notes() as notes:
+    with prediction_notes() as notes, auto.fixed_scale(*_shifted_pair(200)) as scale:
+        assert scale == 0.5
         auto.predict(*_shifted_pair(60))  # a near pair, still at the fixed 1/2: no new probe, no note
-    assert notes == [] and base.sizes == [(128, 384)]
+    assert len(notes) == 1 and "every frame predicted at --scale 0.5" in str(notes[0])
+    assert base.sizes == [(128, 384)]
+    auto.predict(*_shifted_pair(60))  # after the block: probed again, at its own size
+    assert base.sizes[-1] == (256, 768)
 
 
 def test_auto_scale_does_not_choose_a_size_the_base_refuses():
@@ -165,6 +166,9 @@ def test_the_colour_top_follows_a_fixed_scale_only():
     assert colour_top(base) == 192.0
     assert colour_top(with_scale(base, 0.5)) == 384.0
     assert colour_top(with_scale(base, "auto")) == 192.0
+    assert colour_settings(with_scale(base, "auto")) == {"max_disp": 192.0, "stretch_color": True}
+    assert colour_settings(with_scale(base, "auto"), 250.0) == {"max_disp": 250.0, "stretch_color": False}
+    assert colour_settings(with_scale(base, 0.5)) == {"max_disp": 384.0, "stretch_color": False}
 
 
 def test_a_textureless_pair_runs_at_its_own_size():

@@ -177,12 +177,11 @@ def run(args: argparse.Namespace) -> int:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
                                    args.precision or "auto", random_weights=args.random_weights,
                                    filter=args.filter, align=args.vertical_align, scale=args.scale)
-    from ..inference.scaling import colour_top
+    from ..inference.scaling import colour_settings
 
-    max_disp = float(args.max_disp or colour_top(predictor))  # with --scale, input pixels reach further
-    # --scale auto without --max-disp: a pair it shrank gets a colour scale as long as its map
-    stretch = args.max_disp is None and args.scale == "auto"
-    options = dataclasses.replace(options, max_disp=max_disp, stretch_color=stretch)
+    colours = colour_settings(predictor, args.max_disp)  # with --scale, input pixels reach further
+    options = dataclasses.replace(options, **colours)
+    max_disp, stretch = colours["max_disp"], colours["stretch_color"]
     out_dir = Path(args.output_dir)
     progress = not args.quiet
 

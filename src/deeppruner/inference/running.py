@@ -112,7 +112,7 @@ def save_prediction(stem: PathLike, result: PairResult, options: SaveOptions) ->
     try:
         for fmt in options.formats:
             written += outputs.save_disparity(stem + "_disp", result.disparity, (fmt,))
-        top = options.color_top(result.disparity)
+        top = options.color_top(result.disparity) if options.color or options.uncertainty else None
         if options.color:
             written.append(outputs.save_colormap(
                 stem + "_disp_color.png", outputs.colorize_disparity(result.disparity, top)))

@@ -20,6 +20,8 @@ within it runs at its own size, unchanged.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -33,7 +35,7 @@ from .notes import PredictionNote
 from .predictor import Predictor, WrappingPredictor
 
 __all__ = ["AutoScaledPredictor", "DisparityRangeNote", "RangeEstimate", "RangeProbeConfig",
-           "ScaledPredictor", "check_scale", "choose_scale", "colour_top", "is_auto_scaled", "parse_scale", "probe_disparity_range",
+           "ScaledPredictor", "check_scale", "choose_scale", "colour_settings", "colour_top", "is_auto_scaled", "parse_scale", "probe_disparity_range",
            "resize_image", "upsample_map", "with_scale"]
 
 Scale = float | str
@@ -227,7 +229,7 @@ class AutoScaledPredictor(WrappingPredictor):
     without the wrapper; a farther-reaching one runs in a :class:`ScaledPredictor` and a
     :class:`DisparityRangeNote` says so.  Sizes are checked, and memory counted, at scale 1
     (the most a pair can need); a scale whose size the base refuses (a fixed-size ONNX export)
-    is not chosen.  After :meth:`fix_scale` every pair runs at the scale chosen for one (a
+    is not chosen.  Inside :meth:`fixed_scale` every pair runs at the scale chosen for one (a
     video's frames).  The wrapped predictor is :attr:`inner`.
     """
 
@@ -258,11 +260,16 @@ class AutoScaledPredictor(WrappingPredictor):
             "(--scale 1 keeps the input size)"), stacklevel=stacklevel)
         return scaled
 
-    def fix_scale(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> float:
-        """Choose the scale from this pair (a video's first frame) and use it for every later
-        pair, so a video's frames do not switch between scales; returns it."""
-        self.fixed = self.choose(left_rgb, right_rgb, every="every frame", stacklevel=3)
-        return getattr(self.fixed, "scale", 1.0)
+    @contextmanager
+    def fixed_scale(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> Iterator[float]:
+        """Inside the block every pair runs at the scale chosen for this one (a video's first
+        frame), so a video's frames do not switch between scales; yields that scale.  After
+        the block each pair is probed again."""
+        self.fixed = self.choose(left_rgb, right_rgb, every="every frame", stacklevel=4)
+        try:
+            yield getattr(self.fixed, "scale", 1.0)
+        finally:
+            self.fixed = None
 
     def _for(self, left_rgb: np.ndarray, right_rgb: np.ndarray) -> Predictor:
         return self.fixed if self.fixed is not None else self.choose(left_rgb, right_rgb, stacklevel=4)
@@ -283,6 +290,14 @@ def colour_top(predictor: Predictor) -> float:
     over a fixed ``--scale`` (whose maps reach that much further); with ``auto``, where the
     scale varies by pair, the ``max_disp`` itself, the range most pairs keep."""
     return float(predictor.config.max_disp) / getattr(predictor, "scale", 1.0)
+
+
+def colour_settings(predictor: Predictor, max_disp: float | None = None) -> dict[str, Any]:
+    """The colour maps' settings of :class:`~deeppruner.inference.running.SaveOptions` for
+    ``predictor``: ``max_disp`` (``--max-disp``; default :func:`colour_top`) and, with
+    ``--scale auto`` and no ``--max-disp``, ``stretch_color`` (a pair it shrank reaches further)."""
+    return {"max_disp": float(max_disp or colour_top(predictor)),
+            "stretch_color": max_disp is None and is_auto_scaled(predictor)}
 
 
 def is_auto_scaled(predictor: Predictor) -> bool:

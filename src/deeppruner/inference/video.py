@@ -159,9 +159,9 @@ def predict_video(predictor: Any, out_stem: PathLike, left: PathLike, right: Pat
                             f"{left}: frames are {lf.shape[1]}x{lf.shape[0]}; both sides must be "
                             f"at least {MIN_IMAGE_SIDE} px")
                     check_predictor_memory(left, predictor, lf.shape[0], lf.shape[1])
-                    fix_scale = getattr(predictor, "fix_scale", None)
-                    if fix_scale is not None:  # --scale auto: one scale for the whole video
-                        scale = fix_scale(lf, rf)
+                    fixed_scale = getattr(predictor, "fixed_scale", None)
+                    if fixed_scale is not None:  # --scale auto: one scale for the whole video
+                        scale = stack.enter_context(fixed_scale(lf, rf))
                         max_disp = max_disp / scale if stretch_color else max_disp
                 disp, unc = predictor.predict(lf, rf, seed=seed)
                 writers[0].append_data(_even(outputs.colorize_disparity(disp, max_disp)))

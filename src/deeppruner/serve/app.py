@@ -52,7 +52,7 @@ import numpy as np
 
 from ..errors import DeepPrunerInputError
 from ..inference.notes import prediction_notes
-from ..inference.scaling import colour_top, is_auto_scaled
+from ..inference.scaling import colour_settings
 from ..inference.memory import check_predictor_memory
 from ..inference.outputs import Calibration, depth_to_points, disparity_to_depth
 from ..inference.pairs import check_pair_sizes
@@ -146,9 +146,7 @@ class Service:
         self.predictor = predictor
         self.settings = settings
         self.queue = InferenceQueue(settings.max_queue)
-        self.max_disp = colour_top(predictor)  # the colour maps' top, in input pixels
-        # --scale auto: a pair it shrank gets a colour scale as long as its map
-        self.stretch_color = is_auto_scaled(predictor)
+        self.colours = colour_settings(predictor)  # SaveOptions' max_disp and stretch_color
         self.served = 0
         self._mean_seconds = 1.0
 
@@ -270,8 +268,7 @@ def create_app(predictor: Predictor, settings: ServeSettings | None = None) -> A
         return endpoint
 
     def base(query: Any, **kw: Any) -> SaveOptions:
-        return SaveOptions(formats=(_query_format(query),), max_disp=service.max_disp,
-                           stretch_color=service.stretch_color, **kw)
+        return SaveOptions(formats=(_query_format(query),), **service.colours, **kw)
 
     disparity = file_endpoint(lambda q: base(q), lambda q: "_disp" + _SUFFIX[_query_format(q)])
     uncertainty = file_endpoint(lambda q: base(q, uncertainty=True),
@@ -284,8 +281,7 @@ def create_app(predictor: Predictor, settings: ServeSettings | None = None) -> A
         if ascii_flag not in ("0", "1", "true", "false"):
             raise ServeError(400, f"ascii: expected 0 or 1, got {ascii_flag!r}")
         return SaveOptions(formats=("png16",), calibration=_query_calibration(q, True), ply=True,
-                           ply_binary=ascii_flag in ("0", "false"), max_disp=service.max_disp,
-                           stretch_color=service.stretch_color)
+                           ply_binary=ascii_flag in ("0", "false"), **service.colours)
 
     pointcloud = file_endpoint(ply_options, lambda q: ".ply")
 
@@ -296,8 +292,7 @@ def create_app(predictor: Predictor, settings: ServeSettings | None = None) -> A
         def options(q: Any) -> SaveOptions:
             calib = _query_calibration(q, False)
             return SaveOptions(formats=("png16",), color=True, uncertainty=True, calibration=calib,
-                               ply=calib is not None, max_disp=service.max_disp,
-                               stretch_color=service.stretch_color)
+                               ply=calib is not None, **service.colours)
 
         computed = await service.handle(request, options, page_calibration)
         files = computed.files
