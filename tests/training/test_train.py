@@ -450,3 +450,42 @@ def test_several_synthetic_versions_train_on_an_equal_mix() -> None:
                          ("2", "a version number or a list")]:
         with pytest.raises(DeepPrunerInputError, match=message):
             TrainConfig(synthetic_version=bad)
+
+
+def test_several_synthetic_sizes_train_on_an_equal_mix(tmp_path) -> None:
+    import json
+
+    from deeppruner.cli.train import config_from_args
+    from deeppruner.errors import DeepPrunerInputError
+    from deeppruner.training.feeding import SIZE_PART_SEED_STEP, open_reader
+
+    args = build_parser().parse_args(["train", "--config", "fast-kitti", "--dataset", "synthetic",
+                                      "--synthetic-size", "256", "512", "256", "512", "256", "768",
+                                      "--synthetic-version", "1", "2", "--synthetic-count", "7"])
+    config = config_from_args(args)
+    assert config.synthetic_size == ((256, 512), (256, 512), (256, 768))
+    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    reader = open_reader("synthetic", None, None, config)
+    assert [len(p) for p in reader.parts] == [3, 2, 2] and len(reader) == 7
+    assert [p.name for p in reader.parts] == ["s0-256x512", "s1-256x512", "s2-256x768"]
+    assert reader[6].left.shape[:2] == (256, 768) and reader[0].left.shape[:2] == (256, 512)
+    # Part 0 is the one-size data; the repeated size draws other scenes from its own seed.
+    alone = open_reader("synthetic", None, None, config.replace(synthetic_size=(256, 512), synthetic_count=3))
+    assert np.array_equal(reader[0].left, alone[0].left)
+    assert not np.array_equal(reader[3].left, reader[0].left)
+    shifted = open_reader("synthetic", None, None, config.replace(
+        synthetic_size=(256, 512), synthetic_count=2, synthetic_seed=config.synthetic_seed + SIZE_PART_SEED_STEP))
+    assert np.array_equal(reader[3].left, shifted[0].left)
+    # The validation reader's offset moves every part's seed alike.
+    val = open_reader("synthetic", None, None, config, seed_offset=1000)
+    assert not np.array_equal(val[0].left, reader[0].left)
+    one = config_from_args(build_parser().parse_args(
+        ["train", "--config", "fast-kitti", "--synthetic-size", "256", "768"]))
+    assert one.synthetic_size == (256, 768) and one.to_dict()["synthetic_size"] == [256, 768]
+    assert TrainConfig(synthetic_size=[[256, 512]]).synthetic_size == (256, 512)
+    for bad in [(256,), (256, 0), ((256, 512), (256,)), "256x512", (256.0, 512)]:
+        with pytest.raises(DeepPrunerInputError, match="synthetic_size must be two positive sizes"):
+            TrainConfig(synthetic_size=bad)
+    assert main(["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(tmp_path / "r"),
+                 "--synthetic-size", "256", "512", "256"]) == 2
+    assert not (tmp_path / "r").exists()

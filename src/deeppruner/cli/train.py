@@ -82,8 +82,10 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="seed of data order, crops and noise (default 1)")
     p.add_argument("--synthetic-count", type=int, default=None, metavar="N",
                    help="synthetic without --root: number of generated pairs (default 2000)")
-    p.add_argument("--synthetic-size", type=int, nargs=2, default=None, metavar=("H", "W"),
-                   help="synthetic without --root: generated image size (default 256 512)")
+    p.add_argument("--synthetic-size", type=int, nargs="+", default=None, metavar="H W",
+                   help="synthetic without --root: generated image size (default 256 512); several "
+                        "pairs, e.g. 256 512 256 768: an equal mix of them (list one twice for twice "
+                        "its share), each cropped to --crop")
     p.add_argument("--synthetic-seed", type=int, default=None,
                    help="synthetic without --root: generator seed (default 1)")
     p.add_argument("--synthetic-version", type=int, nargs="+", default=None, metavar="V",
@@ -113,6 +115,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     return p
 
 
+def _size_pairs(values: list[int]) -> tuple[tuple[int, int], ...]:
+    """``--synthetic-size`` values as (H, W) pairs; an odd count is a one-line error."""
+    if len(values) % 2:
+        raise DeepPrunerInputError(f"--synthetic-size takes pairs of H W, got {len(values)} numbers")
+    return tuple((values[i], values[i + 1]) for i in range(0, len(values), 2))
+
+
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """The :class:`~deeppruner.training.config.TrainConfig` that the parsed arguments describe."""
     from ..data.synthetic import parse_options
@@ -128,7 +137,7 @@ def config_from_args(args: argparse.Namespace) -> TrainConfig:
         "loss": args.loss, "schedule": args.schedule, "checkpoint_every": args.checkpoint_every,
         "snapshot_every": args.snapshot_every, "log_every": args.log_every, "num_workers": args.num_workers, "seed": args.seed,
         "synthetic_count": args.synthetic_count,
-        "synthetic_size": tuple(args.synthetic_size) if args.synthetic_size else None,
+        "synthetic_size": _size_pairs(args.synthetic_size) if args.synthetic_size else None,
         "synthetic_seed": args.synthetic_seed, "synthetic_version": args.synthetic_version,
         "synthetic_textures": tuple(args.synthetic_textures) if args.synthetic_textures else None,
         "synthetic_texture_dirs": tuple(args.synthetic_texture_dir) if args.synthetic_texture_dir else None,

@@ -70,6 +70,9 @@ class TrainConfig:
     fields (e.g. ``{"thin_structures": False}``, checked by
     :func:`~deeppruner.data.synthetic.check_options`), for ablations of the generator's parts.
     Several ``synthetic_version`` values train on an equal mix of those generator versions.
+    Several ``synthetic_size`` pairs ``((H, W), (H, W), ...)`` train on an equal mix of pairs
+    generated at those sizes (a size listed twice gets twice the share), each part from its own
+    seed, so a crop of one size sees the disparity range of a wider generated view too.
 
     ``init_features`` copies a PSMNet checkpoint's feature extractor in
     (:func:`deeppruner.network.weights.load_psmnet_features`, after ``init``);
@@ -126,7 +129,7 @@ class TrainConfig:
     freeze_feature_bn: bool = False
     bf16: bool = False
     synthetic_count: int = 2000
-    synthetic_size: tuple[int, int] = (256, 512)
+    synthetic_size: tuple[int, int] | tuple[tuple[int, int], ...] = (256, 512)
     synthetic_seed: int = 1
     synthetic_version: int | tuple[int, ...] | None = None
     synthetic_textures: tuple[str, ...] = ()
@@ -157,7 +160,7 @@ class TrainConfig:
             raise DeepPrunerInputError(f"crop must be two positive sizes (H W), got {self.crop}")
         # Normalise JSON lists to tuples so configs compare equal after a round trip.
         object.__setattr__(self, "crop", tuple(int(v) for v in self.crop))
-        object.__setattr__(self, "synthetic_size", tuple(int(v) for v in self.synthetic_size))
+        object.__setattr__(self, "synthetic_size", _sizes(self.synthetic_size))
         object.__setattr__(self, "betas", tuple(float(v) for v in self.betas))
         # The synthetic generator's texture fields, normalised as SyntheticConfig does.
         object.__setattr__(self, "synthetic_textures", str_tuple(self.synthetic_textures))
@@ -211,7 +214,7 @@ class TrainConfig:
         """Plain JSON-able data (also what checkpoints store)."""
         d = dataclasses.asdict(self)
         for key in ("crop", "synthetic_size", "betas", "synthetic_textures", "synthetic_texture_dirs"):
-            d[key] = list(d[key])
+            d[key] = json.loads(json.dumps(d[key]))  # tuples (of tuples) as lists (of lists)
         if isinstance(self.synthetic_version, tuple):
             d["synthetic_version"] = list(self.synthetic_version)
         d["model"] = json.loads(json.dumps(dict(self.model)))
@@ -235,6 +238,20 @@ class TrainConfig:
                 raise DeepPrunerInputError(f"unknown training/model configuration field {key!r}")
         kwargs["model"] = model
         return cls(**kwargs)
+
+
+def _sizes(value: Any) -> tuple[int, int] | tuple[tuple[int, int], ...]:
+    """``synthetic_size`` normalised: one ``(H, W)``, or a tuple of two or more ``(H, W)`` pairs."""
+    many = isinstance(value, (list, tuple)) and bool(value) and all(isinstance(v, (list, tuple)) for v in value)
+    pairs = list(value) if many else [value]
+    sizes = []
+    for pair in pairs:
+        if (not isinstance(pair, (list, tuple)) or len(pair) != 2
+                or any(isinstance(v, bool) or not isinstance(v, int) or v <= 0 for v in pair)):
+            raise DeepPrunerInputError(
+                f"synthetic_size must be two positive sizes (H W) or a list of such pairs, got {value!r}")
+        sizes.append((int(pair[0]), int(pair[1])))
+    return tuple(sizes) if len(sizes) > 1 else sizes[0]
 
 
 def _versions(value: Any) -> int | tuple[int, ...] | None:

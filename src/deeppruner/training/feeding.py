@@ -14,6 +14,7 @@ stored too, as tensors and plain lists (checkpoints load with ``weights_only=Tru
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING, Any, Iterator
 
 import numpy as np
@@ -113,6 +114,44 @@ def _mixed_synthetic(versions: tuple[int, ...], split: str | None, kwargs: dict[
 def open_reader(name: str, root: str | None, split: str | None, config: TrainConfig, seed_offset: int = 0,
                 root_option: str = "--root") -> StereoDataset:
     """The training (or validation) reader; ``root_option`` names the option of ``root`` in errors."""
+    generated = name == "synthetic" and root is None
+    sizes = config.synthetic_size
+    if generated and isinstance(sizes[0], tuple):
+        reader = _sized_synthetic(sizes, split, config, seed_offset)
+    else:
+        reader = _open_one(name, root, split, config, seed_offset, root_option)
+    if len(reader) == 0:
+        raise DeepPrunerInputError(f"{root or name}: no {name} pairs found" + (f" in split {split!r}" if split else ""))
+    return reader
+
+
+#: Seed step between the parts of a size mix: far above any validation offset (1000) and any
+#: count, so no two parts (nor a part and the validation set) share a generator seed.
+SIZE_PART_SEED_STEP = 100_000
+
+
+def _sized_synthetic(sizes: tuple[tuple[int, int], ...], split: str | None, config: TrainConfig,
+                     seed_offset: int) -> StereoDataset:
+    """``config.synthetic_count`` generated pairs shared equally by ``sizes`` (the first take the remainder).
+
+    Part ``k`` is the one-size reader at seed ``synthetic_seed + seed_offset + k * SIZE_PART_SEED_STEP``
+    (so part 0 is exactly the data of its size alone), named ``s{k}-{H}x{W}``.
+    """
+    from ..data.base import ConcatDataset
+
+    count, n = int(config.synthetic_count), len(sizes)
+    parts = []
+    for k, size in enumerate(sizes):
+        one = dataclasses.replace(config, synthetic_size=size, synthetic_count=count // n + (k < count % n))
+        part = _open_one("synthetic", None, split, one, seed_offset + k * SIZE_PART_SEED_STEP, "--root")
+        part.name = f"s{k}-{size[0]}x{size[1]}"
+        parts.append(part)
+    return ConcatDataset(parts, name="synthetic")
+
+
+def _open_one(name: str, root: str | None, split: str | None, config: TrainConfig, seed_offset: int,
+              root_option: str) -> StereoDataset:
+    """The reader of one dataset, or of generated pairs of one size (one version or a version mix)."""
     from ..data import open_dataset
 
     kwargs: dict[str, Any] = {}
@@ -131,6 +170,4 @@ def open_reader(name: str, root: str | None, split: str | None, config: TrainCon
         reader = _mixed_synthetic(config.synthetic_version, split, kwargs)
     else:
         reader = open_dataset(name, root, split, root_option=root_option, **kwargs)
-    if len(reader) == 0:
-        raise DeepPrunerInputError(f"{root or name}: no {name} pairs found" + (f" in split {split!r}" if split else ""))
     return reader
