@@ -125,8 +125,8 @@ def open_reader(name: str, root: str | None, split: str | None, config: TrainCon
     return reader
 
 
-#: Seed step between the parts of a size mix: far above any validation offset (1000) and any
-#: count, so no two parts (nor a part and the validation set) share a generator seed.
+#: Seed step between the parts of a size mix: far above the validation reader's offset (1000), so
+#: no part's generator seed equals another part's or a validation part's.
 SIZE_PART_SEED_STEP = 100_000
 
 
