@@ -14,11 +14,14 @@ Two steps, each resumable (re-run the same command after an interruption)::
     python recipes/train_fusion.py train --data runs/fusion_data --steps 3000 --scale 2 --candidates 4 \\
         --ncc-window 5 --out runs/fusion
 
-``maps`` runs the embedded networks (``--precision auto``, PatchMatch seed 0, no filter) on fresh
+``maps`` runs the embedded networks (``--precision auto`` by default, PatchMatch seed 0, no
+filter; ``--best FILE --fast FILE`` run candidate files instead, for a fusion that is to ship with
+them) on fresh
 synthetic pairs — never the validation seed 1001 or the held-out seed 0 — and stores, per pair,
 the images, the truth, both networks' maps, the default's filtered pick and the package's
 semi-global matching map with its left-right difference (:func:`~deeppruner.inference.fusing.sgm_candidate`;
-one ``.npz`` each; several processes with different ``--version``/``--seed`` can fill one folder
+one ``.npz`` each, recording the two weights files' sha256 and the precision, so that one
+folder never mixes two pairs' maps; several processes with different ``--version``/``--seed`` can fill one folder
 side by side).  ``add-sgm --data DIR [--part I --parts N]`` adds the SGM map to pairs stored
 before ``maps`` made it.
 ``train`` fits :class:`~deeppruner.network.fusion.FusionNet` to those maps (smooth-L1 on valid
@@ -33,6 +36,7 @@ lets it resume.  The numbers it gave are in ``benchmarks/NOTES_train.md``.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import time
 from dataclasses import asdict
@@ -45,7 +49,9 @@ import torch.nn.functional as F
 from deeppruner.data import open_dataset
 from deeppruner.inference.fusing import FUSION_PARTS, sgm_candidate
 from deeppruner.inference.loading import load_predictor
+from deeppruner.inference.precision import PRECISIONS, resolve_precision
 from deeppruner.network.fusion import FusionConfig, FusionNet, save_fusion
+from deeppruner.network.model import default_weights_path
 
 SIZE = (256, 512)
 CROP = (128, 256)
@@ -53,14 +59,50 @@ MAPS = ("dm", "db", "df", "um", "ub", "uf")  # filtered pick, Best, Fast; then t
 SGM_MAPS = ("dsg", "usg")  # the SGM candidate and its left-right difference (--candidates 4)
 
 
-def make_maps(version: int, seed: int, count: int, out: Path, texture_dirs: list[str]) -> None:
-    """One ``.npz`` per synthetic pair with everything ``train`` needs (skips those already there)."""
+def _weights_sha256(spec: str) -> str:
+    """The sha256 of the weights file behind a preset or a path."""
+    path = default_weights_path(spec)
+    return hashlib.sha256(Path(spec if path is None else path).read_bytes()).hexdigest()
+
+
+def _models_of(path: Path) -> str | None:
+    """The ``models`` record of a stored pair (None for pairs stored before it existed)."""
+    with np.load(path) as z:
+        return str(z["models"]) if "models" in z.files else None
+
+
+def _identity(models: str) -> list[str]:
+    """What a ``models`` record (``SPEC:SHA256 SPEC:SHA256 precision:P``) says of the maps: each
+    weights file's hash and the precision, not the names the files were given."""
+    return [word.rsplit(":", 1)[1] for word in models.split()]
+
+
+def check_folder(out: Path, parts: tuple[str, str], precision: str = "auto") -> str:
+    """The ``models`` record of ``parts`` run at ``precision``, after checking that the pairs
+    already in ``out`` (if any) were made the same way: a fusion must learn one pair's maps only."""
+    models = " ".join(f"{spec}:{_weights_sha256(spec)}" for spec in parts)
+    models += f" precision:{resolve_precision(precision)}"
+    stored = next((f for f in sorted(out.glob("*.npz")) if not f.name.endswith(".tmp.npz")), None)
+    found = None if stored is None else _models_of(stored)
+    # the hashes decide (one file may be named by two paths); a pair stored before the record
+    # existed may come from any earlier embedded pair
+    if stored is not None and (found is None or _identity(found) != _identity(models)):
+        raise SystemExit(f"error: {stored}: made by {found or 'unrecorded weights'}, not by {models}; "
+                         "use another --out")
+    return models
+
+
+def make_maps(version: int, seed: int, count: int, out: Path, texture_dirs: list[str],
+              parts: tuple[str, str] = FUSION_PARTS, precision: str = "auto") -> None:
+    """One ``.npz`` per synthetic pair with everything ``train`` needs (skips those already there),
+    from the Best and Fast weights ``parts`` (presets or files) at ``precision``."""
+    models = check_folder(out, parts, precision)
     out.mkdir(parents=True, exist_ok=True)
     extra = {"texture_dirs": tuple(texture_dirs)} if texture_dirs else {}
     data = open_dataset("synthetic", None, None, count=count, size=SIZE, version=version, seed=seed, **extra)
     # the default pair as ``--filter median`` runs it (the fusion's candidate 0), and each
     # network's own map from the same run
-    pair = load_predictor("+".join(FUSION_PARTS), precision="auto", filter="median")
+    pair = load_predictor("+".join(parts), precision=precision, filter="median")
     start = time.perf_counter()
     for i in range(count):
         path = out / f"v{version}_s{seed}_{i:05d}.npz"
@@ -73,7 +115,8 @@ def make_maps(version: int, seed: int, count: int, out: Path, texture_dirs: list
         dsg, usg = sgm_candidate(sample.left, sample.right)
         tmp = path.with_suffix(".tmp.npz")  # a killed run leaves no half-written pair
         np.savez(tmp, left=sample.left, right=sample.right, gt=sample.disparity.astype(np.float32),
-                 valid=sample.valid, db=db, ub=ub, df=df, uf=uf, dm=dm, um=um, dsg=dsg, usg=usg)
+                 valid=sample.valid, db=db, ub=ub, df=df, uf=uf, dm=dm, um=um, dsg=dsg, usg=usg,
+                 models=np.array(models))
         tmp.replace(path)
         print(f"{path.name}: {i + 1}/{count}, {time.perf_counter() - start:.0f} s", flush=True)
 
@@ -208,6 +251,10 @@ def main() -> None:
     m.add_argument("--out", type=Path, required=True)
     m.add_argument("--texture-dir", action="append", default=[])
     m.add_argument("--threads", type=int, default=1)
+    m.add_argument("--best", default=FUSION_PARTS[0], help="the Best weights (preset or file; default: embedded)")
+    m.add_argument("--fast", default=FUSION_PARTS[1], help="the Fast weights (preset or file; default: embedded)")
+    m.add_argument("--precision", default="auto", choices=PRECISIONS,
+                   help="the networks' kernels (auto: bf16 where the CPU has it natively, else fp32)")
     a = sub.add_parser("add-sgm", help="add the SGM candidate to pairs stored without it")
     a.add_argument("--data", type=Path, required=True)
     a.add_argument("--part", type=int, default=0)
@@ -232,7 +279,8 @@ def main() -> None:
         if args.seed in (0, 1001):
             parser.error("--seed 0 is the held-out set and 1001 the validation set; use another")
         torch.set_num_threads(args.threads)
-        make_maps(args.version, args.seed, args.count, args.out, args.texture_dir)
+        make_maps(args.version, args.seed, args.count, args.out, args.texture_dir, (args.best, args.fast),
+                  args.precision)
     elif args.command == "add-sgm":  # SGM sets its own thread count (one)
         add_sgm(args.data, args.part, args.parts)
     else:

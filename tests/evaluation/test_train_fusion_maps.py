@@ -1,0 +1,50 @@
+"""The weights record of ``recipes/train_fusion.py maps`` (no network runs here)."""
+
+import hashlib
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+_PATH = Path(__file__).resolve().parents[2] / "recipes" / "train_fusion.py"
+_spec = importlib.util.spec_from_file_location("train_fusion", _PATH)
+train_fusion = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(train_fusion)
+
+
+def _weights(path: Path, payload: bytes) -> str:
+    path.write_bytes(payload)
+    return str(path)
+
+
+def test_the_record_names_each_file_with_its_hash(tmp_path):
+    best, fast = _weights(tmp_path / "b.pt", b"best"), _weights(tmp_path / "f.pt", b"fast")
+    models = train_fusion.check_folder(tmp_path / "empty", (best, fast), "fp32")  # no folder yet: no clash
+    assert models == (f"{best}:{hashlib.sha256(b'best').hexdigest()} {fast}:{hashlib.sha256(b'fast').hexdigest()}"
+                      " precision:fp32")
+    assert train_fusion._identity(models) == [hashlib.sha256(b).hexdigest() for b in (b"best", b"fast")] + ["fp32"]
+
+
+def test_a_folder_of_another_pairs_maps_is_refused(tmp_path):
+    best, fast = _weights(tmp_path / "b.pt", b"best"), _weights(tmp_path / "f.pt", b"fast")
+    out = tmp_path / "maps"
+    out.mkdir()
+    np.savez(out / "v1_s7001_00000.npz", models=np.array(train_fusion.check_folder(out, (best, fast), "fp32")))
+    with pytest.raises(SystemExit, match=r"v1_s7001_00000.npz: made by .*b.pt.*not by .*b.pt:.* .*o.pt:"):
+        train_fusion.check_folder(out, (best, _weights(tmp_path / "o.pt", b"other")), "fp32")
+    with pytest.raises(SystemExit, match="not by"):  # the same two files swapped are another pair
+        train_fusion.check_folder(out, (fast, best), "fp32")
+    with pytest.raises(SystemExit, match="precision:exact; use another --out"):  # other kernels, other maps
+        train_fusion.check_folder(out, (best, fast), "exact")
+    # the same bytes under another name are the same weights
+    assert train_fusion.check_folder(out, (_weights(tmp_path / "copy.pt", b"best"), fast), "fp32")
+
+
+def test_pairs_stored_without_a_record_are_refused(tmp_path):
+    out = tmp_path / "maps"
+    out.mkdir()
+    np.savez(out / "v2_s7002_00000.npz", gt=np.zeros((2, 2), np.float32))
+    np.savez(out / "v2_s7002_00001.tmp.npz", gt=np.zeros((2, 2), np.float32))  # half-written: ignored
+    with pytest.raises(SystemExit, match="v2_s7002_00000.npz: made by unrecorded weights"):
+        train_fusion.check_folder(out, (_weights(tmp_path / "b.pt", b"b"), _weights(tmp_path / "f.pt", b"f")))
