@@ -489,3 +489,11 @@ def test_several_synthetic_sizes_train_on_an_equal_mix(tmp_path) -> None:
     assert main(["train", "--config", "fast-kitti", "--dataset", "synthetic", "--out", str(tmp_path / "r"),
                  "--synthetic-size", "256", "512", "256"]) == 2
     assert not (tmp_path / "r").exists()
+
+
+def test_equal_shares_give_the_remainder_to_the_first_parts():
+    from deeppruner.training.feeding import equal_shares
+
+    assert equal_shares(8000, 3) == [2667, 2667, 2666]
+    assert equal_shares(10, 4) == [3, 3, 2, 2]
+    assert equal_shares(1, 2) == [1, 0] and sum(equal_shares(7919, 6)) == 7919

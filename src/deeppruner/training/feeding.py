@@ -92,6 +92,11 @@ class EpochSampler(torch.utils.data.Sampler):
         return iter([(self.epoch, int(i)) for i in order])
 
 
+def equal_shares(count: int, parts: int) -> list[int]:
+    """``count`` split into ``parts`` shares as equal as integers allow, the first ones taking the remainder."""
+    return [count // parts + (k < count % parts) for k in range(parts)]
+
+
 def _mixed_synthetic(versions: tuple[int, ...], split: str | None, kwargs: dict[str, Any]):
     """``kwargs["count"]`` generated pairs shared equally by ``versions`` (the first ones take the remainder).
 
@@ -101,11 +106,9 @@ def _mixed_synthetic(versions: tuple[int, ...], split: str | None, kwargs: dict[
     from ..data import open_dataset
     from ..data.base import ConcatDataset
 
-    count, n = int(kwargs["count"]), len(versions)
     parts = []
-    for k, version in enumerate(versions):
-        part = open_dataset("synthetic", None, split, **{**kwargs, "count": count // n + (k < count % n),
-                                                         "version": version})
+    for version, share in zip(versions, equal_shares(int(kwargs["count"]), len(versions))):
+        part = open_dataset("synthetic", None, split, **{**kwargs, "count": share, "version": version})
         part.name = f"v{version}"
         parts.append(part)
     return ConcatDataset(parts, name="synthetic")
@@ -139,10 +142,9 @@ def _sized_synthetic(sizes: tuple[tuple[int, int], ...], split: str | None, conf
     """
     from ..data.base import ConcatDataset
 
-    count, n = int(config.synthetic_count), len(sizes)
     parts = []
-    for k, size in enumerate(sizes):
-        one = dataclasses.replace(config, synthetic_size=size, synthetic_count=count // n + (k < count % n))
+    for k, (size, share) in enumerate(zip(sizes, equal_shares(int(config.synthetic_count), len(sizes)))):
+        one = dataclasses.replace(config, synthetic_size=size, synthetic_count=share)
         part = _open_one("synthetic", None, split, one, seed_offset + k * SIZE_PART_SEED_STEP, "--root")
         part.name = f"s{k}-{size[0]}x{size[1]}"
         parts.append(part)
