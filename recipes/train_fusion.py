@@ -61,8 +61,11 @@ SGM_MAPS = ("dsg", "usg")  # the SGM candidate and its left-right difference (--
 
 def _weights_sha256(spec: str) -> str:
     """The sha256 of the weights file behind a preset or a path."""
-    path = default_weights_path(spec)
-    return hashlib.sha256(Path(spec if path is None else path).read_bytes()).hexdigest()
+    path = Path(default_weights_path(spec) or spec)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as error:
+        raise SystemExit(f"error: {path}: cannot read the weights ({error.strerror})") from None
 
 
 def _models_of(path: Path) -> str | None:

@@ -48,3 +48,8 @@ def test_pairs_stored_without_a_record_are_refused(tmp_path):
     np.savez(out / "v2_s7002_00001.tmp.npz", gt=np.zeros((2, 2), np.float32))  # half-written: ignored
     with pytest.raises(SystemExit, match="v2_s7002_00000.npz: made by unrecorded weights"):
         train_fusion.check_folder(out, (_weights(tmp_path / "b.pt", b"b"), _weights(tmp_path / "f.pt", b"f")))
+
+
+def test_a_missing_weights_file_is_a_one_line_error(tmp_path):
+    with pytest.raises(SystemExit, match=r"nope.pt: cannot read the weights \(No such file or directory\)"):
+        train_fusion.check_folder(tmp_path, (str(tmp_path / "nope.pt"), "fast-kitti"), "fp32")
