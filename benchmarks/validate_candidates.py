@@ -53,20 +53,10 @@ from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
 from deeppruner.inference.fusing import SGM_CANDIDATE, fuse_maps, sgm_candidate, with_sgm_candidate
 from deeppruner.inference.loading import load_predictor
 from deeppruner.network.fusion import load_fusion
-from deeppruner.network.model import default_weights_path
+from deeppruner.network.model import weights_sha256
 
 SIZE = (256, 512)
 SEED = 1001  # the validation seed (benchmarks/NOTES_train.md); 0 is the held-out set
-
-
-def _file_of(spec: str) -> Path:
-    """The weights file behind a preset or a path (its sha256 keys the cache)."""
-    path = default_weights_path(spec)
-    return path if path is not None else Path(spec)
-
-
-def _sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 SAVE_EVERY = 25  # pairs between the saves that let a killed run go on from where it stopped
@@ -94,7 +84,7 @@ def _save(cache: Path, sha: str, version: int, spec: str, ds: list, us: list) ->
 def network_maps(spec: str, samples: list, version: int, cache: Path) -> tuple[np.ndarray, np.ndarray]:
     """(N, H, W) disparities and uncertainties of ``spec`` alone on ``samples`` (all N pairs of
     validation set ``version``), cached."""
-    sha = _sha256(_file_of(spec))
+    sha = weights_sha256(spec)
     # Pair i of a set does not depend on the set's count, so a cache of another count is a prefix
     # of this set or has it as a prefix: slice the longest one, or extend it.
     counts = _cached(cache, sha, version)

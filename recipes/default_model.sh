@@ -12,7 +12,7 @@
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
 # P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, P10_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS,
 # F6_STEPS, F7A_STEPS, F7B_STEPS, F8A_STEPS, F9_STEPS, P11_STEPS, F10A_STEPS, F10B_STEPS,
-# F11A_STEPS, F11B_STEPS.
+# F11A_STEPS, F11B_STEPS, P12_STEPS, F12A_STEPS, F12B_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -38,7 +38,10 @@ pf9=${F9_STEPS:-175}   # 8f mean, averaged (8g; shipped until 2026-12-22) start 
 pf10a=${F10A_STEPS:-575} # 8h: F10a's steps 300-pf10a (lr 1e-4) and F10b's 25-pf10b
 pf10b=${F10B_STEPS:-575} # (lr 3e-5), both from the 8g mean, averaged (8h; shipped until 2026-12-22 04:30 UTC)
 pf11a=${F11A_STEPS:-400} # the shipped Fast: F11a's and F11b's steps 25-400 (both lr 3e-5, from the
-pf11b=${F11B_STEPS:-400} # 8h mean), averaged (8i; steps 25-150 were shipped until 2026-12-22 07:30 UTC)
+pf11b=${F11B_STEPS:-400} # 8h mean), averaged (8i; shipped until 2026-12-25; steps 25-150 until 2026-12-22 07:30 UTC)
+p12=${P12_STEPS:-200}    # the shipped Best: the 6f mean averaged with phase 12's steps 25-200 mean (6g)
+pf12a=${F12A_STEPS:-400} # the shipped Fast: the 8i mean averaged with the mean of F12a's and F12b's
+pf12b=${F12B_STEPS:-400} # steps 25-400 (8j)
 mkdir -p "$run"
 # The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
 snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
@@ -142,12 +145,28 @@ deeppruner train "${late[@]}" --out "$run/phase11" --max-steps "$p11" --lr 1e-4 
   --synthetic-version 1 2 --snapshot-every 25
 deeppruner average $(snapshots phase9 25 25 "$p9") \
   $(snapshots phase10 25 25 "$p10") $(snapshots phase11 25 25 "$p11") -o "$run/best_mean.pt"
+# 6g. Phase 12 (reach: disparities beyond 128 px): from that mean (shipped until 2026-12-25) at lr
+#     3e-5, 2 batches of 2 accumulated, the v1 + v2 mix with a third of the 8000 fresh pairs
+#     generated at 256x768 (disparities to 192 px) and two thirds at 256x512, all cropped to
+#     256x512 (--synthetic-size), seed 55, run seed 3, the package photos only.  Its steps 25-200
+#     alone cost in-range error (v2 +0.20 px); the shipped Best is the element-wise mean of the 6f
+#     mean and that 8-snapshot mean, which keeps the in-range error and 60 % of the far gain
+#     (benchmarks/NOTES_train.md, sessions of 2026-12-24 17:55 and 21:02 UTC).  (Here phase 12
+#     started from the embedded 6f mean, sha256 711e6ddd...)
+reach=(--dataset synthetic --batch-size 2 --accumulate 2 --schedule kitti "${bf16[@]}" --threads "$threads"
+       --num-workers 1 --checkpoint-every 25 --snapshot-every 25 --log-every 5 --quiet --resume --lr 3e-5
+       --freeze-feature-bn --synthetic-textures matplotlib skimage --synthetic-count 8000
+       --synthetic-version 1 2 --synthetic-size 256 512 256 512 256 768 --crop 256 512)
+deeppruner train --config best-kitti "${reach[@]}" --synthetic-seed 55 --seed 3 \
+  --init "$run/best_mean.pt" --max-steps "$p12" --out "$run/phase12"
+deeppruner average $(snapshots phase12 25 25 "$p12") -o "$run/phase12_mean.pt"
+deeppruner average "$run/best_mean.pt" "$run/phase12_mean.pt" -o "$run/best_reach.pt"
 
 # 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's), the
 #    network alone (--filter none), as benchmarks/NOTES_train.md compares trained files; drop it
 #    for what `deeppruner predict` gives with its default weighted median.
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
-  --model "$run/best_mean.pt" --preset best-kitti --precision exact --filter none --json "$run/heldout.json"
+  --model "$run/best_reach.pt" --preset best-kitti --precision exact --filter none --json "$run/heldout.json"
 
 # 8. The Fast default (preset fast-kitti): its feature extractor starts from the Best model's
 #    (phase 3, step 1350; 290 of Fast's 296 feature tensors fit by position: Fast lacks one SPP
@@ -246,8 +265,20 @@ for r in a:26:"$pf11a" b:27:"$pf11b"; do
     --init "$run/fast10_mean.pt" --synthetic-seed "$seed" --checkpoint-every 25 --snapshot-every 25
 done
 deeppruner average $(snapshots fast11a 25 25 "$pf11a") $(snapshots fast11b 25 25 "$pf11b") -o "$run/fast_mean.pt"
+# 8j. Fast phases F12a and F12b (reach): two runs of 6g's recipe from 8i's mean (seeds 51 and 52,
+#     run seeds 1 and 2; bf16 on an AVX512-BF16 EPYC, side by side, about 5.5 s a step each), the
+#     mean of both runs' steps 25-400 (32 files) averaged element-wise with the 8i mean, stored in
+#     float16 (benchmarks/NOTES_train.md, sessions of 2026-12-24 17:55 and 21:02 UTC).  (Here both
+#     started from the embedded float16 copy of the 8i mean, sha256 ff48661d...)
+for r in a:51:1:"$pf12a" b:52:2:"$pf12b"; do
+  IFS=: read -r name seed runseed steps <<< "$r"
+  deeppruner train --config fast-kitti "${reach[@]}" --synthetic-seed "$seed" --seed "$runseed" \
+    --init "$run/fast_mean.pt" --max-steps "$steps" --out "$run/fast12$name"
+done
+deeppruner average $(snapshots fast12a 25 25 "$pf12a") $(snapshots fast12b 25 25 "$pf12b") -o "$run/fast12_mean.pt"
+deeppruner average "$run/fast_mean.pt" "$run/fast12_mean.pt" -o "$run/fast_reach.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
-  --model "$run/fast_mean.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
+  --model "$run/fast_reach.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 
 # 9. Before embedding, choose on the validation sets (seed 1001, never the held-out seed 0): every
 #    pairing of the shipped and the new files, filtered as predict filters, for generator
@@ -256,11 +287,11 @@ deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 
 #    (benchmarks/validate_candidates.py caches each file's maps in --cache; with --maps-only, one
 #    process per file and set can fill that cache on its own core before the scoring run):
 for v in 1 2; do
-  echo "python benchmarks/validate_candidates.py --version $v --count $((v == 1 ? 100 : 300)) --cache $run/valcache --best shipped=best-kitti new=$run/best_mean.pt --fast shipped=fast-kitti new=$run/fast_mean.pt"
+  echo "python benchmarks/validate_candidates.py --version $v --count $((v == 1 ? 100 : 300)) --cache $run/valcache --best shipped=best-kitti new=$run/best_reach.pt --fast shipped=fast-kitti new=$run/fast_reach.pt"
 done
-# The embedded files are the two snapshot means (our format; Best float32, about 30 MB):
-echo "cp $run/best_mean.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"
-echo "python -c \"from deeppruner.network.model import DeepPruner; from deeppruner.network.config import DeepPrunerConfig; from deeppruner.network.weights import load_weights, save_weights; m = DeepPruner(DeepPrunerConfig.preset('fast-kitti')); load_weights(m, '$run/fast_mean.pt'); save_weights(m, 'src/deeppruner/assets/fast_kitti_synthetic.pt', half=True)\"   # Fast: float16 storage (15 MB; held-out EPE moved 0.001 px)"
+# The embedded files are the two means of step 6g and 8j (our format; Best float32, about 30 MB):
+echo "cp $run/best_reach.pt src/deeppruner/assets/best_kitti_synthetic.pt   # to embed it"
+echo "python -c \"from deeppruner.network.model import DeepPruner; from deeppruner.network.config import DeepPrunerConfig; from deeppruner.network.weights import load_weights, save_weights; m = DeepPruner(DeepPrunerConfig.preset('fast-kitti')); load_weights(m, '$run/fast_reach.pt'); save_weights(m, 'src/deeppruner/assets/fast_kitti_synthetic.pt', half=True)\"   # Fast: float16 storage (15 MB; held-out EPE moved 0.001 px)"
 
 # 10. What predict/evaluate/demo/serve run by default is the pair of the two files, each pixel
 #     from the network with the narrower confidence range, then the weighted median filter
@@ -276,20 +307,23 @@ echo "deeppruner evaluate --dataset synthetic --count 20 --size 256 512 --precis
 #     (--candidates 4) and each candidate's 5x5 patch correlation as an input (--ncc-window 5;
 #     about 32 minutes on 2 AVX2 cores); chosen on the validation sets of step 9
 #     (benchmarks/NOTES_train.md), embedded as src/deeppruner/assets/fusion_best_fast.pt.  It
-#     belongs to the two embedded files: after embedding a new Best or Fast, run this step again.
-#     The maps take SGM from deeppruner.inference.fusing.SGM_CANDIDATE, since 2026-12-24 the
-#     ternary census; the embedded fusion was trained on the binary census's maps and validated
-#     with ternary ones at least as well as a fusion trained on them (benchmarks/NOTES_train.md).
-python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out "$run/fusion_data" &
-python recipes/train_fusion.py maps --version 2 --seed 7002 --count 400 --out "$run/fusion_data" \
+#     belongs to the two embedded files: after embedding a new Best or Fast, run this step again
+#     (or, before embedding, name the candidate files with --best FILE --fast FILE; the Fast as it
+#     would be embedded, in float16).  --precision fp32 everywhere, since the embedded fusion's
+#     maps were float32 (bf16 maps are faster here, but like for like).  The maps take SGM from
+#     deeppruner.inference.fusing.SGM_CANDIDATE, the ternary census (the embedded fusion of
+#     2026-12-25 was trained on such maps, 2.9-3.0 s a pair each, two processes side by side on
+#     the AVX512-BF16 EPYC: benchmarks/NOTES_train.md).
+python recipes/train_fusion.py maps --version 1 --seed 7001 --count 400 --out "$run/fusion_data" --precision fp32 &
+python recipes/train_fusion.py maps --version 2 --seed 7002 --count 400 --out "$run/fusion_data" --precision fp32 \
   --texture-dir /usr/share/backgrounds &
 wait
-python recipes/train_fusion.py maps --version 1 --seed 7003 --count 200 --out "$run/fusion_data" &
-python recipes/train_fusion.py maps --version 2 --seed 7004 --count 200 --out "$run/fusion_data" \
+python recipes/train_fusion.py maps --version 1 --seed 7003 --count 200 --out "$run/fusion_data" --precision fp32 &
+python recipes/train_fusion.py maps --version 2 --seed 7004 --count 200 --out "$run/fusion_data" --precision fp32 \
   --texture-dir /usr/share/backgrounds &
 wait
-python recipes/train_fusion.py maps --version 1 --seed 7005 --count 400 --out "$run/fusion_data" &
-python recipes/train_fusion.py maps --version 2 --seed 7006 --count 400 --out "$run/fusion_data" \
+python recipes/train_fusion.py maps --version 1 --seed 7005 --count 400 --out "$run/fusion_data" --precision fp32 &
+python recipes/train_fusion.py maps --version 2 --seed 7006 --count 400 --out "$run/fusion_data" --precision fp32 \
   --texture-dir /usr/share/backgrounds &
 wait
 python recipes/train_fusion.py train --data "$run/fusion_data" --steps 3000 --scale 2 --candidates 4 \

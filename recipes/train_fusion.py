@@ -36,7 +36,6 @@ lets it resume.  The numbers it gave are in ``benchmarks/NOTES_train.md``.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import time
 from dataclasses import asdict
@@ -47,25 +46,17 @@ import torch
 import torch.nn.functional as F
 
 from deeppruner.data import open_dataset
+from deeppruner.errors import DeepPrunerInputError
 from deeppruner.inference.fusing import FUSION_PARTS, sgm_candidate
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.precision import PRECISIONS, resolve_precision
 from deeppruner.network.fusion import FusionConfig, FusionNet, save_fusion
-from deeppruner.network.model import default_weights_path
+from deeppruner.network.model import weights_sha256
 
 SIZE = (256, 512)
 CROP = (128, 256)
 MAPS = ("dm", "db", "df", "um", "ub", "uf")  # filtered pick, Best, Fast; then their range widths
 SGM_MAPS = ("dsg", "usg")  # the SGM candidate and its left-right difference (--candidates 4)
-
-
-def _weights_sha256(spec: str) -> str:
-    """The sha256 of the weights file behind a preset or a path."""
-    path = Path(default_weights_path(spec) or spec)
-    try:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError as error:
-        raise SystemExit(f"error: {path}: cannot read the weights ({error.strerror})") from None
 
 
 def _models_of(path: Path) -> str | None:
@@ -74,23 +65,43 @@ def _models_of(path: Path) -> str | None:
         return str(z["models"]) if "models" in z.files else None
 
 
-def _identity(models: str) -> list[str]:
-    """What a ``models`` record (``SPEC:SHA256 SPEC:SHA256 precision:P``) says of the maps: each
-    weights file's hash and the precision, not the names the files were given."""
-    return [word.rsplit(":", 1)[1] for word in models.split()]
+def _identity(models: str) -> list[str] | None:
+    """What a ``models`` record (JSON: ``{"parts": [{"spec", "sha256"}, ...], "precision"}``) says
+    of the maps: each weights file's hash and the precision, not the names the files were given;
+    None for a record in another form."""
+    try:
+        record = json.loads(models)
+        return [part["sha256"] for part in record["parts"]] + [record["precision"]]
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
+def _described(models: str) -> str:
+    """A ``models`` record for an error line: ``SPEC (sha256 12 hex) + SPEC (...), precision P``."""
+    try:
+        record = json.loads(models)
+        return " + ".join(f"{part['spec']} ({part['sha256'][:12]})" for part in record["parts"]) + \
+            f", precision {record['precision']}"
+    except (ValueError, KeyError, TypeError):
+        return models
 
 
 def check_folder(out: Path, parts: tuple[str, str], precision: str = "auto") -> str:
     """The ``models`` record of ``parts`` run at ``precision``, after checking that the pairs
     already in ``out`` (if any) were made the same way: a fusion must learn one pair's maps only."""
-    models = " ".join(f"{spec}:{_weights_sha256(spec)}" for spec in parts)
-    models += f" precision:{resolve_precision(precision)}"
+    try:
+        hashes = [weights_sha256(spec) for spec in parts]
+    except DeepPrunerInputError as error:
+        raise SystemExit(f"error: {error}") from None
+    models = json.dumps({"parts": [{"spec": str(spec), "sha256": sha} for spec, sha in zip(parts, hashes)],
+                         "precision": resolve_precision(precision)})
     stored = next((f for f in sorted(out.glob("*.npz")) if not f.name.endswith(".tmp.npz")), None)
     found = None if stored is None else _models_of(stored)
     # the hashes decide (one file may be named by two paths); a pair stored before the record
     # existed may come from any earlier embedded pair
     if stored is not None and (found is None or _identity(found) != _identity(models)):
-        raise SystemExit(f"error: {stored}: made by {found or 'unrecorded weights'}, not by {models}; "
+        raise SystemExit(f"error: {stored}: made by {_described(found) if found else 'unrecorded weights'}, "
+                         f"not by {_described(models)}; "
                          "use another --out")
     return models
 

@@ -130,18 +130,16 @@ def test_filter_joint_filters_every_part_of_a_combination_together():
 
 
 def test_the_embedded_best_weighs_less_in_the_joint_filter_and_only_the_embedded_file(tmp_path):
-    import hashlib
     import math
     import shutil
 
     from deeppruner.inference.combine import EMBEDDED_FILTER_WEIGHTS
-    from deeppruner.network.model import default_weights_path
+    from deeppruner.network.model import default_weights_path, weights_sha256
 
     # The weight was chosen for this file (benchmarks/NOTES_train.md): a new embedded Best needs
     # it measured again, and this checksum updated with it.
     path = default_weights_path("best-kitti")
-    assert hashlib.sha256(path.read_bytes()).hexdigest() == \
-        "711e6ddd83ca25c39c6d89d2ef719008378323f33c6590b23bb8e2e63272942b"
+    assert weights_sha256("best-kitti") == "cef02d504ada58fe13f530bcc2e9ef818a6ac7fe81c5da866d4cb91c3313ce57"
     assert EMBEDDED_FILTER_WEIGHTS["best-kitti"] == pytest.approx(math.exp(-0.5))
     default = load_predictor(precision="exact", filter="joint")
     assert default.base.candidate_weights() == (pytest.approx(math.exp(-0.5)), 1.0)

@@ -127,15 +127,13 @@ def test_fusion_runs_after_the_median_of_the_pick_and_improves_the_demo_pair():
 
 
 def test_the_embedded_networks_are_the_files_the_fusion_was_trained_on():
-    import hashlib
-
     from deeppruner.inference.fusing import FUSION_PARTS, FUSION_TRAINED_ON
-    from deeppruner.network.model import default_weights_path
+    from deeppruner.network.model import default_weights_path, weights_sha256
 
     for preset in FUSION_PARTS:
         path = default_weights_path(preset)
         assert path is not None, preset
-        assert hashlib.sha256(path.read_bytes()).hexdigest() == FUSION_TRAINED_ON[preset], (
+        assert weights_sha256(preset) == FUSION_TRAINED_ON[preset], (
             f"{path} changed: train the fusion again on the new pair (recipes/default_model.sh step 11)")
 
 

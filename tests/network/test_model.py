@@ -432,3 +432,18 @@ def test_forward_and_prepare_refuse_what_is_not_rgb():
         with pytest.raises(ValueError, match="expected an HxWx3 uint8 RGB image"):
             model.prepare(image)
     assert model.prepare(np.zeros((8, 9, 3), np.uint8)).shape == (1, 3, 8, 9)
+
+
+def test_weights_sha256_hashes_the_file_behind_a_preset_or_a_path(tmp_path):
+    import hashlib
+
+    from deeppruner import DeepPrunerInputError
+    from deeppruner.network.model import default_weights_path, weights_sha256
+
+    embedded = default_weights_path("fast-kitti")
+    assert weights_sha256("fast-kitti") == hashlib.sha256(embedded.read_bytes()).hexdigest()
+    (tmp_path / "w.pt").write_bytes(b"weights")
+    assert weights_sha256(tmp_path / "w.pt") == weights_sha256(str(tmp_path / "w.pt")) == \
+        hashlib.sha256(b"weights").hexdigest()
+    with pytest.raises(DeepPrunerInputError, match=r"nope.pt: cannot read the weights \(No such file"):
+        weights_sha256(tmp_path / "nope.pt")

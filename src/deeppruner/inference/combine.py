@@ -37,12 +37,13 @@ EMBEDDED_FILTER_WEIGHTS: Mapping[str, float] = MappingProxyType({"best-kitti": m
 """Preset -> prior weight of its *embedded* network's candidates in the joint filter (others 1).
 
 The embedded Best's confidence ranges are narrower than its errors warrant next to the embedded
-Fast's (on the 300 version-2 validation pairs its own bad-2 is 55.0 % against Fast's 42.7 %),
+Fast's (on the 300 version-2 validation pairs its own bad-2 is 54.9 % against Fast's 42.4 %),
 so its candidates count exp(-0.5) as much: the same as widening its ranges by 5 px before the
 filter's exp(-uncertainty / 10 px).  Chosen among exp(-0.25), exp(-0.5), exp(-0.75) on the
 validation sets (100 version-1 pairs, 300 of version 2), for each embedded pair from its
 introduction to that of 2026-12-18, again for the Fast file of 2026-12-20 02:40 UTC, for the
-pair embedded on 2026-12-22 and for its Fast of 04:30 UTC that day (the re-averaged files
+pair embedded on 2026-12-22, for its Fast of 04:30 UTC that day and for the pair of 2026-12-25
+(which reaches to 192 px; the re-averaged files
 embedded at 05:15 and at 07:35 UTC, and that of 2026-12-21 22:17 UTC, were scored at exp(-0.5)
 only; ``benchmarks/NOTES_train.md``).  It belongs to the embedded Best file it was measured with
 (``tests/inference/test_combine.py`` pins the file's checksum), so a checkpoint file, an ONNX

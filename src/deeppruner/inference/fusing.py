@@ -24,8 +24,8 @@ FUSION_PARTS = ("best-kitti", "fast-kitti")
 """The ``--model`` parts the embedded fusion was trained for (their embedded weights), in order."""
 
 FUSION_TRAINED_ON = {
-    "best-kitti": "711e6ddd83ca25c39c6d89d2ef719008378323f33c6590b23bb8e2e63272942b",
-    "fast-kitti": "ff48661d2b7f83955ae86e8124f591a35c20a2d0d28f9861fd70d52912e64aab",
+    "best-kitti": "cef02d504ada58fe13f530bcc2e9ef818a6ac7fe81c5da866d4cb91c3313ce57",
+    "fast-kitti": "ab57bc8920b008b9bb0ab4a4eafdbe1c82057611412adb173438b73e91cc8a79",
 }
 """sha256 of the embedded weights files whose maps trained the embedded fusion: a new Best or Fast
 file needs a new fusion (``recipes/default_model.sh`` step 11; ``tests/inference/test_fusing.py``

@@ -265,6 +265,24 @@ def default_weights_path(preset: str) -> Path | None:
     return path if path.is_file() else None
 
 
+def weights_sha256(spec: str | Path) -> str:
+    """The sha256 (hex) of the weights file behind ``spec``: a preset's embedded file, else the path.
+
+    What records which weights made a result (the fusion's training maps, validation caches), so
+    the same bytes under two names count as one file.  Raises
+    :class:`~deeppruner.DeepPrunerInputError` naming the file when it cannot be read.
+    """
+    import hashlib
+
+    from ..errors import DeepPrunerInputError
+
+    path = default_weights_path(str(spec)) or Path(spec)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as error:
+        raise DeepPrunerInputError(f"{path}: cannot read the weights ({error.strerror})") from None
+
+
 def shipped_presets() -> list[str]:
     """Presets whose trained weights are installed with the package."""
     return [p for p in DEFAULT_WEIGHTS if default_weights_path(p) is not None]
