@@ -5,10 +5,18 @@ held-out seed 0) at ``--size`` (default 384x1024), one per generator version of 
 and disparity top of ``--max-disps``.  The default predictor runs on each at every ``--scales``
 value (numbers in (0, 1] or ``auto``); the script prints EPE / D1 / bad-2 (%), the mean
 seconds per pair and, for ``auto``, the scales it chose, per set and scale, and with
-``--json`` writes the rows to a file::
+``--json`` writes the rows (with each pair's scores) to a file::
 
     python benchmarks/scale_large_disparity.py --count 12 --seed 3003 --scales 1 auto \\
         --versions 1 2 --max-disps 320 256 192 128 [--precision bf16] [--json out.json]
+
+``--reaches R [R ...]`` also scores ``--scale auto`` as it would be with
+``RangeProbeConfig.reach`` = R, without running it: each pair is probed once
+(:func:`~deeppruner.inference.scaling.probe_disparity_range`) and takes its fixed-scale row's
+scores at the scale :func:`~deeppruner.inference.scaling.choose_scale` picks for R, so
+``--scales`` must hold every scale picked; each reach prints its per-pair EPE / D1 / bad-2
+difference from the first (mean +- standard error).  (Where ``--vertical-align auto`` resamples a
+pair, the real ``auto`` probes the resampled pair again and may pick otherwise; rare.)
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import json
 import platform
 import time
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -27,7 +36,15 @@ from deeppruner.data.synthetic import SyntheticConfig
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.notes import prediction_notes
-from deeppruner.inference.scaling import DisparityRangeNote, parse_scale
+from deeppruner.inference.scaling import (DisparityRangeNote, RangeProbeConfig, choose_scale, parse_scale,
+                                          probe_disparity_range)
+
+
+def paired(a: np.ndarray, b: np.ndarray) -> str:
+    """``mean +- standard error`` of the per-pair differences ``a - b`` (pairs x metrics)."""
+    d = a - b
+    se = d.std(axis=0, ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.zeros(d.shape[1])
+    return ", ".join(f"{m:+.3f} +- {e:.3f}" for m, e in zip(d.mean(axis=0), se))
 
 
 def main() -> None:
@@ -42,9 +59,13 @@ def main() -> None:
     p.add_argument("--vertical-align", default="off")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--json", default=None)
+    p.add_argument("--reaches", type=float, nargs="*", default=[],
+                   help="score --scale auto at these RangeProbeConfig.reach values from the fixed-scale rows")
     args = p.parse_args()
     if args.seed == 0:
         p.error("--seed 0 is the held-out synthetic set; use a validation seed")
+    if any(not r > 0 for r in args.reaches):
+        p.error("--reaches: each reach must be > 0 px")
     torch.set_num_threads(args.threads)
     predictors = {s: load_predictor(precision=args.precision, scale=s, align=args.vertical_align)
                   for s in args.scales}
@@ -60,9 +81,12 @@ def main() -> None:
             rows: dict[object, list[list[float]]] = {s: [] for s in args.scales}
             chosen: dict[object, Counter] = {s: Counter() for s in args.scales}
             reach = []
+            estimates = []
             for i in range(args.count):
                 s = data.load(i)
                 reach.append(float(np.percentile(s.disparity[s.valid], 99)))
+                if args.reaches:
+                    estimates.append(probe_disparity_range(s.left, s.right))
                 for scale, predictor in predictors.items():
                     start = time.perf_counter()
                     with prediction_notes() as notes:
@@ -79,7 +103,24 @@ def main() -> None:
                 print(f"  --scale {scale!s:<5} {m[0]:7.3f} / {m[1]:6.2f} / {m[2]:6.2f} / {m[3]:6.2f} s  {picks}")
                 report.append({"version": version, "max_disp": top, "scale": scale, "epe": m[0], "d1": m[1],
                                "bad2": m[2], "seconds": m[3], "chosen": dict(chosen[scale]),
-                               "true_p99_mean": float(np.mean(reach))})
+                               "true_p99_mean": float(np.mean(reach)), "pairs": values})
+            first = None
+            for r in args.reaches:
+                config = replace(RangeProbeConfig(), reach=r)
+                picks = [choose_scale(e, config) for e in estimates]
+                missing = sorted({sc for sc in picks if sc not in rows}, reverse=True)
+                if missing:
+                    raise SystemExit(f"error: --reaches {r:g} picks --scale {', '.join(map(str, missing))}; "
+                                     "add it to --scales")
+                values = np.array([rows[sc][i][:3] for i, sc in enumerate(picks)])
+                m = values.mean(axis=0)
+                first = values if first is None else first
+                counts = ", ".join(f"{k:g} x{v}" for k, v in sorted(Counter(picks).items(), reverse=True))
+                print(f"  reach {r:<6g} {m[0]:7.3f} / {m[1]:6.2f} / {m[2]:6.2f}   {counts}; "
+                      f"minus reach {args.reaches[0]:g}: {paired(values, first)}")
+                report.append({"version": version, "max_disp": top, "reach": r, "epe": m[0], "d1": m[1],
+                               "bad2": m[2], "chosen": dict(Counter(map(str, picks))),
+                               "probe": [e.disparity for e in estimates], "pairs": values.tolist()})
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "precision": precision, "rows": report}, f, indent=1)
