@@ -178,12 +178,13 @@ def test_load_predictor_default_is_the_filtered_combination_of_both_embedded_net
 
 
 def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo_pair():
-    # Measured on an EPYC (exact precision, shipped weights, filtered), seed 0 / seed 3 (this
-    # test's): best-kitti EPE 5.141 / 5.027 px, bad-2 40.77 / 40.36 %; best-kitti+fast-kitti, the
-    # pick filtered (--filter median) 4.426 / 4.369 px, 30.72 / 30.36 %; both maps filtered
-    # jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.423 / 4.406 px,
-    # 29.67 / 29.30 % (unweighted, seed 3: 4.369 px, 28.42 %). Best gives 37.5 % of the pick's
-    # pixels; the joint map differs from the pick's on 94 %.
+    # Measured on an EPYC (exact precision, the weights embedded on 2026-12-25, filtered), seed 0
+    # / seed 3 (this test's): best-kitti EPE 4.757 / 4.711 px, bad-2 39.38 / 39.26 %;
+    # best-kitti+fast-kitti, the pick filtered (--filter median) 4.353 / 4.343 px, 29.90 / 29.97 %;
+    # both maps filtered jointly with Best's candidates weighted exp(-0.5) (--filter joint) 4.387
+    # / 4.386 px, 29.18 / 28.69 %. Best gives 36.9 % of the pick's pixels.  (With the files
+    # before, Best alone was 0.66 px worse than the pick, now 0.37: the Best of 2026-12-25 is the
+    # better one on this pair.)
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])
@@ -200,7 +201,7 @@ def test_combination_equals_combining_the_parts_and_beats_best_alone_on_the_demo
 
     best_f = filter_disparity(outputs[0][0], left, outputs[0][1])
     both_f = filter_disparity(d, left, u)
-    assert epe(both_f, gt, valid) < epe(best_f, gt, valid) - 0.5
+    assert epe(both_f, gt, valid) < epe(best_f, gt, valid) - 0.25
     assert bad_pixel(both_f, gt, valid, 2.0) < bad_pixel(best_f, gt, valid, 2.0) - 4.0
     joint_f = filter_disparity(np.stack([o[0] for o in outputs]), left, np.stack([o[1] for o in outputs]),
                                map_weights=both.candidate_weights())
