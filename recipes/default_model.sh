@@ -12,7 +12,7 @@
 # shared cores one thread beat two), P1_STEPS, P2_STEPS, P3_STEPS, P4_STEPS,
 # P5_STEPS, P6_STEPS, P7_STEPS, P9_STEPS, P10_STEPS, FAST_STEPS, F3_STEPS, F4_STEPS, F5_STEPS,
 # F6_STEPS, F7A_STEPS, F7B_STEPS, F8A_STEPS, F9_STEPS, P11_STEPS, F10A_STEPS, F10B_STEPS,
-# F11A_STEPS, F11B_STEPS, P12_STEPS, F12A_STEPS, F12B_STEPS.
+# F11A_STEPS, F11B_STEPS, PR_STEPS, FRA_STEPS, FRB_STEPS.
 set -euo pipefail
 run=${1:-runs/default-best}
 threads=${THREADS:-1}
@@ -39,9 +39,9 @@ pf10a=${F10A_STEPS:-575} # 8h: F10a's steps 300-pf10a (lr 1e-4) and F10b's 25-pf
 pf10b=${F10B_STEPS:-575} # (lr 3e-5), both from the 8g mean, averaged (8h; shipped until 2026-12-22 04:30 UTC)
 pf11a=${F11A_STEPS:-400} # the shipped Fast: F11a's and F11b's steps 25-400 (both lr 3e-5, from the
 pf11b=${F11B_STEPS:-400} # 8h mean), averaged (8i; shipped until 2026-12-25; steps 25-150 until 2026-12-22 07:30 UTC)
-p12=${P12_STEPS:-200}    # the shipped Best: the 6f mean averaged with phase 12's steps 25-200 mean (6g)
-pf12a=${F12A_STEPS:-400} # the shipped Fast: the 8i mean averaged with the mean of F12a's and F12b's
-pf12b=${F12B_STEPS:-400} # steps 25-400 (8j)
+pr=${PR_STEPS:-200}     # the shipped Best: the 6f mean averaged with phase R's steps 25-200 mean (6g)
+pfra=${FRA_STEPS:-400}  # the shipped Fast: the 8i mean averaged with the mean of FRa's and FRb's
+pfrb=${FRB_STEPS:-400}  # steps 25-400 (8j)
 mkdir -p "$run"
 # The snapshot files of run DIR from step FIRST to LAST, every EVERY steps (for deeppruner average).
 snapshots() { for s in $(seq "$2" "$3" "$4"); do echo "$run/$1/snapshots/step_$s.pt"; done; }
@@ -145,22 +145,22 @@ deeppruner train "${late[@]}" --out "$run/phase11" --max-steps "$p11" --lr 1e-4 
   --synthetic-version 1 2 --snapshot-every 25
 deeppruner average $(snapshots phase9 25 25 "$p9") \
   $(snapshots phase10 25 25 "$p10") $(snapshots phase11 25 25 "$p11") -o "$run/best_mean.pt"
-# 6g. Phase 12 (reach: disparities beyond 128 px): from that mean (shipped until 2026-12-25) at lr
+# 6g. Phase R (reach: disparities beyond 128 px): from that mean (shipped until 2026-12-25) at lr
 #     3e-5, 2 batches of 2 accumulated, the v1 + v2 mix with a third of the 8000 fresh pairs
 #     generated at 256x768 (disparities to 192 px) and two thirds at 256x512, all cropped to
 #     256x512 (--synthetic-size), seed 55, run seed 3, the package photos only.  Its steps 25-200
 #     alone cost in-range error (v2 +0.20 px); the shipped Best is the element-wise mean of the 6f
 #     mean and that 8-snapshot mean, which keeps the in-range error and 60 % of the far gain
-#     (benchmarks/NOTES_train.md, sessions of 2026-12-24 17:55 and 21:02 UTC).  (Here phase 12
+#     (benchmarks/NOTES_train.md, sessions of 2026-12-24 17:55 and 21:02 UTC).  (Here phase R
 #     started from the embedded 6f mean, sha256 711e6ddd...)
 reach=(--dataset synthetic --batch-size 2 --accumulate 2 --schedule kitti "${bf16[@]}" --threads "$threads"
        --num-workers 1 --checkpoint-every 25 --snapshot-every 25 --log-every 5 --quiet --resume --lr 3e-5
        --freeze-feature-bn --synthetic-textures matplotlib skimage --synthetic-count 8000
        --synthetic-version 1 2 --synthetic-size 256 512 256 512 256 768 --crop 256 512)
 deeppruner train --config best-kitti "${reach[@]}" --synthetic-seed 55 --seed 3 \
-  --init "$run/best_mean.pt" --max-steps "$p12" --out "$run/phase12"
-deeppruner average $(snapshots phase12 25 25 "$p12") -o "$run/phase12_mean.pt"
-deeppruner average "$run/best_mean.pt" "$run/phase12_mean.pt" -o "$run/best_reach.pt"
+  --init "$run/best_mean.pt" --max-steps "$pr" --out "$run/phase_reach"
+deeppruner average $(snapshots phase_reach 25 25 "$pr") -o "$run/phase_reach_mean.pt"
+deeppruner average "$run/best_mean.pt" "$run/phase_reach_mean.pt" -o "$run/best_reach.pt"
 
 # 7. Held-out synthetic set (20 pairs, 256x512, seed 0, generator version 1: the README's), the
 #    network alone (--filter none), as benchmarks/NOTES_train.md compares trained files; drop it
@@ -265,18 +265,19 @@ for r in a:26:"$pf11a" b:27:"$pf11b"; do
     --init "$run/fast10_mean.pt" --synthetic-seed "$seed" --checkpoint-every 25 --snapshot-every 25
 done
 deeppruner average $(snapshots fast11a 25 25 "$pf11a") $(snapshots fast11b 25 25 "$pf11b") -o "$run/fast_mean.pt"
-# 8j. Fast phases F12a and F12b (reach): two runs of 6g's recipe from 8i's mean (seeds 51 and 52,
+# 8j. Fast phases FRa and FRb (reach): two runs of 6g's recipe from 8i's mean (seeds 51 and 52,
 #     run seeds 1 and 2; bf16 on an AVX512-BF16 EPYC, side by side, about 5.5 s a step each), the
 #     mean of both runs' steps 25-400 (32 files) averaged element-wise with the 8i mean, stored in
 #     float16 (benchmarks/NOTES_train.md, sessions of 2026-12-24 17:55 and 21:02 UTC).  (Here both
 #     started from the embedded float16 copy of the 8i mean, sha256 ff48661d...)
-for r in a:51:1:"$pf12a" b:52:2:"$pf12b"; do
+for r in a:51:1:"$pfra" b:52:2:"$pfrb"; do
   IFS=: read -r name seed runseed steps <<< "$r"
   deeppruner train --config fast-kitti "${reach[@]}" --synthetic-seed "$seed" --seed "$runseed" \
-    --init "$run/fast_mean.pt" --max-steps "$steps" --out "$run/fast12$name"
+    --init "$run/fast_mean.pt" --max-steps "$steps" --out "$run/fast_reach_$name"
 done
-deeppruner average $(snapshots fast12a 25 25 "$pf12a") $(snapshots fast12b 25 25 "$pf12b") -o "$run/fast12_mean.pt"
-deeppruner average "$run/fast_mean.pt" "$run/fast12_mean.pt" -o "$run/fast_reach.pt"
+deeppruner average $(snapshots fast_reach_a 25 25 "$pfra") $(snapshots fast_reach_b 25 25 "$pfrb") \
+  -o "$run/fast_reach_mean.pt"
+deeppruner average "$run/fast_mean.pt" "$run/fast_reach_mean.pt" -o "$run/fast_reach.pt"
 deeppruner evaluate --dataset synthetic --synthetic-version 1 --count 20 --size 256 512 \
   --model "$run/fast_reach.pt" --preset fast-kitti --precision exact --filter none --json "$run/heldout_fast.json"
 

@@ -26,13 +26,13 @@ Versions (``SyntheticConfig.version``)
   matplotlib raises a one-line :class:`DeepPrunerInputError`; ``photo_textures=False``
   reproduces what it generated without matplotlib.
 
-The README's held-out numbers (EPE 11.63 px / D1 67.0 % for the default model, 55.18 px /
-97.5 % untrained) and the shipped model's training data are **version 1**: the held-out set is
+The README's held-out numbers (EPE 1.15 px / D1 4.2 % for the default embedded on 2026-12-25,
+55.18 px / 97.5 % untrained) are on **version 1**: the held-out set is
 ``SyntheticStereo(count=20, size=(256, 512), seed=0, version=1)`` (matplotlib installed, as in
 the test environment; had it been missing, add ``photo_textures=False``), reachable as
-``open_dataset("synthetic", count=20, version=1)``.  The CLI has no version flag yet: write the
-set with ``write_sceneflow_layout(DIR, 20, (256, 512), seed=0, version=1)`` and run
-``deeppruner evaluate --dataset synthetic --root DIR``.  The shipped demo pair is version 1 too.
+``open_dataset("synthetic", count=20, version=1)`` and scored by ``deeppruner evaluate --dataset
+synthetic --count 20 --size 256 512`` (``--synthetic-version 2`` for the version-2 set; the
+shipped networks trained on both versions).  The shipped demo pair is version 1 too.
 
 Scene model
 -----------
