@@ -65,25 +65,30 @@ def _models_of(path: Path) -> str | None:
         return str(z["models"]) if "models" in z.files else None
 
 
-def _identity(models: str) -> list[str] | None:
-    """What a ``models`` record (JSON: ``{"parts": [{"spec", "sha256"}, ...], "precision"}``) says
-    of the maps: each weights file's hash and the precision, not the names the files were given;
-    None for a record in another form."""
+def _record(models: str) -> tuple[list[dict], str] | None:
+    """The parts (``{"spec", "sha256"}`` each) and the precision of a ``models`` record (JSON),
+    or None for a record in another form."""
     try:
         record = json.loads(models)
-        return [part["sha256"] for part in record["parts"]] + [record["precision"]]
+        parts = [{"spec": str(part["spec"]), "sha256": str(part["sha256"])} for part in record["parts"]]
+        return parts, str(record["precision"])
     except (ValueError, KeyError, TypeError):
         return None
 
 
+def _identity(models: str) -> list[str] | None:
+    """What a ``models`` record says of the maps: each weights file's hash and the precision,
+    not the names the files were given; None for a record in another form."""
+    record = _record(models)
+    return None if record is None else [part["sha256"] for part in record[0]] + [record[1]]
+
+
 def _described(models: str) -> str:
     """A ``models`` record for an error line: ``SPEC (sha256 12 hex) + SPEC (...), precision P``."""
-    try:
-        record = json.loads(models)
-        return " + ".join(f"{part['spec']} ({part['sha256'][:12]})" for part in record["parts"]) + \
-            f", precision {record['precision']}"
-    except (ValueError, KeyError, TypeError):
+    record = _record(models)
+    if record is None:
         return models
+    return " + ".join(f"{part['spec']} ({part['sha256'][:12]})" for part in record[0]) + f", precision {record[1]}"
 
 
 def check_folder(out: Path, parts: tuple[str, str], precision: str = "auto") -> str:
