@@ -8,7 +8,8 @@ only, so :func:`check_fusion_parts` refuses any other model.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -23,10 +24,10 @@ __all__ = ["FUSION_PARTS", "FUSION_TRAINED_ON", "SGM_CANDIDATE", "SGM_MAX_WIDTH"
 FUSION_PARTS = ("best-kitti", "fast-kitti")
 """The ``--model`` parts the embedded fusion was trained for (their embedded weights), in order."""
 
-FUSION_TRAINED_ON = {
+FUSION_TRAINED_ON: Mapping[str, str] = MappingProxyType({
     "best-kitti": "cef02d504ada58fe13f530bcc2e9ef818a6ac7fe81c5da866d4cb91c3313ce57",
     "fast-kitti": "ab57bc8920b008b9bb0ab4a4eafdbe1c82057611412adb173438b73e91cc8a79",
-}
+})
 """sha256 of the embedded weights files whose maps trained the embedded fusion: a new Best or Fast
 file needs a new fusion (``recipes/default_model.sh`` step 11; ``tests/inference/test_fusing.py``
 checks that the installed files are these)."""
@@ -36,7 +37,8 @@ SGM_CANDIDATE = SGMConfig(max_disparity=192, census_tolerance=2.0)
 """The semi-global matching a four-candidate fusion takes as its last candidate (the networks'
 disparity range; a ternary census that ignores grey-level differences up to 2, which sensor noise
 flips in a binary census: with the patch-correlation fusion it validated better than the binary
-census the fusion was trained on, ``benchmarks/NOTES_train.md``, 2026-12-24)."""
+census that fusion was trained on, ``benchmarks/NOTES_train.md``, 2026-12-24; the fusion embedded
+on 2026-12-25 was trained on its maps)."""
 
 SGM_MAX_WIDTH = 32.0
 """Cap (px) of the SGM candidate's uncertainty, its left-right difference (unbounded where the
