@@ -10,13 +10,17 @@ seconds per pair and, for ``auto``, the scales it chose, per set and scale, and 
     python benchmarks/scale_large_disparity.py --count 12 --seed 3003 --scales 1 auto \\
         --versions 1 2 --max-disps 320 256 192 128 [--precision bf16] [--json out.json]
 
-``--reaches R [R ...]`` also scores ``--scale auto`` as it would be with
-``RangeProbeConfig.reach`` = R, without running it: each pair is probed once
-(:func:`~deeppruner.inference.scaling.probe_disparity_range`) and takes its fixed-scale row's
-scores at the scale :func:`~deeppruner.inference.scaling.choose_scale` picks for R, so
-``--scales`` must hold every scale picked; each reach prints its per-pair EPE / D1 / bad-2
-difference from the first (mean +- standard error).  (Where ``--vertical-align auto`` resamples a
-pair, the real ``auto`` probes the resampled pair again and may pick otherwise; rare.)
+``--reaches R [R ...]`` (and ``--quantiles Q [Q ...]``, default 95) also scores ``--scale auto``
+as it would be with ``RangeProbeConfig(reach=R, quantile=Q)``, without running it: each pair is
+probed (:func:`~deeppruner.inference.scaling.probe_disparity_range`, once per quantile) and takes
+its fixed-scale row's scores at the scale :func:`~deeppruner.inference.scaling.choose_scale`
+picks, so ``--scales`` must hold every scale picked; each rule prints its per-pair EPE / D1 /
+bad-2 difference from the first (mean +- standard error).  ``--from-json FILE`` scores such rules
+on the per-pair rows of an earlier run's JSON (its pairs regenerated and probed; no network
+runs).  (Where ``--vertical-align auto`` resamples a pair, the real ``auto`` probes the resampled
+pair again and may pick otherwise; rare.)
+
+    python benchmarks/scale_large_disparity.py --from-json out.json --reaches 144 160 --quantiles 95 98
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import platform
 import time
 from collections import Counter
 from dataclasses import replace
+from itertools import product
 
 import numpy as np
 import torch
@@ -47,6 +52,61 @@ def paired(a: np.ndarray, b: np.ndarray) -> str:
     return ", ".join(f"{m:+.3f} +- {e:.3f}" for m, e in zip(d.mean(axis=0), se))
 
 
+def score_rules(rows: dict[object, list[list[float]]], estimates: dict[float, list],
+                reaches: list[float], quantiles: list[float]) -> list[dict]:
+    """Print and return ``--scale auto``'s scores under each rule (reach x quantile) on one set:
+    each pair's fixed-scale scores (``rows[scale][pair]``: EPE, D1, bad-2, ...) at the scale the
+    rule picks from the pair's probe (``estimates[quantile][pair]``); differences from the first."""
+    out: list[dict] = []
+    first = None
+    for r, q in product(reaches, quantiles):
+        config = replace(RangeProbeConfig(), reach=r, quantile=q)
+        picks = [choose_scale(e, config) for e in estimates[q]]
+        missing = sorted({sc for sc in picks if sc not in rows}, reverse=True)
+        if missing:
+            raise SystemExit(f"error: reach {r:g}, quantile {q:g} picks --scale {', '.join(map(str, missing))}; "
+                             "add it to --scales")
+        values = np.array([rows[sc][i][:3] for i, sc in enumerate(picks)])
+        m = values.mean(axis=0)
+        first = values if first is None else first
+        counts = ", ".join(f"{k:g} x{v}" for k, v in sorted(Counter(picks).items(), reverse=True))
+        print(f"  reach {r:<5g} q{q:<4g} {m[0]:7.3f} / {m[1]:6.2f} / {m[2]:6.2f}   {counts}; "
+              f"minus reach {reaches[0]:g} q{quantiles[0]:g}: {paired(values, first)}")
+        out.append({"reach": r, "quantile": q, "epe": m[0], "d1": m[1], "bad2": m[2],
+                    "chosen": dict(Counter(map(str, picks))), "probe": [e.disparity for e in estimates[q]],
+                    "pairs": values.tolist()})
+    return out
+
+
+def probes(left: np.ndarray, right: np.ndarray, quantiles: list[float]) -> dict[float, object]:
+    """The pair's probe at each quantile."""
+    return {q: probe_disparity_range(left, right, replace(RangeProbeConfig(), quantile=q)) for q in quantiles}
+
+
+def rules_from_json(path: str, reaches: list[float], quantiles: list[float]) -> list[dict]:
+    """Score the rules on the fixed-scale per-pair rows of an earlier run's JSON."""
+    with open(path) as f:
+        saved = json.load(f)
+    a = saved["args"]
+    print(f"rules on {path}: {a['count']} pairs a set at {a['size'][0]}x{a['size'][1]}, seed {a['seed']}, "
+          f"{saved['precision']}; EPE px / D1 % / bad-2 %")
+    report = []
+    for version, top in product(a["versions"], a["max_disps"]):
+        rows = {float(r["scale"]): r["pairs"] for r in saved["rows"]
+                if r.get("version") == version and r.get("max_disp") == top and "pairs" in r
+                and not isinstance(r.get("scale", "auto"), str)}
+        data = open_dataset("synthetic", count=a["count"], size=tuple(a["size"]), seed=a["seed"],
+                            config=SyntheticConfig(version=version, max_disp=top))
+        estimates: dict[float, list] = {q: [] for q in quantiles}
+        for i in range(a["count"]):
+            sample = data.load(i)
+            for q, e in probes(sample.left, sample.right, quantiles).items():
+                estimates[q].append(e)
+        print(f"version {version}, disparities up to {top:g} px")
+        report += [dict(version=version, max_disp=top, **row) for row in score_rules(rows, estimates, reaches, quantiles)]
+    return report
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--count", type=int, default=10)
@@ -61,11 +121,22 @@ def main() -> None:
     p.add_argument("--json", default=None)
     p.add_argument("--reaches", type=float, nargs="*", default=[],
                    help="score --scale auto at these RangeProbeConfig.reach values from the fixed-scale rows")
+    p.add_argument("--quantiles", type=float, nargs="+", default=[RangeProbeConfig().quantile],
+                   help="... and at these RangeProbeConfig.quantile values")
+    p.add_argument("--from-json", default=None, help="score --reaches/--quantiles on this run's JSON; no network runs")
     args = p.parse_args()
     if args.seed == 0:
         p.error("--seed 0 is the held-out synthetic set; use a validation seed")
-    if any(not r > 0 for r in args.reaches):
-        p.error("--reaches: each reach must be > 0 px")
+    if any(not r > 0 for r in args.reaches) or any(not 0 < q <= 100 for q in args.quantiles):
+        p.error("--reaches: each reach must be > 0 px; --quantiles: each in (0, 100]")
+    if args.from_json:
+        if not args.reaches:
+            p.error("--from-json needs --reaches")
+        report = rules_from_json(args.from_json, args.reaches, args.quantiles)
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump({"args": vars(args), "rows": report}, f, indent=1)
+        return
     torch.set_num_threads(args.threads)
     predictors = {s: load_predictor(precision=args.precision, scale=s, align=args.vertical_align)
                   for s in args.scales}
@@ -81,12 +152,13 @@ def main() -> None:
             rows: dict[object, list[list[float]]] = {s: [] for s in args.scales}
             chosen: dict[object, Counter] = {s: Counter() for s in args.scales}
             reach = []
-            estimates = []
+            estimates: dict[float, list] = {q: [] for q in args.quantiles}
             for i in range(args.count):
                 s = data.load(i)
                 reach.append(float(np.percentile(s.disparity[s.valid], 99)))
                 if args.reaches:
-                    estimates.append(probe_disparity_range(s.left, s.right))
+                    for q, e in probes(s.left, s.right, args.quantiles).items():
+                        estimates[q].append(e)
                 for scale, predictor in predictors.items():
                     start = time.perf_counter()
                     with prediction_notes() as notes:
@@ -104,23 +176,9 @@ def main() -> None:
                 report.append({"version": version, "max_disp": top, "scale": scale, "epe": m[0], "d1": m[1],
                                "bad2": m[2], "seconds": m[3], "chosen": dict(chosen[scale]),
                                "true_p99_mean": float(np.mean(reach)), "pairs": values})
-            first = None
-            for r in args.reaches:
-                config = replace(RangeProbeConfig(), reach=r)
-                picks = [choose_scale(e, config) for e in estimates]
-                missing = sorted({sc for sc in picks if sc not in rows}, reverse=True)
-                if missing:
-                    raise SystemExit(f"error: --reaches {r:g} picks --scale {', '.join(map(str, missing))}; "
-                                     "add it to --scales")
-                values = np.array([rows[sc][i][:3] for i, sc in enumerate(picks)])
-                m = values.mean(axis=0)
-                first = values if first is None else first
-                counts = ", ".join(f"{k:g} x{v}" for k, v in sorted(Counter(picks).items(), reverse=True))
-                print(f"  reach {r:<6g} {m[0]:7.3f} / {m[1]:6.2f} / {m[2]:6.2f}   {counts}; "
-                      f"minus reach {args.reaches[0]:g}: {paired(values, first)}")
-                report.append({"version": version, "max_disp": top, "reach": r, "epe": m[0], "d1": m[1],
-                               "bad2": m[2], "chosen": dict(Counter(map(str, picks))),
-                               "probe": [e.disparity for e in estimates], "pairs": values.tolist()})
+            if args.reaches:
+                report += [dict(version=version, max_disp=top, **row)
+                           for row in score_rules(rows, estimates, args.reaches, args.quantiles)]
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "precision": precision, "rows": report}, f, indent=1)
