@@ -140,7 +140,10 @@ class RangeProbeConfig:
     """Settings of ``--scale auto`` (:func:`probe_disparity_range`, :func:`choose_scale`).
 
     * ``reach``: the disparity (input px after scaling) the networks still match well; the
-      embedded ones were trained up to 128 px and degrade beyond about 144.
+      embedded ones were trained mostly up to 128 px (their last fine-tunes also to 192) and
+      degrade beyond about 144.  With the networks of 2026-12-25, 152-192 px (and a 97th
+      percentile) did not beat 144 px / 95 on a fresh validation seed
+      (``benchmarks/scale_large_disparity.py --reaches``, ``benchmarks/NOTES_train.md``).
     * ``quantile``: the percentile of the probe's disparities taken as the pair's reach (95:
       the nearest few percent of the scene may stay above ``reach``).
     * ``ladder``: the scales tried, largest first; the first that brings the reach within
