@@ -152,7 +152,7 @@ deeppruner average $(snapshots phase9 25 25 "$p9") \
 #     alone cost in-range error (v2 +0.20 px); the shipped Best is the element-wise mean of the 6f
 #     mean and that 8-snapshot mean, which keeps the in-range error and 60 % of the far gain
 #     (benchmarks/NOTES_train.md, sessions of 2026-12-24 17:55 and 21:02 UTC).  (Here phase R
-#     started from the embedded 6f mean, sha256 711e6ddd...)
+#     started from, and the last mean was taken with, the embedded 6f mean, sha256 711e6ddd...)
 reach=(--dataset synthetic --batch-size 2 --accumulate 2 --schedule kitti "${bf16[@]}" --threads "$threads"
        --num-workers 1 --checkpoint-every 25 --snapshot-every 25 --log-every 5 --quiet --resume --lr 3e-5
        --freeze-feature-bn --synthetic-textures matplotlib skimage --synthetic-count 8000
@@ -269,7 +269,8 @@ deeppruner average $(snapshots fast11a 25 25 "$pf11a") $(snapshots fast11b 25 25
 #     run seeds 1 and 2; bf16 on an AVX512-BF16 EPYC, side by side, about 5.5 s a step each), the
 #     mean of both runs' steps 25-400 (32 files) averaged element-wise with the 8i mean, stored in
 #     float16 (benchmarks/NOTES_train.md, sessions of 2026-12-24 17:55 and 21:02 UTC).  (Here both
-#     started from the embedded float16 copy of the 8i mean, sha256 ff48661d...)
+#     runs started from, and the last mean was taken with, the embedded float16 copy of the 8i
+#     mean, sha256 ff48661d...)
 for r in a:51:1:"$pfra" b:52:2:"$pfrb"; do
   IFS=: read -r name seed runseed steps <<< "$r"
   deeppruner train --config fast-kitti "${reach[@]}" --synthetic-seed "$seed" --seed "$runseed" \
