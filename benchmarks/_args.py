@@ -1,11 +1,14 @@
-"""Command-line options shared by the scripts in this folder (run as ``python benchmarks/NAME.py``)."""
+"""Command-line options and helpers shared by the scripts in this folder (run as ``python benchmarks/NAME.py``)."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from collections.abc import Callable
+
+import numpy as np
 
 
 def model_parser(description: str, model: str = "fast-kitti", width: int = 1280,
@@ -54,3 +57,10 @@ def median_seconds(run: Callable[[], object], repeats: int) -> float:
         run()
         times.append(time.perf_counter() - start)
     return statistics.median(times)
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Mean and standard error of the per-pair difference ``a - b`` (the same pairs in both)."""
+    diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)
+    se = float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
+    return float(diff.mean()), se

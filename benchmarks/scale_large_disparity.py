@@ -41,15 +41,14 @@ from deeppruner.data.synthetic import SyntheticConfig
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.notes import prediction_notes
+from _args import paired_difference
 from deeppruner.inference.scaling import (DisparityRangeNote, RangeProbeConfig, choose_scale, parse_scale,
                                           probe_disparity_range)
 
 
 def paired(a: np.ndarray, b: np.ndarray) -> str:
-    """``mean +- standard error`` of the per-pair differences ``a - b`` (pairs x metrics)."""
-    d = a - b
-    se = d.std(axis=0, ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.zeros(d.shape[1])
-    return ", ".join(f"{m:+.3f} +- {e:.3f}" for m, e in zip(d.mean(axis=0), se))
+    """``mean +- standard error`` of the per-pair differences ``a - b``, per metric (columns)."""
+    return ", ".join("{:+.3f} +- {:.3f}".format(*paired_difference(a[:, k], b[:, k])) for k in range(a.shape[1]))
 
 
 def score_rules(rows: dict[object, list[list[float]]], estimates: dict[float, list],

@@ -55,6 +55,8 @@ from deeppruner.inference.loading import load_predictor
 from deeppruner.network.fusion import load_fusion
 from deeppruner.network.model import weights_sha256
 
+from _args import paired_difference
+
 SIZE = (256, 512)
 SEED = 1001  # the validation seed (benchmarks/NOTES_train.md); 0 is the held-out set
 
@@ -132,13 +134,6 @@ def score(maps: list[np.ndarray], truths: list[tuple[np.ndarray, np.ndarray]]) -
     """Per-pair EPE (px), D1 and bad-2 (%), as ``deeppruner evaluate`` computes them (it reports their means)."""
     rows = np.array([(epe(m, g, v), d1(m, g, v), bad_pixel(m, g, v, 2.0)) for m, (g, v) in zip(maps, truths)])
     return {"epe": rows[:, 0], "d1": rows[:, 1], "bad2": rows[:, 2]}
-
-
-def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """Mean and standard error of the per-pair difference ``a - b`` (the same pairs in both)."""
-    diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)
-    se = float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
-    return float(diff.mean()), se
 
 
 def reference_row(names: list[str], reference: str | None = None) -> str:
