@@ -31,6 +31,7 @@ import torch
 def main() -> None:
     """Print each form's mean AUSE and its difference from ``um``."""
     sys.path.insert(0, str(Path(__file__).parent))
+    from _args import paired_difference
     from validate_candidates import network_maps, sgm_maps
 
     from deeppruner.data import open_dataset
@@ -82,9 +83,8 @@ def main() -> None:
                     sparsification(fused, s.disparity, u, s.valid, metric=metric).ause)
     print(f"v{args.version}, {args.count} pairs, seed 1001: AUSE of the fused map, minus um's, mean +- standard error")
     for key, values in scores.items():
-        v = np.array(values)
-        d = v - np.array(scores[f"um {key.split()[-1]}"])
-        print(f"{key:16s} {v.mean():8.4f}   {d.mean():+.4f} +- {d.std(ddof=1) / np.sqrt(len(d)):.4f}")
+        mean, se = paired_difference(values, scores[f"um {key.split()[-1]}"])
+        print(f"{key:16s} {np.mean(values):8.4f}   {mean:+.4f} +- {se:.4f}")
     if args.json:
         args.json.write_text(json.dumps({"version": args.version, "count": args.count, "seed": 1001,
                                          "ause": scores}, indent=1))

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import platform
 import time
 
@@ -31,6 +30,8 @@ from deeppruner.data import open_dataset
 from deeppruner.data.synthetic import SyntheticConfig
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.loading import load_predictor
+
+from _args import paired_difference
 
 
 def parse_set(text: str) -> tuple[int, tuple[int, int], float | None]:
@@ -94,10 +95,9 @@ def main() -> None:
         reference = np.array(scores[labels[0]])[:, 0]
         for label in labels:
             rows = np.array(scores[label])
-            diff = rows[:, 0] - reference
-            se = diff.std(ddof=1) / math.sqrt(len(diff)) if len(diff) > 1 else 0.0
+            mean, se = paired_difference(rows[:, 0], reference)
             print(f"  {label:>12s}  EPE {rows[:, 0].mean():6.3f}  D1 {rows[:, 1].mean():6.2f}  "
-                  f"bad-2 {rows[:, 2].mean():6.2f}  EPE - {labels[0]} {diff.mean():+.3f} +- {se:.3f}", flush=True)
+                  f"bad-2 {rows[:, 2].mean():6.2f}  EPE - {labels[0]} {mean:+.3f} +- {se:.3f}", flush=True)
         report["sets"][name] = scores  # type: ignore[index]
     if args.json:
         with open(args.json, "w") as f:
