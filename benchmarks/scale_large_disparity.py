@@ -10,8 +10,9 @@ seconds per pair and, for ``auto``, the scales it chose, per set and scale, and 
     python benchmarks/scale_large_disparity.py --count 12 --seed 3003 --scales 1 auto \\
         --versions 1 2 --max-disps 320 256 192 128 [--precision bf16] [--json out.json]
 
-``--reaches R [R ...]`` (and ``--quantiles Q [Q ...]``, default 95) also scores ``--scale auto``
-as it would be with ``RangeProbeConfig(reach=R, quantile=Q)``, without running it: each pair is
+``--reaches R [R ...]`` (and ``--quantiles Q [Q ...]``, default 95, and ``--shrunk-reaches S
+[S ...]``, default the same as the reach) also scores ``--scale auto`` as it would be with
+``RangeProbeConfig(reach=R, shrunk_reach=S, quantile=Q)``, without running it: each pair is
 probed (:func:`~deeppruner.inference.scaling.probe_disparity_range`, once per quantile) and takes
 its fixed-scale row's scores at the scale :func:`~deeppruner.inference.scaling.choose_scale`
 picks, so ``--scales`` must hold every scale picked; each rule prints its per-pair EPE / D1 /
@@ -20,7 +21,8 @@ on the per-pair rows of an earlier run's JSON (its pairs regenerated and probed;
 runs).  (Where ``--vertical-align auto`` resamples a pair, the real ``auto`` probes the resampled
 pair again and may pick otherwise; rare.)
 
-    python benchmarks/scale_large_disparity.py --from-json out.json --reaches 144 160 --quantiles 95 98
+    python benchmarks/scale_large_disparity.py --from-json out.json --reaches 144 160 --quantiles 95 98 \
+        --shrunk-reaches 144 192
 """
 
 from __future__ import annotations
@@ -52,26 +54,30 @@ def paired(a: np.ndarray, b: np.ndarray) -> str:
 
 
 def score_rules(rows: dict[object, list[list[float]]], estimates: dict[float, list],
-                reaches: list[float], quantiles: list[float]) -> list[dict]:
-    """Print and return ``--scale auto``'s scores under each rule (reach x quantile) on one set:
-    each pair's fixed-scale scores (``rows[scale][pair]``: EPE, D1, bad-2, ...) at the scale the
-    rule picks from the pair's probe (``estimates[quantile][pair]``); differences from the first."""
+                reaches: list[float], quantiles: list[float],
+                shrunk_reaches: list[float | None] | None = None) -> list[dict]:
+    """Print and return ``--scale auto``'s scores under each rule (reach x shrunk reach x
+    quantile; a shrunk reach of None is the reach) on one set: each pair's fixed-scale scores
+    (``rows[scale][pair]``: EPE, D1, bad-2, ...) at the scale the rule picks from the pair's probe
+    (``estimates[quantile][pair]``); differences from the first rule."""
     out: list[dict] = []
     first = None
-    for r, q in product(reaches, quantiles):
-        config = replace(RangeProbeConfig(), reach=r, quantile=q)
+    first_name = None
+    for r, sr, q in product(reaches, shrunk_reaches or [None], quantiles):
+        config = replace(RangeProbeConfig(), reach=r, shrunk_reach=sr, quantile=q)
+        name = f"reach {r:g}" + (f"/{sr:g}" if sr is not None else "") + f" q{q:g}"
         picks = [choose_scale(e, config) for e in estimates[q]]
         missing = sorted({sc for sc in picks if sc not in rows}, reverse=True)
         if missing:
-            raise SystemExit(f"error: reach {r:g}, quantile {q:g} picks --scale {', '.join(map(str, missing))}; "
-                             "add it to --scales")
+            raise SystemExit(f"error: {name} picks --scale {', '.join(map(str, missing))}; add it to --scales")
         values = np.array([rows[sc][i][:3] for i, sc in enumerate(picks)])
         m = values.mean(axis=0)
-        first = values if first is None else first
+        if first is None:
+            first, first_name = values, name
         counts = ", ".join(f"{k:g} x{v}" for k, v in sorted(Counter(picks).items(), reverse=True))
-        print(f"  reach {r:<5g} q{q:<4g} {m[0]:7.3f} / {m[1]:6.2f} / {m[2]:6.2f}   {counts}; "
-              f"minus reach {reaches[0]:g} q{quantiles[0]:g}: {paired(values, first)}")
-        out.append({"reach": r, "quantile": q, "epe": m[0], "d1": m[1], "bad2": m[2],
+        print(f"  {name:<20s} {m[0]:7.3f} / {m[1]:6.2f} / {m[2]:6.2f}   {counts}; "
+              f"minus {first_name}: {paired(values, first)}")
+        out.append({"reach": r, "shrunk_reach": sr, "quantile": q, "epe": m[0], "d1": m[1], "bad2": m[2],
                     "chosen": dict(Counter(map(str, picks))), "probe": [e.disparity for e in estimates[q]],
                     "pairs": values.tolist()})
     return out
@@ -82,7 +88,8 @@ def probes(left: np.ndarray, right: np.ndarray, quantiles: list[float]) -> dict[
     return {q: probe_disparity_range(left, right, replace(RangeProbeConfig(), quantile=q)) for q in quantiles}
 
 
-def rules_from_json(path: str, reaches: list[float], quantiles: list[float]) -> list[dict]:
+def rules_from_json(path: str, reaches: list[float], quantiles: list[float],
+                    shrunk_reaches: list[float | None] | None = None) -> list[dict]:
     """Score the rules on the fixed-scale per-pair rows of an earlier run's JSON."""
     with open(path) as f:
         saved = json.load(f)
@@ -102,7 +109,8 @@ def rules_from_json(path: str, reaches: list[float], quantiles: list[float]) -> 
             for q, e in probes(sample.left, sample.right, quantiles).items():
                 estimates[q].append(e)
         print(f"version {version}, disparities up to {top:g} px")
-        report += [dict(version=version, max_disp=top, **row) for row in score_rules(rows, estimates, reaches, quantiles)]
+        report += [dict(version=version, max_disp=top, **row)
+                   for row in score_rules(rows, estimates, reaches, quantiles, shrunk_reaches)]
     return report
 
 
@@ -122,16 +130,21 @@ def main() -> None:
                    help="score --scale auto at these RangeProbeConfig.reach values from the fixed-scale rows")
     p.add_argument("--quantiles", type=float, nargs="+", default=[RangeProbeConfig().quantile],
                    help="... and at these RangeProbeConfig.quantile values")
+    p.add_argument("--shrunk-reaches", type=float, nargs="+", default=None,
+                   help="... and at these RangeProbeConfig.shrunk_reach values (default: the reach)")
     p.add_argument("--from-json", default=None, help="score --reaches/--quantiles on this run's JSON; no network runs")
     args = p.parse_args()
     if args.seed == 0:
         p.error("--seed 0 is the held-out synthetic set; use a validation seed")
-    if any(not r > 0 for r in args.reaches) or any(not 0 < q <= 100 for q in args.quantiles):
-        p.error("--reaches: each reach must be > 0 px; --quantiles: each in (0, 100]")
+    if (any(not r > 0 for r in args.reaches + (args.shrunk_reaches or []))
+            or any(not 0 < q <= 100 for q in args.quantiles)):
+        p.error("--reaches, --shrunk-reaches: each reach must be > 0 px; --quantiles: each in (0, 100]")
+    if args.shrunk_reaches and not args.reaches:
+        p.error("--shrunk-reaches needs --reaches")
     if args.from_json:
         if not args.reaches:
             p.error("--from-json needs --reaches")
-        report = rules_from_json(args.from_json, args.reaches, args.quantiles)
+        report = rules_from_json(args.from_json, args.reaches, args.quantiles, args.shrunk_reaches)
         if args.json:
             with open(args.json, "w") as f:
                 json.dump({"args": vars(args), "rows": report}, f, indent=1)
@@ -177,7 +190,8 @@ def main() -> None:
                                "true_p99_mean": float(np.mean(reach)), "pairs": values})
             if args.reaches:
                 report += [dict(version=version, max_disp=top, **row)
-                           for row in score_rules(rows, estimates, args.reaches, args.quantiles)]
+                           for row in score_rules(rows, estimates, args.reaches, args.quantiles,
+                                                  args.shrunk_reaches)]
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "precision": precision, "rows": report}, f, indent=1)

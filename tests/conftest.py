@@ -7,8 +7,11 @@ clone's tests need nothing outside it.
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import numpy as np
@@ -87,6 +90,21 @@ def load_golden(golden_dir: Path, name: str, preset: str):
     model = DeepPruner(DeepPrunerConfig.preset(preset)).eval()
     model.load_state_dict(from_official_names(data["state_dict"]), strict=True)
     return data, model
+
+
+def load_script(relative: str) -> ModuleType:
+    """A script of the repository (``benchmarks/x.py``, ``recipes/x.py``) imported as a module,
+    with its own folder first on ``sys.path`` while it loads, as when it runs, so that it finds
+    its sibling modules (``benchmarks/_args.py``)."""
+    path = Path(__file__).resolve().parents[1] / relative
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(path.parent))
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(path.parent))
+    return module
 
 
 def rel_err(actual: torch.Tensor, expected: torch.Tensor) -> float:

@@ -1,14 +1,10 @@
 """The hole filling of ``benchmarks/sgbm_baseline.py`` (the SGBM comparison; OpenCV not needed here)."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "sgbm_baseline.py"
-_spec = importlib.util.spec_from_file_location("sgbm_baseline", _PATH)
-sgbm_baseline = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(sgbm_baseline)
+from conftest import load_script
+
+sgbm_baseline = load_script("benchmarks/sgbm_baseline.py")
 
 
 def test_holes_take_the_smaller_nearest_valid_neighbour():

@@ -1,17 +1,15 @@
 """The weights record of ``recipes/train_fusion.py maps`` (no network runs here)."""
 
 import hashlib
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-_PATH = Path(__file__).resolve().parents[2] / "recipes" / "train_fusion.py"
-_spec = importlib.util.spec_from_file_location("train_fusion", _PATH)
-train_fusion = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(train_fusion)
+from conftest import load_script
+
+train_fusion = load_script("recipes/train_fusion.py")
 
 
 def _weights(path: Path, payload: bytes) -> str:

@@ -1,6 +1,5 @@
 """The row differences of ``benchmarks/validate_candidates.py`` (no network runs here)."""
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -10,17 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-_BENCHMARKS = Path(__file__).resolve().parents[2] / "benchmarks"
-_PATH = _BENCHMARKS / "validate_candidates.py"
-# The script imports its sibling ``_args`` as it would when run from benchmarks/; register
-# that sibling by path so that importing the script here does not depend on sys.path.
-_args_spec = importlib.util.spec_from_file_location("_args", _BENCHMARKS / "_args.py")
-_args = importlib.util.module_from_spec(_args_spec)
-_args_spec.loader.exec_module(_args)
-sys.modules.setdefault("_args", _args)
-_spec = importlib.util.spec_from_file_location("validate_candidates", _PATH)
-validate_candidates = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(validate_candidates)
+from conftest import load_script
+
+_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "validate_candidates.py"
+validate_candidates = load_script("benchmarks/validate_candidates.py")
 
 
 def _scored() -> list:

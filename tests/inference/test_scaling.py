@@ -108,6 +108,19 @@ def test_choose_scale_takes_the_largest_ladder_step_within_reach():
             RangeProbeConfig(**bad)
 
 
+def test_a_shrunk_reach_lets_a_shrunk_pair_keep_more_of_its_disparities():
+    config = RangeProbeConfig(reach=144.0, shrunk_reach=192.0)
+
+    def at(d):
+        return choose_scale(RangeEstimate(d, 0.9, 512.0), config)
+
+    assert at(144.0) == 1.0 and at(145.0) == 0.75  # scale 1 still stops at the reach
+    assert at(256.0) == 0.75 and at(257.0) == 0.5 and at(384.0) == 0.5 and at(385.0) == 0.375
+    assert choose_scale(RangeEstimate(256.0, 0.9, 512.0), RangeProbeConfig(shrunk_reach=None)) == 0.5
+    with pytest.raises(ValueError, match="shrunk_reach"):
+        RangeProbeConfig(shrunk_reach=0.0)
+
+
 def test_auto_scale_shrinks_only_far_reaching_pairs_and_says_so():
     base = _Ramp()
     auto = with_scale(base, "auto")

@@ -144,6 +144,9 @@ class RangeProbeConfig:
       degrade beyond about 144.  With the networks of 2026-12-25, 152-192 px (and a 97th
       percentile) did not beat 144 px / 95 on a fresh validation seed
       (``benchmarks/scale_large_disparity.py --reaches``, ``benchmarks/NOTES_train.md``).
+    * ``shrunk_reach``: the same for a pair already shrunk (px after scaling; None: ``reach``).
+      Each step down the ladder costs more detail than the last, so a pair at a step below 1
+      may keep more of its disparities beyond ``reach`` before the next step pays.
     * ``quantile``: the percentile of the probe's disparities taken as the pair's reach (95:
       the nearest few percent of the scene may stay above ``reach``).
     * ``ladder``: the scales tried, largest first; the first that brings the reach within
@@ -156,6 +159,7 @@ class RangeProbeConfig:
     """
 
     reach: float = 144.0
+    shrunk_reach: float | None = None
     quantile: float = 95.0
     ladder: tuple[float, ...] = (1.0, 0.75, 0.5, 0.375, 0.25, 0.1875, 0.125)
     probe_width: int = 384
@@ -165,11 +169,12 @@ class RangeProbeConfig:
 
     def __post_init__(self) -> None:
         ladder = self.ladder
-        if (not self.reach > 0 or not 0 < self.quantile <= 100 or not ladder or ladder[0] != 1.0
+        if (not self.reach > 0 or (self.shrunk_reach is not None and not self.shrunk_reach > 0)
+                or not 0 < self.quantile <= 100 or not ladder or ladder[0] != 1.0
                 or any(not 0 < b < a for a, b in zip(ladder, ladder[1:])) or self.probe_width < 32
                 or not 0 < self.probe_factor <= 1 or self.max_difference < 0 or not 0 <= self.min_valid < 1):
-            raise ValueError(f"RangeProbeConfig: reach > 0, 0 < quantile <= 100, a decreasing ladder "
-                             f"from 1, probe_width >= 32, 0 < probe_factor <= 1, max_difference >= 0 "
+            raise ValueError(f"RangeProbeConfig: reach > 0, shrunk_reach > 0 or None, 0 < quantile <= 100, "
+                             f"a decreasing ladder from 1, probe_width >= 32, 0 < probe_factor <= 1, max_difference >= 0 "
                              f"and 0 <= min_valid < 1 are required, got {self}")
 
 
@@ -212,11 +217,13 @@ def probe_disparity_range(left_rgb: np.ndarray, right_rgb: np.ndarray,
 
 def choose_scale(estimate: RangeEstimate, config: RangeProbeConfig = RangeProbeConfig()) -> float:
     """The largest scale of ``config.ladder`` that brings ``estimate`` within ``config.reach``
-    (the last when none does; 1 when the probe read nothing)."""
+    (scale 1) or ``config.shrunk_reach`` (the smaller steps); the last when none does, 1 when the
+    probe read nothing."""
     if estimate.disparity is None:
         return 1.0
+    shrunk = config.reach if config.shrunk_reach is None else config.shrunk_reach
     for scale in config.ladder:
-        if estimate.disparity * scale <= config.reach:
+        if estimate.disparity * scale <= (config.reach if scale == 1.0 else shrunk):
             return scale
     return config.ladder[-1]
 
