@@ -550,10 +550,10 @@ def test_scale_writes_input_size_maps_and_refuses_bad_values(tmp_path, ckpt, cap
 
 
 def test_scale_auto_shrinks_a_far_reaching_pair_with_a_note_and_leaves_a_near_one(tmp_path, ckpt, capsys):
-    """``--scale auto`` gives ``--scale 0.5``'s maps for a 200 px pair and ``--scale 1``'s for a 60 px one."""
+    """``--scale auto`` gives ``--scale 0.75``'s maps for a 200 px pair and ``--scale 1``'s for a 60 px one."""
     common = ("--model", ckpt, "--format", "npy", "--quiet", "--precision", "exact", "--filter", "none",
               "--vertical-align", "off")
-    for shift, same_as in ((200, "0.5"), (60, "1")):
+    for shift, same_as in ((200, "0.75"), (60, "1")):
         lp, rp = _save_pair(tmp_path, f"d{shift}.png", 256, 768, disparity=shift)
         maps = {}
         for scale in ("auto", same_as):
@@ -562,7 +562,7 @@ def test_scale_auto_shrinks_a_far_reaching_pair_with_a_note_and_leaves_a_near_on
             err = capsys.readouterr().err
             if scale == "auto" and shift == 200:
                 assert f"deeppruner predict: note: {lp}: disparities reach about 200 px" in err
-                assert "predicted at --scale 0.5" in err
+                assert "predicted at --scale 0.75" in err
             else:
                 assert "note:" not in err, err
             maps[scale] = np.load(out / f"d{shift}_disp.npy")
@@ -603,5 +603,5 @@ def test_scale_auto_chooses_once_for_a_whole_video(tmp_path, ckpt, capsys):
                  "--model", ckpt, "--filter", "none", "--vertical-align", "off", "--scale", "auto",
                  "--quiet") == 0
     notes = [line for line in capsys.readouterr().err.splitlines() if "note:" in line]
-    # the first (far) frame fixes 1/2 for both; the near second frame is not probed again
-    assert len(notes) == 1 and "every frame predicted at --scale 0.5" in notes[0], notes
+    # the first (far) frame fixes 3/4 for both; the near second frame is not probed again
+    assert len(notes) == 1 and "every frame predicted at --scale 0.75" in notes[0], notes

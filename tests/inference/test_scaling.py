@@ -98,8 +98,9 @@ def test_choose_scale_takes_the_largest_ladder_step_within_reach():
         return choose_scale(RangeEstimate(d, 0.9, 384.0))
 
     assert at(60.0) == 1.0 and at(144.0) == 1.0
-    assert at(150.0) == 0.75 and at(192.0) == 0.75 and at(200.0) == 0.5 and at(288.0) == 0.5
-    assert at(300.0) == 0.375 and at(5000.0) == 0.125  # beyond the ladder: its last step
+    # below scale 1 the shrunk reach (192 px after scaling) holds
+    assert at(150.0) == 0.75 and at(256.0) == 0.75 and at(260.0) == 0.5 and at(384.0) == 0.5
+    assert at(400.0) == 0.375 and at(5000.0) == 0.125  # beyond the ladder: its last step
     assert choose_scale(RangeEstimate(None, 0.01, 384.0)) == 1.0  # the probe read nothing: unchanged
     assert choose_scale(RangeEstimate(200.0, 0.9, 384.0), RangeProbeConfig(reach=250.0)) == 1.0
     for bad in (dict(reach=0.0), dict(quantile=0.0), dict(ladder=(0.5, 0.25)), dict(ladder=(1.0, 1.0)),
@@ -131,19 +132,20 @@ def test_auto_scale_shrinks_only_far_reaching_pairs_and_says_so():
     assert notes == [] and base.sizes == [(256, 768)] and d.shape == (256, 768)
     with prediction_notes() as notes:
         d, u = auto.predict(*far)
-    assert base.sizes[-1] == (128, 384) and d.shape == u.shape == (256, 768)  # 200 px x 0.5 <= 144
+    # 200 px x 0.75 <= 192, the shrunk reach
+    assert base.sizes[-1] == (192, 576) and d.shape == u.shape == (256, 768)
     assert len(notes) == 1 and isinstance(notes[0], DisparityRangeNote)
-    assert "about 200 px" in str(notes[0]) and "--scale 0.5" in str(notes[0])
+    assert "about 200 px" in str(notes[0]) and "--scale 0.75" in str(notes[0])
 
 
 def test_fixed_scale_keeps_one_scale_for_every_pair_inside_the_block():
     base = _Ramp()
     auto = AutoScaledPredictor(base)
     with prediction_notes() as notes, auto.fixed_scale(*_shifted_pair(200)) as scale:
-        assert scale == 0.5
-        auto.predict(*_shifted_pair(60))  # a near pair, still at the fixed 1/2: no new probe, no note
-    assert len(notes) == 1 and "every frame predicted at --scale 0.5" in str(notes[0])
-    assert base.sizes == [(128, 384)]
+        assert scale == 0.75
+        auto.predict(*_shifted_pair(60))  # a near pair, still at the fixed 3/4: no new probe, no note
+    assert len(notes) == 1 and "every frame predicted at --scale 0.75" in str(notes[0])
+    assert base.sizes == [(192, 576)]
     auto.predict(*_shifted_pair(60))  # after the block: probed again, at its own size
     assert base.sizes[-1] == (256, 768)
 

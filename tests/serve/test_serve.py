@@ -239,7 +239,7 @@ def test_a_vertically_misaligned_pair_is_noted(predictor, pair, tmp_path):
 
 
 def test_a_pair_reaching_beyond_the_networks_is_shrunk_with_a_note(predictor, tmp_path):
-    """Random texture seen 200 px apart: ``--scale auto`` (the default) predicts it at 1/2 and says so."""
+    """Random texture seen 200 px apart: ``--scale auto`` (the default) predicts it at 3/4 and says so."""
     rng = np.random.default_rng(3)
     coarse = rng.integers(0, 256, (128, 485, 3), dtype=np.uint8)
     scene = np.repeat(np.repeat(coarse, 2, axis=0), 2, axis=1)  # 256 x 970
@@ -251,4 +251,4 @@ def test_a_pair_reaching_beyond_the_networks_is_shrunk_with_a_note(predictor, tm
     with TestClient(create_app(predictor, ServeSettings())) as c:
         r = c.post("/v1/disparity", files=files)
     assert r.status_code == 200, r.text
-    assert "disparities reach about 200 px" in r.headers["X-Notes"] and "--scale 0.5" in r.headers["X-Notes"]
+    assert "disparities reach about 200 px" in r.headers["X-Notes"] and "--scale 0.75" in r.headers["X-Notes"]

@@ -52,8 +52,8 @@ def add_scale_option(parser: Any) -> None:
                              "(about S^2 of it); auto (default): per pair, a classical probe (SGM on the images "
                              "shrunk to 384 px wide, about 1 %% of a prediction's time) reads how far its disparities reach "
                              "and the largest of 1, 3/4, 1/2, 3/8, 1/4, 3/16, 1/8 that brings 95 %% of "
-                             "them within 144 px is used (a note says so when below 1; a pair within it runs unchanged, "
-                             "as with S = 1)")
+                             "them within 144 px (at 1) or 192 px (below 1) is used (a note says so when below 1; a "
+                             "pair within 144 px runs unchanged, as with S = 1)")
 
 
 def add_filter_option(parser: Any) -> None:

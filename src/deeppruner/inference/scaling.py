@@ -13,8 +13,9 @@ networks were trained on 256x512 crops whose disparities stop at 128 px, so they
 well before their 192 px search ends (``benchmarks/scale_large_disparity.py``).  A cheap
 classical probe (:func:`probe_disparity_range`: the package's SGM on both images shrunk to
 about 384 px wide) reads how far the pair's disparities reach, and :func:`choose_scale` takes
-the largest scale of a fixed ladder that brings them within ``reach`` (144 px); a pair already
-within it runs at its own size, unchanged.
+the largest scale of a fixed ladder that brings them within ``reach`` (144 px) at full size or
+``shrunk_reach`` (192 px, the networks' search range) below it; a pair within ``reach`` runs at
+its own size, unchanged.
 """
 
 from __future__ import annotations
@@ -144,13 +145,16 @@ class RangeProbeConfig:
       degrade beyond about 144.  With the networks of 2026-12-25, 152-192 px (and a 97th
       percentile) did not beat 144 px / 95 on a fresh validation seed
       (``benchmarks/scale_large_disparity.py --reaches``, ``benchmarks/NOTES_train.md``).
-    * ``shrunk_reach``: the same for a pair already shrunk (px after scaling; None: ``reach``).
-      Each step down the ladder costs more detail than the last, so a pair at a step below 1
-      may keep more of its disparities beyond ``reach`` before the next step pays.
+    * ``shrunk_reach``: the same for the steps below 1 (px after scaling; None: ``reach``).
+      Each step down costs more detail than the one before, so a shrunk pair pays for going
+      further down only once its reach nears the networks' 192 px search range.  192 against
+      144 on a fresh validation seed (5005): bad-2 and D1 lower on all four sets reaching 256
+      and 320 px (-0.8 to -2.4 and -0.2 to -2.5 points), EPE lower on three
+      (``benchmarks/scale_large_disparity.py --shrunk-reaches``, ``benchmarks/NOTES_train.md``).
     * ``quantile``: the percentile of the probe's disparities taken as the pair's reach (95:
       the nearest few percent of the scene may stay above ``reach``).
     * ``ladder``: the scales tried, largest first; the first that brings the reach within
-      ``reach`` is used, else the last.
+      ``reach`` (scale 1) or ``shrunk_reach`` is used, else the last.
     * ``probe_width``: the width (px) the probe shrinks both images to, at most by
       ``probe_factor`` (a smaller image is shrunk by ``probe_factor``).
     * ``max_difference``: the left-right check (px at the probe's size) a probe pixel must pass.
@@ -159,7 +163,7 @@ class RangeProbeConfig:
     """
 
     reach: float = 144.0
-    shrunk_reach: float | None = None
+    shrunk_reach: float | None = 192.0
     quantile: float = 95.0
     ladder: tuple[float, ...] = (1.0, 0.75, 0.5, 0.375, 0.25, 0.1875, 0.125)
     probe_width: int = 384
