@@ -21,7 +21,7 @@ on the per-pair rows of an earlier run's JSON (its pairs regenerated and probed;
 runs).  (Where ``--vertical-align auto`` resamples a pair, the real ``auto`` probes the resampled
 pair again and may pick otherwise; rare.)
 
-    python benchmarks/scale_large_disparity.py --from-json out.json --reaches 144 160 --quantiles 95 98 \
+    python benchmarks/scale_large_disparity.py --from-json out.json --reaches 144 160 --quantiles 95 98 \\
         --shrunk-reaches 144 192
 """
 

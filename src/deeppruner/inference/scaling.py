@@ -140,9 +140,9 @@ class ScaledPredictor(WrappingPredictor):
 class RangeProbeConfig:
     """Settings of ``--scale auto`` (:func:`probe_disparity_range`, :func:`choose_scale`).
 
-    * ``reach``: the disparity (input px after scaling) the networks still match well; the
-      embedded ones were trained mostly up to 128 px (their last fine-tunes also to 192) and
-      degrade beyond about 144.  With the networks of 2026-12-25, 152-192 px (and a 97th
+    * ``reach``: the disparity (px) a pair run at its own size may reach, what the networks
+      still match well; the embedded ones were trained mostly up to 128 px (their last
+      fine-tunes also to 192) and degrade beyond about 144.  With the networks of 2026-12-25, 152-192 px (and a 97th
       percentile) did not beat 144 px / 95 on a fresh validation seed
       (``benchmarks/scale_large_disparity.py --reaches``, ``benchmarks/NOTES_train.md``).
     * ``shrunk_reach``: the same for the steps below 1 (px after scaling; None: ``reach``).
@@ -178,8 +178,8 @@ class RangeProbeConfig:
                 or any(not 0 < b < a for a, b in zip(ladder, ladder[1:])) or self.probe_width < 32
                 or not 0 < self.probe_factor <= 1 or self.max_difference < 0 or not 0 <= self.min_valid < 1):
             raise ValueError(f"RangeProbeConfig: reach > 0, shrunk_reach > 0 or None, 0 < quantile <= 100, "
-                             f"a decreasing ladder from 1, probe_width >= 32, 0 < probe_factor <= 1, max_difference >= 0 "
-                             f"and 0 <= min_valid < 1 are required, got {self}")
+                             f"a decreasing ladder from 1, probe_width >= 32, 0 < probe_factor <= 1, "
+                             f"max_difference >= 0 and 0 <= min_valid < 1 are required, got {self}")
 
 
 @dataclass(frozen=True)
