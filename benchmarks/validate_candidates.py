@@ -27,7 +27,7 @@ The per-pair differences are taken from the first pairing's ``median`` row unles
 names another row; ``--from-json`` prints the rows of a JSON this script wrote against any of its
 rows, with no network run (e.g. the joint filter minus the default, as the README quotes it)::
 
-    python benchmarks/validate_candidates.py --from-json out.json \
+    python benchmarks/validate_candidates.py --from-json out.json \\
         --reference "Best shipped + Fast shipped, median"
 """
 
