@@ -43,9 +43,10 @@ from deeppruner.data.synthetic import SyntheticConfig
 from deeppruner.evaluation.metrics import bad_pixel, d1, epe
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.notes import prediction_notes
-from _args import paired_difference
 from deeppruner.inference.scaling import (DisparityRangeNote, RangeProbeConfig, choose_scale, parse_scale,
                                           probe_disparity_range)
+
+from _args import paired_difference
 
 
 def paired(a: np.ndarray, b: np.ndarray) -> str:

@@ -198,9 +198,11 @@ def fuse_batch(model: FusionNet, batch: dict[str, torch.Tensor]) -> torch.Tensor
 
 
 def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads: int, seed: int,
-          config: FusionConfig) -> None:
+          config: FusionConfig, bf16: bool = False) -> None:
     """Fit a fresh :class:`FusionNet` of shape ``config`` to the maps in ``data``; resumes from
-    ``out/last.pt``."""
+    ``out/last.pt``.  With ``bf16`` the forward runs under CPU bfloat16 autocast: the convolutions
+    in bfloat16 (about 2x faster with AMX), the warps, window means, blend and loss in float32
+    (autocast keeps ``grid_sample`` and pooling there), the weights and optimiser in float32."""
     torch.set_num_threads(threads)
     files = sorted(data.glob("*.npz"))
     if not files:
@@ -220,6 +222,9 @@ def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads
         if FusionConfig(**saved) != config:
             raise SystemExit(f"error: {last}: trained with {FusionConfig(**saved)}, not {config}; "
                              "resume with the same shape or use another --out")
+        if bool(state.get("bf16", False)) != bf16:
+            raise SystemExit(f"error: {last}: trained {'with' if state.get('bf16') else 'without'} --bf16; "
+                             "resume the same way or use another --out")
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
         sched.load_state_dict(state["sched"])
@@ -232,7 +237,8 @@ def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads
         while step < steps:
             batch = _batch([pairs[i] for i in rng.integers(0, len(pairs), batch_size)], rng)
             valid = batch["valid"]
-            pred = fuse_batch(model, batch)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                pred = fuse_batch(model, batch).float()
             loss = F.smooth_l1_loss(pred[valid], batch["gt"][valid])
             opt.zero_grad()
             loss.backward()
@@ -253,7 +259,7 @@ def train(data: Path, steps: int, out: Path, batch_size: int, lr: float, threads
                 tmp = out / "last.tmp.pt"
                 torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
                             "rng": json.dumps(rng.bit_generator.state), "step": step,
-                            "fusion_config": asdict(config)}, tmp)
+                            "fusion_config": asdict(config), "bf16": bf16}, tmp)
                 tmp.replace(last)
     save_fusion(model, out / "fusion.pt")
     print(f"wrote {out / 'fusion.pt'}", flush=True)
@@ -293,6 +299,8 @@ def main() -> None:
                    help="3: the filtered map, Best's and Fast's; 4: and the SGM map")
     t.add_argument("--ncc-window", type=int, default=0,
                    help="also feed each candidate's k x k patch correlation (odd k >= 3; 0: off)")
+    t.add_argument("--bf16", action="store_true",
+                   help="convolutions under CPU bfloat16 autocast (faster where the CPU has AMX / AVX512-BF16)")
     args = parser.parse_args()
     if args.command == "maps":
         if args.seed in (0, 1001):
@@ -305,7 +313,8 @@ def main() -> None:
     else:
         config = FusionConfig(candidates=args.candidates, channels=args.channels, scale=args.scale,
                               ncc_window=args.ncc_window)
-        train(args.data, args.steps, args.out, args.batch_size, args.lr, args.threads, args.seed, config)
+        train(args.data, args.steps, args.out, args.batch_size, args.lr, args.threads, args.seed, config,
+              args.bf16)
 
 
 if __name__ == "__main__":
