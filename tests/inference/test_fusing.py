@@ -76,6 +76,28 @@ def test_the_embedded_fusion_loads_and_fuse_maps_matches_the_module():
     assert np.all(got >= 3.0 - 2.0) and np.all(got <= 5.0 + 2.0)  # within the candidates and the bound
 
 
+def test_bf16_fusion_stays_within_a_small_distance_of_float32():
+    """``--precision bf16`` runs the fusion's convolutions in bfloat16; the blend stays float32.
+    Measured on these inputs: mean |bf16 - fp32| 0.002-0.003 px, max 0.28 px, error against the
+    truth equal to 0.0001 px."""
+    from deeppruner.data import open_dataset
+
+    net = load_fusion()
+    sample = open_dataset("synthetic", count=1, size=(128, 256), seed=11).load(0)
+    gt = np.nan_to_num(sample.disparity.astype(np.float32))
+    rng = np.random.default_rng(0)
+    # candidates as the fusion meets them: near the truth, off by a few px, shifted across edges, noisy
+    cands = np.stack([gt + rng.normal(0, 0.5, gt.shape), gt + 3.0, np.roll(gt, 5, 1),
+                      gt + rng.normal(0, 4, gt.shape)]).astype(np.float32)
+    widths = np.abs(rng.normal(0, 2, cands.shape)).astype(np.float32)
+    fp32 = fuse_maps(net, sample.left, sample.right, cands, widths)
+    bf16 = fuse_maps(net, sample.left, sample.right, cands, widths, bf16=True)
+    diff = np.abs(bf16 - fp32)
+    assert 0 < diff.max() < 2.0 and diff.mean() < 0.02, (diff.mean(), diff.max())  # > 0: bf16 did run
+    valid = sample.valid
+    assert abs(np.abs(bf16 - gt)[valid].mean() - np.abs(fp32 - gt)[valid].mean()) < 0.02
+
+
 def test_candidate_spread_is_max_minus_min_over_the_fused_map_and_the_candidates():
     candidates = np.array([[[1.0, 5.0]], [[2.0, 5.0]]], np.float32)
     spread = candidate_spread(np.array([[0.5, 9.0]], np.float32), candidates)

@@ -190,7 +190,8 @@ class FilteredPredictor(Predictor):
     (:func:`~deeppruner.inference.fusing.fuse_maps`).  The uncertainty is
     the networks' unfiltered one (for ``joint`` the smallest of the maps', which is the pick's);
     with ``fusion`` it is combined with how far the candidates and the fused map disagree
-    (:func:`~deeppruner.inference.fusing.fused_uncertainty`).
+    (:func:`~deeppruner.inference.fusing.fused_uncertainty`).  Under ``bf16`` precision the fusion's
+    convolutions run in bfloat16 too.
     The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
     wrapped predictor's.
@@ -258,7 +259,8 @@ class FilteredPredictor(Predictor):
                 widths = np.concatenate([uncertainty[None], uncertainties])
                 candidates, widths = with_sgm_candidate(self.fusion.config.candidates, candidates, widths,
                                                         left_rgb, right_rgb)
-                fused = fuse_maps(self.fusion, left_rgb, right_rgb, candidates, widths, device=self.device)
+                fused = fuse_maps(self.fusion, left_rgb, right_rgb, candidates, widths, device=self.device,
+                                  bf16=self.precision == "bf16")
                 return fused, fused_uncertainty(fused, candidates, uncertainty)
             return filtered, uncertainty
         filtered = filter_disparity(disparities, left_rgb, uncertainties, self.filter_config, self.device,
