@@ -299,10 +299,6 @@ def main() -> None:
                    help="3: the filtered map, Best's and Fast's; 4: and the SGM map")
     t.add_argument("--ncc-window", type=int, default=0,
                    help="also feed each candidate's k x k patch correlation (odd k >= 3; 0: off)")
-    t.add_argument("--ncc-context", type=int, default=0,
-                   help="and each candidate's correlation over a wider odd window (FusionConfig.ncc_context; 0: off)")
-    t.add_argument("--ncc-peak", action="store_true",
-                   help="and how each correlation changes 1 px either side of the candidate (FusionConfig.ncc_peak)")
     t.add_argument("--bf16", action="store_true",
                    help="convolutions under CPU bfloat16 autocast (faster where the CPU has AMX / AVX512-BF16)")
     args = parser.parse_args()
@@ -316,7 +312,7 @@ def main() -> None:
         add_sgm(args.data, args.part, args.parts)
     else:
         config = FusionConfig(candidates=args.candidates, channels=args.channels, scale=args.scale,
-                              ncc_window=args.ncc_window, ncc_context=args.ncc_context, ncc_peak=args.ncc_peak)
+                              ncc_window=args.ncc_window)
         train(args.data, args.steps, args.out, args.batch_size, args.lr, args.threads, args.seed, config,
               args.bf16)
 

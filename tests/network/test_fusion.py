@@ -120,28 +120,9 @@ def test_pooled_blocks_widen_the_context(scale: int, reaches: bool) -> None:
     assert (grad[16, 33] > 0) == reaches
 
 
-def test_context_and_peak_inputs_widen_the_stem_and_keep_the_initial_blend() -> None:
-    base = FusionNet(FusionConfig(candidates=4, ncc_window=5))
-    wide = FusionNet(FusionConfig(candidates=4, ncc_window=5, ncc_context=11))
-    peak = FusionNet(FusionConfig(candidates=4, ncc_window=5, ncc_peak=True))
-    assert wide.stem.in_channels == base.stem.in_channels + 5  # a wide correlation per candidate, its contrast
-    assert peak.stem.in_channels == base.stem.in_channels + 8  # two sides per candidate
-    left = torch.randint(0, 256, (1, 3, 32, 64)).float()
-    cands = torch.stack([torch.full((1, 32, 64), v) for v in (10.0, 20.0, 40.0, 5.0)], 1)
-    w0 = math.exp(2) / (math.exp(2) + 3)
-    for net in (wide, peak):
-        out = net(left, left, cands, torch.ones_like(cands))
-        assert torch.allclose(out, torch.full_like(out, w0 * 10 + (1 - w0) / 3 * 65), atol=1e-4)
-    for bad in ({"ncc_context": 11}, {"ncc_peak": True}):
-        with pytest.raises(ValueError, match="need an ncc_window"):
-            FusionConfig(**bad)
-    for context in (5, 3, 10):
-        with pytest.raises(ValueError, match="ncc_context must be 0 or an odd size > ncc_window"):
-            FusionConfig(ncc_window=5, ncc_context=context)
-
-
 def test_the_true_disparity_is_a_peak_of_the_patch_correlation() -> None:
-    """What ``ncc_peak`` feeds: on a texture, one pixel either side of the true disparity scores lower."""
+    """On a texture, one pixel either side of the true disparity scores lower (what a fusion input
+    of the correlation's change either side of a candidate would read; tried 2026-12-25, not kept)."""
     g = torch.Generator().manual_seed(2)
     scene = torch.nn.functional.avg_pool2d(torch.rand(1, 3, 24, 80, generator=g), 3, 1, 1)  # some correlation length
     shift, k = 8, 5

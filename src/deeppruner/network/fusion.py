@@ -47,12 +47,6 @@ class FusionConfig:
       zero-mean normalised cross-correlation of k x k grey patches (:func:`windowed_ncc`) and the
       left image's local contrast.  Unlike the one-pixel RGB error it ignores a gain and an
       offset between the views and averages out sensor noise.
-    * ``ncc_context``: 0 (off) or a second, wider odd window (> ``ncc_window``), whose correlation
-      per candidate and contrast are fed as well: on weakly textured surfaces a small patch holds
-      too little signal to tell candidates apart.
-    * ``ncc_peak``: also feed, per candidate, how the ``ncc_window`` correlation changes one pixel
-      either side of it (at d - 1 and d + 1, minus at d): a true match is a peak of the
-      correlation, a wrong one on a slope lies next to a better score.
     """
 
     candidates: int = 3
@@ -61,8 +55,6 @@ class FusionConfig:
     max_correction: float = 2.0
     scale: int = 1
     ncc_window: int = 0
-    ncc_context: int = 0
-    ncc_peak: bool = False
 
     def __post_init__(self) -> None:
         if (self.candidates < 1 or self.channels < 1 or not self.dilations or min(self.dilations) < 1
@@ -71,11 +63,6 @@ class FusionConfig:
                              f"max_correction >= 0, got {self}")
         if self.ncc_window != 0 and (self.ncc_window < 3 or self.ncc_window % 2 == 0):
             raise ValueError(f"FusionConfig: ncc_window must be 0 or an odd size >= 3, got {self.ncc_window}")
-        if (self.ncc_context or self.ncc_peak) and not self.ncc_window:
-            raise ValueError(f"FusionConfig: ncc_context and ncc_peak need an ncc_window, got {self}")
-        if self.ncc_context != 0 and (self.ncc_context <= self.ncc_window or self.ncc_context % 2 == 0):
-            raise ValueError(f"FusionConfig: ncc_context must be 0 or an odd size > ncc_window "
-                             f"({self.ncc_window}), got {self.ncc_context}")
         object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
 
 
@@ -166,10 +153,8 @@ class FusionNet(nn.Module):
         m, c = self.config.candidates, self.config.channels
         # inputs: left RGB, each candidate's photometric error, candidate 0's disparity, the other
         # candidates relative to it, every candidate's range width; with ncc_window, each
-        # candidate's patch correlation and the left image's contrast (again for ncc_context's
-        # window), and with ncc_peak the correlation's change one pixel either side
-        extra = (m + 1 if self.config.ncc_window else 0) + (m + 1 if self.config.ncc_context else 0) \
-            + (2 * m if self.config.ncc_peak else 0)
+        # candidate's patch correlation and the left image's contrast
+        extra = m + 1 if self.config.ncc_window else 0
         self.stem = nn.Conv2d(3 + m + 1 + (m - 1) + m + extra, c, 3, padding=1)
         self.blocks = nn.Sequential(*[_Block(c, d) for d in self.config.dilations])
         if self.config.scale > 1:
@@ -202,13 +187,6 @@ class FusionNet(nn.Module):
             scores, contrast = windowed_ncc(left, right, disparities, self.config.ncc_window)
             # contrast of [0, 1] grey patches is mostly under 0.15
             inputs += [scores, contrast * 8.0]
-            if self.config.ncc_context:
-                wide, wide_contrast = windowed_ncc(left, right, disparities, self.config.ncc_context)
-                inputs += [wide, wide_contrast * 8.0]
-            if self.config.ncc_peak:
-                sides, _ = windowed_ncc(left, right, torch.cat([disparities - 1.0, disparities + 1.0], 1),
-                                        self.config.ncc_window)
-                inputs.append(sides - scores.repeat(1, 2, 1, 1))
         x = torch.cat(inputs, 1)
         features = F.leaky_relu(self.stem(x), 0.1)
         s = self.config.scale
