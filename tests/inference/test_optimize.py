@@ -267,8 +267,9 @@ def test_bfloat16_runs_within_tolerance(golden_dir):
     assert (out.disparity - ref.disparity).abs().mean().item() < 25.0
     assert (out.min_disparity - ref.min_disparity).abs().mean().item() < 3.5
     # On a natural pair (the embedded demo, the default model and filter) the maps agree closely
-    # except at a few pixels.  Since 2026-12-23 the default filter includes the learned fusion
-    # (float32 on both sides), which has not yet been measured on a bfloat16 CPU; before it, with
+    # except at a few pixels.  Since 2026-12-23 the default filter includes the learned fusion,
+    # whose convolutions run in bfloat16 too since 2026-12-25: measured that day on an AVX512-BF16
+    # EPYC, mean 0.101 px, 0.07 % of pixels over 3 px, max 17.5 px.  Before the fusion, with
     # --filter median: measured 2026-12-22 on an AVX512-BF16 EPYC, mean 0.216 px, 0.22 % of
     # pixels over 3 px (the pair embedded before: 0.233 px, 0.24 %).  No bound on the maximum: where
     # a rounding flips which network is picked or which surface a median window settles on, one
