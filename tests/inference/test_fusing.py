@@ -79,7 +79,7 @@ def test_the_embedded_fusion_loads_and_fuse_maps_matches_the_module():
 def test_bf16_fusion_stays_within_a_small_distance_of_float32():
     """``--precision bf16`` runs the fusion's convolutions in bfloat16; the blend stays float32.
     Measured on these inputs: mean |bf16 - fp32| 0.002-0.003 px, max 0.28 px, error against the
-    truth equal to 0.0001 px."""
+    truth equal to within 0.0001 px."""
     from deeppruner.data import open_dataset
 
     net = load_fusion()

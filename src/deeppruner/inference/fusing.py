@@ -92,7 +92,7 @@ def fuse_maps(model: Any, left_rgb: np.ndarray, right_rgb: np.ndarray, dispariti
     first, then each network's) and their uncertainties, for the HxWx3 uint8 pair.
 
     With ``bf16`` (what ``--precision bf16`` asks of the networks) the fusion's convolutions run
-    under bfloat16 autocast, about 1.8x faster on a CPU with AVX512-BF16; the warps, patch
+    under bfloat16 autocast, about 1.9x faster on a CPU with AVX512-BF16 (measured at 384x1248); the warps, patch
     correlations and the blend stay in float32 (autocast's policy and :class:`FusionNet`'s cast).
     """
     def image(a: np.ndarray) -> torch.Tensor:
