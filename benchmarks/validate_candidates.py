@@ -8,7 +8,10 @@ and every Best x Fast pairing is then scored the ways ``predict`` would filter i
 ``median`` (:func:`~deeppruner.inference.combine.combine_by_uncertainty`, then
 :func:`~deeppruner.inference.filtering.filter_disparity`) and the joint filter with Best's
 candidates weighted ``exp(-w)`` for each ``--joint-weights`` w, and ``--fusion`` files after the
-``median`` row (:func:`~deeppruner.inference.fusing.fuse_maps`, as ``--filter fusion`` runs them).  The sets are the ones
+``median`` row (:func:`~deeppruner.inference.fusing.fuse_maps`, as ``--filter fusion`` runs them);
+with ``--planes`` every filtered row is followed by the same maps after the plane stage
+(:func:`~deeppruner.inference.planes.refine_with_planes`, as ``--planes auto`` runs it; the rows
+without it are ``--planes off``).  The sets are the ones
 ``deeppruner evaluate --dataset synthetic --synthetic-version V --synthetic-seed 1001 --count N
 --size 256 512 --precision exact`` reads (never the held-out seed 0; N = 100 by default, 300 for
 v2 since the session of 2026-12-18 16:20 UTC), and the scores are its per-pair means, so a row
@@ -52,6 +55,7 @@ from deeppruner.inference.combine import combine_by_uncertainty
 from deeppruner.inference.filtering import MedianFilterConfig, filter_disparity
 from deeppruner.inference.fusing import SGM_CANDIDATE, fuse_maps, sgm_candidate, with_sgm_candidate
 from deeppruner.inference.loading import load_predictor
+from deeppruner.inference.planes import refine_with_planes
 from deeppruner.network.fusion import load_fusion
 from deeppruner.network.model import weights_sha256
 
@@ -176,14 +180,16 @@ def rows_of_json(path: Path) -> list[tuple[str, dict[str, np.ndarray]]]:
         raise ValueError(f"{path}: not a validation JSON with per-pair rows ({error})") from None
 
 
-def row_names(best: list[str], fast: list[str], joint_weights: list[float], fusions: list[str] = ()) -> list[str]:
+def row_names(best: list[str], fast: list[str], joint_weights: list[float], fusions: list[str] = (),
+              planes: bool = False) -> list[str]:
     """The rows ``main`` scores, in order, for the given Best and Fast labels, joint weights and
-    fusion labels."""
+    fusion labels (with ``planes``, each filtered row followed by its ``+ planes`` row)."""
     names = [f"Best {label} alone, none" for label in best] + [f"Fast {label} alone, none" for label in fast]
     for bl, fl in itertools.product(best, fast):
         pair = f"Best {bl} + Fast {fl}"
-        names += [f"{pair}, none", f"{pair}, median"] + [f"{pair}, joint exp(-{w:g})" for w in joint_weights]
-        names += [f"{pair}, fusion {label}" for label in fusions]
+        names.append(f"{pair}, none")
+        for name in ["median"] + [f"joint exp(-{w:g})" for w in joint_weights] + [f"fusion {label}" for label in fusions]:
+            names += [f"{pair}, {name}"] + ([f"{pair}, {name} + planes"] if planes else [])
     return names
 
 
@@ -209,6 +215,8 @@ def main() -> None:
     parser.add_argument("--fusion", nargs="*", default=[], metavar="LABEL=FILE",
                         help="learned fusions (deeppruner.network.fusion files, or 'embedded') run on "
                              "every pairing's median row, as --filter fusion does")
+    parser.add_argument("--planes", action="store_true",
+                        help="also score every filtered row after the plane stage (--planes auto)")
     parser.add_argument("--cache", type=Path, default=None, help="folder for the networks' cached maps")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--json", type=Path, default=None)
@@ -230,7 +238,7 @@ def main() -> None:
     best_specs, fast_specs = _labelled(args.best), _labelled(args.fast)
     fusion_specs = _labelled(args.fusion)
     names = row_names([label for label, _ in best_specs], [label for label, _ in fast_specs], args.joint_weights,
-                      [label for label, _ in fusion_specs])
+                      [label for label, _ in fusion_specs], args.planes)
     if not args.maps_only:
         try:  # before any network runs: a typo should not cost the whole scoring pass
             reference = reference_row(names, args.reference)
@@ -250,20 +258,26 @@ def main() -> None:
     sgm = sgm_maps(samples, args.version, args.cache) if any(f.config.candidates == 4 for f in fusions) else None
     # scored as they are made, so that only one row's maps are held at a time
     scores = [score(list(d), truths) for models in (best, fast) for d, _ in models.values()]
+
+    def add_filtered(maps: list[np.ndarray]) -> None:
+        scores.append(score(maps, truths))
+        if args.planes:
+            scores.append(score([refine_with_planes(m, s.left)[0] for m, s in zip(maps, samples)], truths))
+
     for (bd, bu), (fd, fu) in itertools.product(best.values(), fast.values()):
         picks = [combine_by_uncertainty([bd[i], fd[i]], [bu[i], fu[i]]) for i in range(len(samples))]
         scores.append(score([p[0] for p in picks], truths))
         medians = [filter_disparity(p[0], s.left, p[1], config) for p, s in zip(picks, samples)]
-        scores.append(score(medians, truths))
+        add_filtered(medians)
         for w in args.joint_weights:
             joint = [filter_disparity(np.stack([bd[i], fd[i]]), s.left, np.stack([bu[i], fu[i]]), config,
                                       map_weights=(math.exp(-w), 1.0)) for i, s in enumerate(samples)]
-            scores.append(score(joint, truths))
+            add_filtered(joint)
         for net in fusions:  # what --filter fusion returns, from the same median maps
             fused = [fuse_maps(net, s.left, s.right, *with_sgm_candidate(
                 net.config.candidates, np.stack([medians[i], bd[i], fd[i]]), np.stack([picks[i][1], bu[i], fu[i]]),
                 s.left, s.right, None if sgm is None else (sgm[0][i], sgm[1][i]))) for i, s in enumerate(samples)]
-            scores.append(score(fused, truths))
+            add_filtered(fused)
     print(f"v{args.version}, {args.count} pairs, seed {SEED}: EPE px / D1 % / bad-2 %, then each minus the"
           " reference's, mean +- standard error over the pairs")
     scored = list(zip(names, scores, strict=True))

@@ -70,6 +70,15 @@ def test_row_names_are_the_rows_earlier_runs_wrote(name, weights):
     assert validate_candidates.row_names(list(data["best"]), list(data["fast"]), weights) == expected
 
 
+def test_row_names_with_planes_follow_every_filtered_row():
+    plain = validate_candidates.row_names(["a"], ["b"], [0.5], ["f"])
+    planar = validate_candidates.row_names(["a"], ["b"], [0.5], ["f"], planes=True)
+    assert [n for n in planar if not n.endswith(" + planes")] == plain
+    filtered = [n for n in plain if not n.endswith(", none")]
+    assert [n for n in planar if n.endswith(" + planes")] == [f"{n} + planes" for n in filtered]
+    assert planar.index("Best a + Fast b, median + planes") == planar.index("Best a + Fast b, median") + 1
+
+
 def test_the_cli_rejects_an_unknown_reference_before_running_any_network(tmp_path):
     # the files do not exist: reaching them would fail differently, so this proves the early check
     done = subprocess.run([sys.executable, str(_PATH), "--version", "1", "--cache", str(tmp_path),

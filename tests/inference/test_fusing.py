@@ -124,7 +124,7 @@ def test_fusion_runs_after_the_median_of_the_pick_and_improves_the_demo_pair():
     assets = demo_asset_paths()
     left, right = read_pair(assets["left"], assets["right"])
     gt, valid = read_kitti_disparity(assets["gt"])
-    fused = load_predictor(precision="exact", filter="fusion", align="off", scale=1.0)
+    fused = load_predictor(precision="exact", filter="fusion", align="off", scale=1.0, planes="off")
     assert isinstance(fused, FilteredPredictor) and isinstance(fused.base, CombinedPredictor)
     assert fused.fusion is not None
     maps, unc = fused.base.predict_candidates(left, right, seed=3)

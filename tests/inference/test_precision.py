@@ -143,7 +143,7 @@ def test_the_whole_default_in_bf16_keeps_its_accuracy():
         assert load_predictor(precision="auto", filter="none", align="off").precision == "fp32"
         return
     fp32, bf16 = load_predictor(precision="fp32"), load_predictor(precision="auto")
-    assert bf16.precision == "bf16" and bf16.filter_name == "fusion"
+    assert bf16.precision == "bf16" and bf16.filter_name == "fusion+planes"
     paths = demo_asset_paths()
     left, right = read_pair(paths["left"], paths["right"])
     demo = float(np.abs(fp32.predict(left, right)[0] - bf16.predict(left, right)[0]).mean())

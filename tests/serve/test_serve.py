@@ -199,7 +199,7 @@ def test_page_demo_and_predict_json(client, pair):
         assert client.get(f"/demo/{side}.png").content == (ASSETS_DIR / f"demo_{side}.png").read_bytes()
     health = client.get("/healthz").json()
     assert health["model"] == DEFAULT_MODEL and health["precision"] == DEFAULT_PRECISION and "queue_length" in health
-    assert health["filter"] == "fusion"  # --filter auto on the default model
+    assert health["filter"] == "fusion+planes"  # --filter auto --planes auto on the default model
     body = client.post("/v1/predict?focal=300&baseline=0.5", files=_files(pair)).json()
     assert body["width"] == W and body["height"] == H
     assert body["images"]["disparity"].startswith("data:image/png;base64,")

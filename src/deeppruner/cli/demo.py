@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
                                    f"{', '.join(PRESETS)}, or several joined by '+'")
     check_output_dir(args.output_dir, "-o/--output-dir")
     report = run_demo(args.output_dir, args.model, device=args.device, precision=args.precision,
-                      filter=args.filter, align=args.vertical_align, scale=args.scale)
+                      filter=args.filter, planes=args.planes, align=args.vertical_align, scale=args.scale)
     h, w = report.size
     if report.trained:
         print(f"model: {args.model}, weights {report.weights_source}, precision {report.precision}, "

@@ -95,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
             f"{args.root}: no {args.dataset} pairs found"
             + (f" in split {args.split!r}" if args.split else ""))
     predictor = load_predictor(args.model, args.preset, device=args.device, precision=args.precision,
-                               random_weights=args.random_weights, filter=args.filter,
+                               random_weights=args.random_weights, filter=args.filter, planes=args.planes,
                                align=args.vertical_align, scale=args.scale)
     from ..inference.alignment import MisalignmentWarning
     from ..inference.notes import prediction_notes

@@ -57,7 +57,8 @@ def add_scale_option(parser: Any) -> None:
 
 
 def add_filter_option(parser: Any) -> None:
-    """The ``--filter`` option shared by predict, evaluate, demo and serve."""
+    """The ``--filter`` and ``--planes`` options shared by predict, evaluate, demo and serve."""
+    from ..inference.planes import PLANE_MODES
     from ..inference.predictor import DEFAULT_FILTER, FILTERS
 
     parser.add_argument("--filter", default=DEFAULT_FILTER, choices=FILTERS,
@@ -74,3 +75,9 @@ def add_filter_option(parser: Any) -> None:
                              "chooses per pixel among the filtered map and each network's own "
                              "(deeppruner.inference.fusing; the embedded pair only); "
                              "none: the network's own map (as the official code gives it)")
+    parser.add_argument("--planes", default="auto", choices=PLANE_MODES,
+                        help="auto (default): after any --filter but none, every weakly textured region "
+                             "of the left image (a wall, a floor: no pixel-to-pixel change of 3 grey levels "
+                             "or more, at least 0.3 %% of the image) whose map at least half lies within 2 px "
+                             "of one plane becomes that plane (RANSAC; deeppruner.inference.planes; about "
+                             "0.04 s at 256x512); off: skip it")

@@ -176,7 +176,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         predictor = load_predictor(args.model, args.preset, args.device, args.backend, args.onnx,
                                    args.precision or "auto", random_weights=args.random_weights,
-                                   filter=args.filter, align=args.vertical_align, scale=args.scale)
+                                   filter=args.filter, planes=args.planes, align=args.vertical_align, scale=args.scale)
     from ..inference.scaling import colour_settings
 
     colours = colour_settings(predictor, args.max_disp)  # with --scale, input pixels reach further
@@ -232,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
                                     device=args.device, backend=args.backend, onnx=args.onnx,
                                     precision=args.precision or "auto", seed=args.seed, workers=args.ray_workers,
                                     address=args.ray, progress=progress,
-                                    random_weights=args.random_weights, filter=args.filter,
+                                    random_weights=args.random_weights, filter=args.filter, planes=args.planes,
                                     align=args.vertical_align, scale=args.scale)
         else:
             written = run_pairs(predictor, pairs, out_dir, options, seed=args.seed, device=args.device,

@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from ..inference.loading import load_predictor, model_label
 
     predictor = load_predictor(args.model, args.preset, args.device, "torch", None, args.precision,
-                               filter=args.filter, align=args.vertical_align, scale=args.scale)
+                               filter=args.filter, planes=args.planes, align=args.vertical_align, scale=args.scale)
     precision = getattr(predictor, "precision", args.precision)  # auto resolved: bf16 or fp32
     settings = ServeSettings(model_name=model_label(args.model, args.preset), precision=precision,
                              filter=predictor.filter_name,

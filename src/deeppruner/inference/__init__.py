@@ -1,7 +1,8 @@
 """The product: running a model on real pairs and writing what it predicts.
 
 ``predictor`` (Predictor, TorchPredictor, FilteredPredictor), ``precision`` (``--precision``),
-``filtering`` (``--filter``: the weighted median after the network), ``alignment``
+``filtering`` (``--filter``: the weighted median after the network), ``fusing`` (``--filter
+fusion``), ``planes`` (``--planes``: robust planes over weakly textured regions), ``alignment``
 (``--vertical-align``: a pair's vertical misalignment, measured and corrected), ``loading`` (model
 options to a predictor), ``pairs`` (finding and checking pairs), ``memory`` (the memory
 check), ``running`` (predict and save), ``outputs`` (maps, depth, PLY), ``optimize``

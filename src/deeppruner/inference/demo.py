@@ -76,14 +76,14 @@ class DemoReport:
 
 def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
              precision: str = "auto", filter: str = DEFAULT_FILTER,  # noqa: A002
-             align: str = "auto", scale: float | str = "auto") -> DemoReport:
+             align: str = "auto", scale: float | str = "auto", planes: str = "auto") -> DemoReport:
     """Run ``model`` (a preset or ``+``-joined presets, as ``predict --model`` takes them) on the
     shipped pair and write disparity, colour and uncertainty.
 
     ``precision`` is one of :data:`deeppruner.inference.precision.PRECISIONS` (``auto``:
     :func:`~deeppruner.inference.precision.resolve_precision`; the report says which ran).
     ``filter`` is one of :data:`~deeppruner.inference.predictor.FILTERS` (``auto``, the default as
-    for ``predict``: :func:`~deeppruner.inference.loading.resolve_filter`; the report says which ran).  A preset without shipped weights runs with
+    for ``predict``: :func:`~deeppruner.inference.loading.resolve_filter`; the report says which ran; ``planes`` as ``--planes``).  A preset without shipped weights runs with
     seeded random ones (``DemoReport.trained`` is then False).
 
     Writes ``demo_disp.png`` (KITTI uint16), ``demo_disp.pfm``, ``demo_disp_color.png``,
@@ -102,10 +102,10 @@ def run_demo(out_dir: PathLike, model: str = DEFAULT_MODEL, device: str = "cpu",
     parts = split_model_spec(model)
     if all(default_weights_path(p) is not None for p in parts):
         predictor = load_predictor(model, device=device, precision=precision, filter=filter, align=align,
-                                   scale=scale)
+                                   scale=scale, planes=planes)
     else:
         predictor = load_predictor(parts[0], device=device, precision=precision, random_weights=True,
-                                   filter=filter, align=align, scale=scale)
+                                   filter=filter, align=align, scale=scale, planes=planes)
     timings["load"] = time.perf_counter() - start
     left, right = read_pair(assets["left"], assets["right"])
     start = time.perf_counter()

@@ -77,9 +77,10 @@ class _PredictActor:
     def __init__(self, model: str | None, preset: str | None, device: str, backend: str,
                  onnx: str | None, precision: str, seed: int, random_weights: bool = False,
                  filter: str = DEFAULT_FILTER, align: str = "auto",  # noqa: A002 - the --filter option
-                 scale: float | str = "auto") -> None:
+                 scale: float | str = "auto", planes: str = "auto") -> None:
         self.predictor = load_predictor(model, preset, device, backend, onnx, precision,
-                                        random_weights=random_weights, filter=filter, align=align, scale=scale)
+                                        random_weights=random_weights, filter=filter, align=align, scale=scale,
+                                        planes=planes)
         self.seed = seed
 
     def __call__(self, batch: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -122,12 +123,12 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                   precision: str = "fp32", seed: int = 0, workers: int = 1,
                   address: str | None = LOCAL, progress: bool = True,
                   random_weights: bool = False, filter: str = DEFAULT_FILTER,  # noqa: A002
-                  align: str = "auto", scale: float | str = "auto") -> list[Path]:
+                  align: str = "auto", scale: float | str = "auto", planes: str = "auto") -> list[Path]:
     """Predict and save ``pairs`` on Ray; returns the written paths (like ``run_pairs``).
 
     ``checker`` is a predictor used on the driver only to validate the pairs (its config);
     the actors load their own from ``model``/``preset``/``device``/``backend``/``onnx``/
-    ``precision``/``filter``/``align``/``scale``.  ``address`` of :data:`LOCAL` (or None) starts a local cluster of 2 CPUs;
+    ``precision``/``filter``/``align``/``scale``/``planes``.  ``address`` of :data:`LOCAL` (or None) starts a local cluster of 2 CPUs;
     anything else (``auto``, ``ray://head:10001``, ``head:6379``) joins that cluster.
     """
     if workers < 1:
@@ -170,7 +171,8 @@ def run_pairs_ray(pairs: Sequence[tuple[Path, Path]], out_dir: Path | str, optio
                                                        backend=backend, onnx=onnx,
                                                        precision=precision, seed=seed,
                                                        random_weights=random_weights,
-                                                       filter=filter, align=align, scale=scale))
+                                                       filter=filter, align=align, scale=scale,
+                                                       planes=planes))
         ds = ds.map(_Writer(out_dir, options))
         written: list[Path] = []
         rows = ds.iter_rows()

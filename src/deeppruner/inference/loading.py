@@ -123,8 +123,8 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
                    backend: str | None = None, onnx_path: PathLike | None = None,
                    precision: str = "auto", random_weights: bool = False,
                    filter: str = DEFAULT_FILTER,  # noqa: A002 - the --filter option
-                   align: str = "auto", scale: float | str = "auto") -> Predictor:
-    """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights/--filter``.
+                   align: str = "auto", scale: float | str = "auto", planes: str = "auto") -> Predictor:
+    """A ready predictor for ``--model/--preset/--device/--backend/--onnx/--precision/--random-weights/--filter/--planes``.
 
     ``--model`` may be a preset, a checkpoint or an ``.onnx`` file (see :func:`resolve_backend`),
     or several of them joined by ``+`` (``best-kitti+fast-kitti``): a
@@ -135,6 +135,9 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     for ``"auto"``, the default): ``"median"`` wraps the predictor in :class:`FilteredPredictor`,
     ``"joint"`` too, filtering a combined model's maps together, and ``"fusion"`` (the embedded
     ``best-kitti+fast-kitti`` only) adds the learned fusion; ``"none"`` gives the network's own map.
+    ``planes`` (``--planes``): ``"auto"`` follows any filter but ``"none"`` with the plane stage of
+    :mod:`~deeppruner.inference.planes` (weakly textured segments the map supports as planes
+    become those planes); ``"off"`` skips it.
     ``align`` (``--vertical-align``, one of :data:`~deeppruner.inference.alignment.ALIGN_MODES`):
     ``"auto"`` wraps the result in an :class:`~deeppruner.inference.alignment.AlignedPredictor`,
     which measures each pair's vertical misalignment after predicting and predicts again from a
@@ -146,24 +149,26 @@ def load_predictor(model: str | None = None, preset: str | None = None, device: 
     """
     from ..network.devices import check_device
     from .alignment import check_align, with_alignment
+    from .planes import check_planes
     from .scaling import check_scale, with_scale
 
     check_device(device)
     check_align(align)
     check_scale(scale)
+    check_planes(planes)
     filter = resolve_filter(filter, model, preset, random_weights, backend, onnx_path)  # before the (slow) load
     model = default_model_spec(model, preset, random_weights, backend, onnx_path)
     parts = split_model_spec(model)
     if len(parts) == 1:
         single = _load_unfiltered(model, preset, device, backend, onnx_path, precision, random_weights)
-        return with_alignment(with_scale(with_filter(single, filter, device), scale), align)
+        return with_alignment(with_scale(with_filter(single, filter, device, planes), scale), align)
     if preset is not None or onnx_path is not None:
         raise DeepPrunerInputError(
             f"--model {model}: a '+'-joined list of models takes no --preset or --onnx "
             "(name presets, checkpoint files with their config, or .onnx files in the list)")
     combined = CombinedPredictor([_load_unfiltered(part, None, device, backend, None, precision, random_weights)
                                   for part in parts])
-    return with_alignment(with_scale(with_filter(combined, filter, device), scale), align)
+    return with_alignment(with_scale(with_filter(combined, filter, device, planes), scale), align)
 
 
 def _load_unfiltered(model: str | None, preset: str | None, device: str, backend: str | None,

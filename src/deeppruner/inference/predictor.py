@@ -160,12 +160,16 @@ def check_filter(name: str) -> None:
         raise DeepPrunerInputError(f"--filter: unknown filter {name!r}; choose one of {', '.join(FILTERS)}")
 
 
-def with_filter(predictor: Predictor, name: str, device: str = "cpu") -> Predictor:
-    """``predictor`` as ``--filter name`` asks: in a :class:`FilteredPredictor` (on ``device``)
-    for ``median``, ``joint`` and ``fusion`` (with the embedded fusion weights; the caller checks
-    that ``predictor`` is the pair they were trained for), unchanged for ``none``
-    (:func:`check_filter` refuses anything else)."""
+def with_filter(predictor: Predictor, name: str, device: str = "cpu", planes: str = "auto") -> Predictor:
+    """``predictor`` as ``--filter name --planes planes`` asks: in a :class:`FilteredPredictor`
+    (on ``device``) for ``median``, ``joint`` and ``fusion`` (with the embedded fusion weights; the
+    caller checks that ``predictor`` is the pair they were trained for), followed by the plane
+    stage unless ``planes`` is ``off`` (:func:`~deeppruner.inference.planes.check_planes` refuses others);
+    unchanged for ``none`` (:func:`check_filter` refuses anything else)."""
+    from .planes import PlaneConfig, check_planes
+
     check_filter(name)
+    check_planes(planes)
     if name == "auto":
         raise ValueError("with_filter: resolve 'auto' first (deeppruner.inference.loading.resolve_filter)")
     if name == "none":
@@ -175,7 +179,8 @@ def with_filter(predictor: Predictor, name: str, device: str = "cpu") -> Predict
         from ..network.fusion import load_fusion
 
         fusion = load_fusion(device=device)
-    return FilteredPredictor(predictor, device=device, joint=name == "joint", fusion=fusion)
+    return FilteredPredictor(predictor, device=device, joint=name == "joint", fusion=fusion,
+                             planes=PlaneConfig() if planes == "auto" else None)
 
 
 class FilteredPredictor(Predictor):
@@ -192,19 +197,24 @@ class FilteredPredictor(Predictor):
     with ``fusion`` it is combined with how far the candidates and the fused map disagree
     (:func:`~deeppruner.inference.fusing.fused_uncertainty`).  Under ``bf16`` precision the fusion's
     convolutions run in bfloat16 too.
+    With ``planes`` (a :class:`~deeppruner.inference.planes.PlaneConfig`, ``--planes auto``) the
+    filtered or fused map's weakly textured segments that it supports as planes then become those
+    planes (:func:`~deeppruner.inference.planes.refine_with_planes`), and the uncertainty grows by
+    how far a pixel moved (combined as independent errors).
     The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
     wrapped predictor's.
     """
 
     def __init__(self, base: Predictor, config: Any = None, device: str = "cpu", joint: bool = False,
-                 fusion: Any = None) -> None:
+                 fusion: Any = None, planes: Any = None) -> None:
         from .filtering import MedianFilterConfig
 
         self.base = base
         self.device = device
         self.joint = joint
         self.fusion = fusion
+        self.planes = planes
         self.filter_config = config if config is not None else MedianFilterConfig()
         self.config = base.config
         self.weights_source = base.weights_source
@@ -217,8 +227,10 @@ class FilteredPredictor(Predictor):
 
     @property
     def filter_name(self) -> str:
-        """The ``--filter`` this applies: ``joint``, ``fusion`` or ``median``."""
-        return "joint" if self.joint else "fusion" if self.fusion is not None else "median"
+        """The ``--filter`` this applies: ``joint``, ``fusion`` or ``median``, with ``+planes``
+        where the plane stage follows (``--planes auto``)."""
+        name = "joint" if self.joint else "fusion" if self.fusion is not None else "median"
+        return name + ("+planes" if self.planes is not None else "")
 
     @property
     def model(self) -> Any:
@@ -246,6 +258,17 @@ class FilteredPredictor(Predictor):
         :meth:`~Predictor.predict_candidates` maps (M, H, W) of ``left_rgb``: lets one network run
         be filtered several ways (``benchmarks/demo_pair_scores.py``).  ``right_rgb`` is needed
         with a fusion (``--filter fusion``) and unused otherwise."""
+        disparity, uncertainty = self._filtered(left_rgb, disparities, uncertainties, right_rgb)
+        if self.planes is None:
+            return disparity, uncertainty
+        from .planes import refine_with_planes
+
+        refined, _ = refine_with_planes(disparity, left_rgb, self.planes)
+        return refined, np.hypot(uncertainty, np.abs(refined - disparity)).astype(np.float32)
+
+    def _filtered(self, left_rgb: np.ndarray, disparities: np.ndarray, uncertainties: np.ndarray,
+                  right_rgb: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The median-filtered (or fused) map and its uncertainty, before the plane stage."""
         from .filtering import filter_disparity
         from .fusing import fuse_maps, fused_uncertainty, with_sgm_candidate
 

@@ -1,0 +1,165 @@
+"""The plane stage after the filter (``--planes auto``, the product default)."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import pytest
+
+from deeppruner.errors import DeepPrunerInputError
+from deeppruner.inference.loading import load_predictor
+from deeppruner.inference.planes import PlaneConfig, check_planes, fit_plane, flat_segments, refine_with_planes
+from deeppruner.inference.predictor import FilteredPredictor, Predictor, with_filter
+
+
+def _flood_labels(flat: np.ndarray) -> np.ndarray:
+    """4-connected components of ``flat`` by breadth-first search, numbered in raster order."""
+    h, w = flat.shape
+    labels = np.full((h, w), -1)
+    n = 0
+    for y0 in range(h):
+        for x0 in range(w):
+            if not flat[y0, x0] or labels[y0, x0] >= 0:
+                continue
+            labels[y0, x0] = n
+            todo = deque([(y0, x0)])
+            while todo:
+                y, x = todo.popleft()
+                for v, u in ((y - 1, x), (y + 1, x), (y, x - 1), (y, x + 1)):
+                    if 0 <= v < h and 0 <= u < w and flat[v, u] and labels[v, u] < 0:
+                        labels[v, u] = n
+                        todo.append((v, u))
+            n += 1
+    return labels
+
+
+def _two_walls(h: int = 64, w: int = 128) -> np.ndarray:
+    """Two flat grey walls side by side, a textured band between them."""
+    rng = np.random.default_rng(0)
+    image = np.empty((h, w, 3), np.uint8)
+    image[:, : w // 2 - 4] = 90
+    image[:, w // 2 + 4:] = 170
+    image[:, w // 2 - 4: w // 2 + 4] = rng.integers(0, 256, (h, 8, 3))
+    return image
+
+
+def test_flat_segments_are_the_connected_flat_regions():
+    image = _two_walls()
+    labels = flat_segments(image)
+    assert labels.max() == 1  # two walls, numbered left first
+    assert (labels[:, :20] == 0).all() and (labels[:, -20:] == 1).all()
+    assert (labels[:, 62:66] == -1).all()  # the textured band joins no segment
+    # on a random image with flat patches: the same partition as a breadth-first flood fill
+    rng = np.random.default_rng(1)
+    blocks = rng.integers(0, 4, (6, 10)) * 60
+    image = np.repeat(np.repeat(blocks, 8, 0), 8, 1)[..., None].repeat(3, 2).astype(np.uint8)
+    image[rng.random(image.shape[:2]) < 0.05] = 255
+    labels = flat_segments(image)
+    np.testing.assert_array_equal(labels, _flood_labels(labels >= 0))
+    assert labels.max() > 10
+
+
+def test_fit_plane_ignores_outliers():
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(0, 200, 2000), rng.uniform(0, 100, 2000)
+    d = 0.05 * x - 0.1 * y + 30 + rng.normal(0, 0.2, 2000)
+    d[:600] += rng.uniform(5, 40, 600)  # 30 % far off the plane
+    plane, support = fit_plane(x, y, d)
+    np.testing.assert_allclose(plane, [0.05, -0.1, 30], atol=0.05)
+    assert 0.65 < support < 0.75
+
+
+def test_refine_replaces_planar_segments_only():
+    image = _two_walls()
+    h, w = image.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    truth = np.where(xx < w // 2, 20 + 0.1 * xx + 0.05 * yy, 0.01 * (xx - 96) ** 2 + 0.03 * (yy - 32) ** 2 + 10)
+    rng = np.random.default_rng(0)
+    noisy = (truth + rng.normal(0, 0.5, (h, w))).astype(np.float32)
+    outliers = rng.random((h, w)) < 0.2  # a fifth of the pixels, scattered far off
+    noisy[outliers] += rng.uniform(5, 40, outliers.sum())
+    refined, replaced = refine_with_planes(noisy, image)
+    left = (slice(None), slice(0, w // 2 - 8))  # the blur makes the band's neighbours textured too
+    assert replaced[left].all()
+    assert np.abs(refined[left] - truth[left]).max() < 0.3
+    # the right wall is curved: no plane holds half of it within 2 px, so it stays as it was
+    right = (slice(None), slice(w // 2 + 4, None))
+    assert not replaced[right].any()
+    np.testing.assert_array_equal(refined[right], noisy[right])
+    np.testing.assert_array_equal(refined[:, 60:68], noisy[:, 60:68])
+    again = refine_with_planes(noisy, image)
+    np.testing.assert_array_equal(again[0], refined)  # seeded: the same map every time
+
+
+def test_a_segment_over_a_crease_keeps_both_planes():
+    # one grey across a wall (upper rows) and the floor meeting it: one flat segment, two planes
+    h, w = 64, 128
+    image = np.full((h, w, 3), 128, np.uint8)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    truth = np.where(yy < 40, 20 + 0.02 * xx, 20 + 0.02 * xx + 0.8 * (yy - 40))
+    rng = np.random.default_rng(0)
+    noisy = (truth + rng.normal(0, 0.3, (h, w))).astype(np.float32)
+    assert flat_segments(image).max() == 0
+    refined, replaced = refine_with_planes(noisy, image)
+    assert replaced.all()
+    away = np.abs(yy - 40) > 3  # at the crease the two planes meet: either is right
+    # (within 2 px of the crease the floor also fits the wall's plane, which tilts it slightly)
+    assert np.abs(refined - truth)[away].max() < 0.6 and np.abs(refined - truth)[away].mean() < 0.2
+    one, _ = refine_with_planes(noisy, image, PlaneConfig(max_planes=1))
+    assert np.abs(one - truth)[away].max() > 5  # one plane would flatten the floor onto the wall
+
+
+def test_small_segments_are_left_alone():
+    image = _two_walls()
+    disparity = np.random.default_rng(0).normal(30, 0.3, image.shape[:2]).astype(np.float32)
+    refined, replaced = refine_with_planes(disparity, image, PlaneConfig(min_area=0.6))
+    assert not replaced.any()
+    np.testing.assert_array_equal(refined, disparity)
+
+
+def test_plane_config_and_mode_checks():
+    with pytest.raises(ValueError, match="PlaneConfig"):
+        PlaneConfig(min_inliers=0)
+    with pytest.raises(ValueError, match="PlaneConfig"):
+        PlaneConfig(samples=2)
+    check_planes("auto")
+    check_planes("off")
+    with pytest.raises(DeepPrunerInputError, match="--planes: unknown mode 'sometimes'"):
+        check_planes("sometimes")
+    with pytest.raises(DeepPrunerInputError, match="--planes"):
+        load_predictor("fast-kitti", random_weights=True, planes="sometimes")
+
+
+class _Fixed(Predictor):
+    """One fixed map of the left view: a tilted plane with outliers, range width 1 px."""
+
+    config = None
+
+    def predict_candidates(self, left_rgb, right_rgb, seed=0):
+        h, w = left_rgb.shape[:2]
+        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+        d = 10 + 0.05 * xx + 0.02 * yy
+        d[::7, ::5] += 12
+        return d[None], np.ones((1, h, w), np.float32)
+
+    def pick_candidate(self, disparities, uncertainties):
+        return disparities[0], uncertainties[0]
+
+
+def test_filtered_predictor_runs_the_plane_stage_after_its_filter():
+    image = _two_walls()
+    base = _Fixed()
+    plain = with_filter(base, "median", planes="off")
+    planar = with_filter(base, "median")
+    assert isinstance(planar, FilteredPredictor)
+    assert (plain.filter_name, planar.filter_name) == ("median", "median+planes")
+    d0, u0 = plain.predict(image, image)
+    d1, u1 = planar.predict(image, image)
+    want, replaced = refine_with_planes(d0, image)
+    np.testing.assert_array_equal(d1, want)
+    assert replaced.any() and not np.array_equal(d1, d0)
+    # a pixel the planes moved is less certain by how far it moved
+    np.testing.assert_allclose(u1, np.hypot(u0, np.abs(d1 - d0)), rtol=1e-6)
+    assert (u1 >= u0).all() and (u1[replaced] > u0[replaced]).any()
+    assert with_filter(base, "none") is base
