@@ -236,7 +236,7 @@ def test_evaluate_filter_joint_reaches_the_predictor(tmp_path):
     assert main(["evaluate", "--dataset", "synthetic", "--count", "1", "--size", "256", "256",
                  "--model", spec, "--filter", "joint", "--quiet", "--json", str(out)]) == 0
     report = json.loads(out.read_text())
-    assert report["model"]["filter"] == "joint"
+    assert report["model"]["filter"] == "joint+planes"  # --planes auto follows every filter
     sample = SyntheticStereo(1, (256, 256), seed=0, version=1)[0]
     joint = load_predictor(spec, filter="joint")
     assert isinstance(joint.inner.inner, FilteredPredictor) and joint.joint

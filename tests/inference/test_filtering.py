@@ -244,8 +244,9 @@ def test_bad_shapes_and_settings_are_refused():
 
 def test_load_predictor_filters_by_default_and_not_when_asked():
     plain = load_predictor("fast-kitti", precision="exact", filter="none", align="off", scale=1.0)
-    filtered = load_predictor("fast-kitti", precision="exact", align="off", scale=1.0)
+    filtered = load_predictor("fast-kitti", precision="exact", align="off", scale=1.0, planes="off")
     assert isinstance(plain, TorchPredictor) and isinstance(filtered, FilteredPredictor)
+    assert filtered.filter_name == "median"  # the plane stage after it: tests/inference/test_planes.py
     assert filtered.precision == "exact" and filtered.model is filtered.base.model  # forwarded
     with pytest.raises(DeepPrunerInputError, match="--filter: unknown filter 'mean'"):
         load_predictor("fast-kitti", filter="mean")

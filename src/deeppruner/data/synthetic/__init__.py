@@ -26,7 +26,7 @@ Versions (``SyntheticConfig.version``)
   matplotlib raises a one-line :class:`DeepPrunerInputError`; ``photo_textures=False``
   reproduces what it generated without matplotlib.
 
-The README's held-out numbers (EPE 1.15 px / D1 4.2 % for the default embedded on 2026-12-25,
+The README's held-out numbers (EPE 1.10 px / D1 3.8 % for the default of 2026-12-25 with its plane stage,
 55.18 px / 97.5 % untrained) are on **version 1**: the held-out set is
 ``SyntheticStereo(count=20, size=(256, 512), seed=0, version=1)`` (matplotlib installed, as in
 the test environment; had it been missing, add ``photo_textures=False``), reachable as
