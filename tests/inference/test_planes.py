@@ -163,3 +163,12 @@ def test_filtered_predictor_runs_the_plane_stage_after_its_filter():
     np.testing.assert_allclose(u1, np.hypot(u0, np.abs(d1 - d0)), rtol=1e-6)
     assert (u1 >= u0).all() and (u1[replaced] > u0[replaced]).any()
     assert with_filter(base, "none") is base
+
+
+def test_the_cli_refuses_an_unknown_planes_mode(capsys):
+    from deeppruner.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["demo", "--planes", "sometimes"])
+    assert exc.value.code == 2
+    assert "--planes: invalid choice: 'sometimes'" in capsys.readouterr().err.strip().splitlines()[-1]

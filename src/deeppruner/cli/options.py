@@ -79,5 +79,7 @@ def add_filter_option(parser: Any) -> None:
                         help="auto (default): after any --filter but none, every weakly textured region "
                              "of the left image (a wall, a floor: no pixel-to-pixel change of 3 grey levels "
                              "or more, at least 0.3 %% of the image) whose map at least half lies within 2 px "
-                             "of one plane becomes that plane (RANSAC; deeppruner.inference.planes; about "
-                             "0.04 s at 256x512); off: skip it")
+                             "of one plane moves onto that plane, or onto a second one fitted to the rest where "
+                             "that holds a tenth of the region, whichever is nearer (RANSAC; "
+                             "deeppruner.inference.planes; about 0.04 s at 256x512, 0.16 s at 384x1248); "
+                             "off: skip it")

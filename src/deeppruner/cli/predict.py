@@ -47,7 +47,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--color", action="store_true", help="also write <stem>_disp_color.png")
     p.add_argument("--uncertainty", action="store_true",
                    help="also write the uncertainty (px; the confidence-range width, with --filter fusion combined with the "
-                        "candidates' disagreement): <stem>_unc.<format> and _unc_color.png")
+                        "candidates' disagreement, with --planes auto with how far the plane stage moved the pixel): <stem>_unc.<format> and _unc_color.png")
     p.add_argument("--depth", action="store_true",
                    help="also write depth <stem>_depth.<format> (needs --focal/--baseline or --calib)")
     p.add_argument("--focal", type=float, default=None, help="focal length in pixels")
