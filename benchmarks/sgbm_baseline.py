@@ -10,13 +10,15 @@ surfaces and behaviour at discontinuities can be told apart.  Usage::
 
     pip install opencv-python-headless
     python benchmarks/sgbm_baseline.py [--count 20] [--versions 1 2] [--models best-kitti fast-kitti]
-        [--num-disp 128 192] [--filters none median joint fusion] [--json OUT.json]
+        [--num-disp 128 192] [--filters none median joint fusion planes] [--json OUT.json]
 
 ``--filters`` runs every method as it comes (``none``) and followed by the product's weighted
 median (``median``, :func:`deeppruner.inference.filtering.weighted_median_filter`; for SGBM,
 which has no uncertainty, colour weights only), so the filter's gain is seen on SGBM too;
 ``joint`` is ``--filter joint`` (models only: a combined model's maps filtered together) and
-``fusion`` is ``--filter fusion`` (the embedded ``best-kitti+fast-kitti`` only).  The package's own
+``fusion`` is ``--filter fusion`` (the embedded ``best-kitti+fast-kitti`` only), all with ``--planes
+off`` as before the plane stage existed, and ``planes`` is the default's whole filter, ``--filter
+fusion --planes auto``.  The package's own
 semi-global matching (:func:`deeppruner.inference.fusing.sgm_candidate`, 192 disparities) gets
 the same rows as SGBM.
 
@@ -86,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="our presets or weight files (default: the two embedded defaults)")
     parser.add_argument("--num-disp", type=int, nargs="+", default=[128, 192],
                         help="SGBM disparity ranges, multiples of 16 (default 128 192)")
-    parser.add_argument("--filters", nargs="+", default=["none", "median"], choices=["none", "median", "joint", "fusion"],
+    parser.add_argument("--filters", nargs="+", default=["none", "median"], choices=["none", "median", "joint", "fusion", "planes"],
                         help="each method without and/or with the weighted median (default both)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--json", default=None, help="also write the table as JSON here")
@@ -140,12 +142,13 @@ def main(argv: list[str] | None = None) -> int:
         for spec in args.models:
             # The product's own --filter (with_filter, as predict applies it) on one loaded model.
             network = load_predictor(spec, precision="exact", filter="none", scale=1.0)
-            for filter_name, suffix in (("none", ""), ("median", " + median"), ("joint", " + joint median"),
-                                        ("fusion", " + median + fusion")):
-                if filter_name in args.filters:
+            for option, suffix in (("none", ""), ("median", " + median"), ("joint", " + joint median"),
+                                   ("fusion", " + median + fusion"), ("planes", " + median + fusion + planes")):
+                if option in args.filters:
+                    filter_name = "fusion" if option == "planes" else option
                     if filter_name == "fusion":
                         check_fusion_parts(split_model_spec(spec))
-                    predictor = with_filter(network, filter_name)
+                    predictor = with_filter(network, filter_name, planes="auto" if option == "planes" else "off")
                     methods[f"deeppruner {spec}{suffix}"] = lambda left, right, p=predictor: p.predict(left, right, seed=0)
     except DeepPrunerInputError as exc:
         print(f"sgbm_baseline.py: {exc}", file=sys.stderr)

@@ -119,9 +119,9 @@ def make_maps(version: int, seed: int, count: int, out: Path, texture_dirs: list
     out.mkdir(parents=True, exist_ok=True)
     extra = {"texture_dirs": tuple(texture_dirs)} if texture_dirs else {}
     data = open_dataset("synthetic", None, None, count=count, size=SIZE, version=version, seed=seed, **extra)
-    # the default pair as ``--filter median`` runs it (the fusion's candidate 0), and each
-    # network's own map from the same run
-    pair = load_predictor("+".join(parts), precision=precision, filter="median")
+    # the default pair as ``--filter median --planes off`` runs it (the fusion's candidate 0: the
+    # plane stage runs after the fusion, not before), and each network's own map from the same run
+    pair = load_predictor("+".join(parts), precision=precision, filter="median", planes="off")
     start = time.perf_counter()
     for i in range(count):
         path = out / f"v{version}_s{seed}_{i:05d}.npz"

@@ -1,4 +1,4 @@
-"""The weights record of ``recipes/train_fusion.py maps`` (no network runs here)."""
+"""The weights record of ``recipes/train_fusion.py maps`` (no network runs there) and the maps it stores."""
 
 import hashlib
 import json
@@ -63,3 +63,17 @@ def test_a_record_in_another_form_is_refused(tmp_path):
 def test_a_missing_weights_file_is_a_one_line_error(tmp_path):
     with pytest.raises(SystemExit, match=r"nope.pt: cannot read the weights \(No such file or directory\)"):
         train_fusion.check_folder(tmp_path, (str(tmp_path / "nope.pt"), "fast-kitti"), "fp32")
+
+
+def test_the_stored_filtered_map_is_the_fusions_candidate_0(tmp_path):
+    # the fusion takes the median-filtered pick; the plane stage runs after it, so the maps a
+    # fusion learns from must not have been through it (predict's default has --planes auto)
+    from deeppruner.inference.combine import combine_by_uncertainty
+    from deeppruner.inference.filtering import filter_disparity
+
+    train_fusion.make_maps(1, 5, 1, tmp_path, [], precision="fp32")
+    (stored,) = sorted(tmp_path.glob("*.npz"))
+    with np.load(stored) as z:
+        pick, width = combine_by_uncertainty([z["db"], z["df"]], [z["ub"], z["uf"]])
+        np.testing.assert_array_equal(z["dm"], filter_disparity(pick, z["left"], width))
+        np.testing.assert_array_equal(z["um"], width)
