@@ -70,6 +70,13 @@ def test_fit_plane_ignores_outliers():
     assert 0.65 < support < 0.75
 
 
+def test_fit_plane_on_collinear_points_fits_their_line():
+    x = np.arange(100.0)
+    plane, support = fit_plane(x, np.full(100, 7.0), 0.1 * x + 3)
+    np.testing.assert_allclose(plane[0] * x + plane[1] * 7 + plane[2], 0.1 * x + 3, atol=1e-6)
+    assert support == 1.0
+
+
 def test_refine_replaces_planar_segments_only():
     image = _two_walls()
     h, w = image.shape[:2]

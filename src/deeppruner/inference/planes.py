@@ -158,11 +158,12 @@ def fit_plane(x: np.ndarray, y: np.ndarray, d: np.ndarray, config: PlaneConfig =
     picks = rng.integers(0, len(d), (config.hypotheses, 3))
     triples = design[picks]
     solvable = np.abs(np.linalg.det(triples)) > 1e-6  # three collinear points fix no plane
-    if not solvable.any():
-        return np.array([0.0, 0.0, float(np.median(d))]), float(np.mean(np.abs(d - np.median(d)) < config.inlier_threshold))
-    planes = np.linalg.solve(triples[solvable], d[picks][solvable][..., None])[..., 0]
-    support = np.abs(design @ planes.T - d[:, None]) < config.inlier_threshold
-    inliers = support[:, support.sum(0).argmax()]
+    if solvable.any():
+        planes = np.linalg.solve(triples[solvable], d[picks][solvable][..., None])[..., 0]
+        support = np.abs(design @ planes.T - d[:, None]) < config.inlier_threshold
+        inliers = support[:, support.sum(0).argmax()]
+    else:  # all points on one line: least squares fits that line (the minimum-norm plane through it)
+        inliers = np.ones(len(d), dtype=bool)
     plane = np.linalg.lstsq(design[inliers], d[inliers], rcond=None)[0]
     return plane, float(np.mean(np.abs(design @ plane - d) < config.inlier_threshold))
 
