@@ -9,7 +9,8 @@ import pytest
 
 from deeppruner.errors import DeepPrunerInputError
 from deeppruner.inference.loading import load_predictor
-from deeppruner.inference.planes import PlaneConfig, check_planes, fit_plane, flat_segments, refine_with_planes
+from deeppruner.inference.planes import (PlaneConfig, check_planes, fit_plane, flat_segments, noise_level,
+                                         refine_with_planes)
 from deeppruner.inference.predictor import FilteredPredictor, Predictor, with_filter
 
 
@@ -58,6 +59,28 @@ def test_flat_segments_are_the_connected_flat_regions():
     labels = flat_segments(image)
     np.testing.assert_array_equal(labels, _flood_labels(labels >= 0))
     assert labels.max() > 10
+
+
+def test_noise_level_reads_the_sensor_noise_not_the_shading():
+    rng = np.random.default_rng(0)
+    for sigma in (2.0, 5.0):  # per channel: the grey (channel mean) image has sigma / sqrt(3)
+        image = np.clip(128 + rng.normal(0, sigma, (120, 160, 3)), 0, 255).astype(np.uint8)
+        assert abs(noise_level(image) / (sigma / np.sqrt(3)) - 1) < 0.15
+    yy, xx = np.mgrid[0:120, 0:160]
+    ramp = np.repeat((40 + 1.3 * xx + 0.7 * yy)[..., None], 3, 2).astype(np.uint8)
+    assert noise_level(ramp) < 1  # a lamp's linear shading is no noise (only the rounding is)
+
+
+def test_a_noisy_cameras_wall_stays_one_segment():
+    rng = np.random.default_rng(0)
+    image = np.clip(_two_walls().astype(np.float32) + rng.normal(0, 6, (64, 128, 3)), 0, 255).astype(np.uint8)
+
+    def largest_share(config):
+        labels = flat_segments(image, config)[:, :56]
+        return np.bincount(labels[labels >= 0]).max() / labels.size if (labels >= 0).any() else 0.0
+
+    assert largest_share(PlaneConfig()) > 0.8  # measured 0.92
+    assert largest_share(PlaneConfig(noise_threshold=0)) < 0.3  # 3 grey levels alone: crumbs (0.08)
 
 
 def test_fit_plane_ignores_outliers():
@@ -111,10 +134,29 @@ def test_a_segment_over_a_crease_keeps_both_planes():
     refined, replaced = refine_with_planes(noisy, image)
     assert replaced.all()
     away = np.abs(yy - 40) > 3  # at the crease the two planes meet: either is right
-    # (within 2 px of the crease the floor also fits the wall's plane, which tilts it slightly)
-    assert np.abs(refined - truth)[away].max() < 0.6 and np.abs(refined - truth)[away].mean() < 0.2
+    # (within 2 px of the crease the floor also fits the wall's plane, which tilts it slightly, and
+    # the columns left of x = d + 4, out of the right image's view, do not vote: measured max 0.65,
+    # mean 0.19 px; 0.50 / 0.15 with every pixel voting)
+    assert np.abs(refined - truth)[away].max() < 0.8 and np.abs(refined - truth)[away].mean() < 0.25
     one, _ = refine_with_planes(noisy, image, PlaneConfig(max_planes=1))
     assert np.abs(one - truth)[away].max() > 5  # one plane would flatten the floor onto the wall
+
+
+def test_pixels_whose_match_leaves_the_right_image_do_not_vote():
+    # a wall at 70 px: left of x = 74 its match falls outside the right image, and there a
+    # network can only guess (here 5 px too far back, over 58 % of the segment)
+    h, w = 64, 128
+    image = np.full((h, w, 3), 128, np.uint8)
+    xx = np.mgrid[0:h, 0:w][1]
+    rng = np.random.default_rng(0)
+    noisy = (70 + rng.normal(0, 0.3, (h, w))).astype(np.float32)
+    band = xx < 74
+    noisy[band] += 5
+    refined, replaced = refine_with_planes(noisy, image)
+    assert replaced.all()
+    np.testing.assert_allclose(refined[band], 70, atol=0.3)  # the seen part's plane, carried on
+    everyone, _ = refine_with_planes(noisy, image, PlaneConfig(view_margin=-1e9))
+    assert np.abs(everyone[band] - 70).max() > 2  # had the guesses voted, they would have bent the plane
 
 
 def test_small_segments_are_left_alone():
@@ -130,6 +172,8 @@ def test_plane_config_and_mode_checks():
         PlaneConfig(min_inliers=0)
     with pytest.raises(ValueError, match="PlaneConfig"):
         PlaneConfig(samples=2)
+    with pytest.raises(ValueError, match="PlaneConfig"):
+        PlaneConfig(min_in_view=1.5)
     check_planes("auto")
     check_planes("off")
     with pytest.raises(DeepPrunerInputError, match="--planes: unknown mode 'sometimes'"):

@@ -9,11 +9,13 @@ classical matchers do, this stage
 
 1. cuts the left image into *flat segments*: 4-connected regions of pixels whose every link to
    a neighbour changes the (lightly smoothed) colour by less than ``edge_threshold`` grey
-   levels (:func:`flat_segments`; textured pixels belong to none);
+   levels, or by less than ``noise_threshold`` times the image's noise (:func:`noise_level`)
+   where that is more (:func:`flat_segments`; textured pixels belong to none);
 2. fits, in each segment of at least ``min_area`` of the image, a plane ``d = a x + b y + c`` to
-   the map by RANSAC (:func:`fit_plane`), and
-3. where at least ``min_inliers`` of the segment's pixels lie within ``inlier_threshold`` px of
-   that plane, fits up to ``max_planes - 1`` more planes to the pixels no plane holds yet, each
+   the map by RANSAC (:func:`fit_plane`), on the segment's pixels whose match lies inside the
+   right image (the others were never matched, only guessed from their surroundings), and
+3. where at least ``min_inliers`` of those pixels lie within ``inlier_threshold`` px of that
+   plane, fits up to ``max_planes - 1`` more planes to the pixels no plane holds yet, each
    kept if it holds ``min_extra_inliers`` of the segment, and
 4. moves every pixel of the segment onto the plane nearest its value (:func:`refine_with_planes`).
 
@@ -31,7 +33,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PLANE_MODES", "PlaneConfig", "check_planes", "fit_plane", "flat_segments", "refine_with_planes"]
+__all__ = ["PLANE_MODES", "PlaneConfig", "check_planes", "fit_plane", "flat_segments", "noise_level",
+           "refine_with_planes"]
 
 PLANE_MODES = ("auto", "off")
 """``--planes`` choices: ``auto`` (the default: the stage runs after any ``--filter`` but ``none``)
@@ -49,10 +52,14 @@ def check_planes(mode: str) -> None:
 @dataclass(frozen=True)
 class PlaneConfig:
     """Settings of :func:`refine_with_planes` (chosen on the synthetic validation sets at
-    256x512, ``benchmarks/NOTES_train.md``, 2026-12-25; the optimum was flat around them).
+    256x512, ``benchmarks/NOTES_train.md``, 2026-12-25; the optimum was flat around them;
+    ``noise_threshold`` on version-2 validation pairs made with 2.5 and 4 times the sensor noise).
 
     * ``edge_threshold``: grey levels (largest of the three channels) a link between two
       4-neighbours may change by and still join them in a flat segment.
+    * ``noise_threshold``: the edge threshold is at least this many times the left image's
+      noise (:func:`noise_level`), so that a noisy camera's walls do not fall apart into
+      crumbs too small to fit (0 keeps ``edge_threshold`` fixed).
     * ``smoothing``: Gaussian sigma (px) of the blur before those differences (sensor noise).
     * ``min_area``: smallest segment fitted, as a fraction of the image's pixels.
     * ``inlier_threshold``: px from the plane at which a pixel counts as supporting it.
@@ -60,27 +67,35 @@ class PlaneConfig:
     * ``max_planes``: planes a segment may take.
     * ``min_extra_inliers``: fraction of the segment's (sampled) pixels a further plane must hold,
       among those no earlier plane holds.
+    * ``view_margin``: px by which a pixel's match ``x - d`` must lie inside the right image for
+      the pixel to take part in the fit (every pixel of the segment is still moved).
+    * ``min_in_view``: fraction of a segment that must be in view (by ``view_margin``) for only
+      those pixels to vote; in a segment with fewer, all its pixels vote.
     * ``hypotheses``: random three-pixel planes tried per segment.
     * ``samples``: pixels of a segment (at most) the hypotheses are scored on.
     * ``seed``: of the sampling, so that a map is refined the same way every time.
     """
 
     edge_threshold: float = 3.0
+    noise_threshold: float = 1.25
     smoothing: float = 0.8
     min_area: float = 0.003
     inlier_threshold: float = 2.0
     min_inliers: float = 0.5
     max_planes: int = 2
     min_extra_inliers: float = 0.1
+    view_margin: float = 4.0
+    min_in_view: float = 0.2
     hypotheses: int = 150
     samples: int = 3000
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if (self.edge_threshold <= 0 or self.smoothing < 0 or not 0 < self.min_area < 1 or self.inlier_threshold <= 0
-                or not 0 < self.min_inliers <= 1 or not 0 < self.min_extra_inliers <= 1 or self.max_planes < 1
-                or self.hypotheses < 1 or self.samples < 3):
-            raise ValueError(f"PlaneConfig: thresholds must be positive, min_area and the inlier shares fractions, "
+        if (self.edge_threshold <= 0 or self.noise_threshold < 0 or self.smoothing < 0 or not 0 < self.min_area < 1
+                or self.inlier_threshold <= 0 or not 0 < self.min_inliers <= 1 or not 0 < self.min_extra_inliers <= 1
+                or not 0 <= self.min_in_view <= 1 or self.max_planes < 1 or self.hypotheses < 1 or self.samples < 3):
+            raise ValueError(f"PlaneConfig: thresholds must be positive (noise_threshold may be 0), min_area, "
+                             f"min_in_view and the inlier shares fractions, "
                              f"max_planes and hypotheses >= 1 and samples >= 3, got {self}")
 
 
@@ -99,6 +114,26 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
         n = out.shape[axis]
         out = sum(t * np.take(padded, np.arange(k, k + n), axis=axis) for k, t in enumerate(taps))
     return out
+
+
+_LOW_QUANTILE = 0.2
+# |N(0, 1)| has this quantile at _LOW_QUANTILE: the inverse normal CDF at 0.6.
+_HALF_NORMAL_AT_LOW_QUANTILE = 0.2533471
+
+
+def noise_level(left_rgb: np.ndarray) -> float:
+    """Estimated standard deviation (grey levels) of the pixel noise of an (H, W, 3) image's grey
+    (channel mean) version, from a low quantile of the magnitude of the second difference in x
+    and y.  That operator (Immerkaer 1996) cancels flat and linearly shaded surfaces and has std
+    6 sigma on white noise of std sigma.  The low quantile reads the flattest fifth of the image,
+    so texture inflates the estimate only when it covers most of the image (half of it textured:
+    about twice the noise)."""
+    grey = np.asarray(left_rgb, dtype=np.float32).mean(2)
+    if min(grey.shape) < 3:
+        return 0.0
+    rows = grey[:-2] - 2 * grey[1:-1] + grey[2:]
+    both = rows[:, :-2] - 2 * rows[:, 1:-1] + rows[:, 2:]
+    return float(np.quantile(np.abs(both), _LOW_QUANTILE) / (6 * _HALF_NORMAL_AT_LOW_QUANTILE))
 
 
 def _components(joined_right: np.ndarray, joined_down: np.ndarray, member: np.ndarray) -> np.ndarray:
@@ -134,10 +169,14 @@ def _components(joined_right: np.ndarray, joined_down: np.ndarray, member: np.nd
 
 def flat_segments(left_rgb: np.ndarray, config: PlaneConfig = PlaneConfig()) -> np.ndarray:
     """The flat segments of an (H, W, 3) uint8 image: (H, W) int64 labels 0..K-1, -1 for pixels
-    with a link of ``config.edge_threshold`` grey levels or more (after the blur) to any 4-neighbour."""
+    with a link of ``config.edge_threshold`` grey levels or more (after the blur; or of
+    ``config.noise_threshold`` times :func:`noise_level` where that is more) to any 4-neighbour."""
+    threshold = config.edge_threshold
+    if config.noise_threshold > 0:
+        threshold = max(threshold, config.noise_threshold * noise_level(left_rgb))
     image = _blur(np.asarray(left_rgb, dtype=np.float32), config.smoothing)
-    weak_right = np.abs(np.diff(image, axis=1)).max(2) < config.edge_threshold
-    weak_down = np.abs(np.diff(image, axis=0)).max(2) < config.edge_threshold
+    weak_right = np.abs(np.diff(image, axis=1)).max(2) < threshold
+    weak_down = np.abs(np.diff(image, axis=0)).max(2) < threshold
     flat = np.ones(image.shape[:2], dtype=bool)
     flat[:, :-1] &= weak_right
     flat[:, 1:] &= weak_right
@@ -184,12 +223,16 @@ def refine_with_planes(disparity: np.ndarray, left_rgb: np.ndarray,
     rng = np.random.default_rng(config.seed)
     for label in np.flatnonzero(sizes >= config.min_area * h * w):
         pixels = order[starts[label]:starts[label + 1]]
-        sample = pixels if len(pixels) <= config.samples else rng.choice(pixels, config.samples, replace=False)
+        y, x = np.divmod(pixels, w)
+        values = disparity.ravel()[pixels]
+        # Where the match falls outside the right image the map is the network's guess from the
+        # surroundings, not a match, and its errors there are shared: those pixels do not vote.
+        seen = pixels[x - values >= config.view_margin]
+        voters = seen if len(seen) >= config.min_in_view * len(pixels) else pixels
+        sample = voters if len(voters) <= config.samples else rng.choice(voters, config.samples, replace=False)
         planes = _segment_planes(sample % w, sample // w, disparity.ravel()[sample], config, rng)
         if not planes:
             continue
-        y, x = np.divmod(pixels, w)
-        values = disparity.ravel()[pixels]
         on_planes = np.stack([a * x + b * y + c for a, b, c in planes])
         nearest = np.abs(on_planes - values).argmin(0)
         refined.ravel()[pixels] = on_planes[nearest, np.arange(len(pixels))]
