@@ -144,7 +144,7 @@ def test_a_segment_over_a_crease_keeps_both_planes():
 
 def test_pixels_whose_match_leaves_the_right_image_do_not_vote():
     # a wall at 70 px: left of x = 74 its match falls outside the right image, and there a
-    # network can only guess (here 5 px too far back, over 58 % of the segment)
+    # network can only guess (here 5 px too near, over 58 % of the segment)
     h, w = 64, 128
     image = np.full((h, w, 3), 128, np.uint8)
     xx = np.mgrid[0:h, 0:w][1]
