@@ -78,8 +78,9 @@ def add_filter_option(parser: Any) -> None:
     parser.add_argument("--planes", default="auto", choices=PLANE_MODES,
                         help="auto (default): after any --filter but none, every weakly textured region "
                              "of the left image (a wall, a floor: no pixel-to-pixel change of 3 grey levels "
-                             "or more, at least 0.3 %% of the image) whose map at least half lies within 2 px "
-                             "of one plane moves onto that plane, or onto a second one fitted to the rest where "
-                             "that holds a tenth of the region, whichever is nearer (RANSAC; "
-                             "deeppruner.inference.planes; about 0.04 s at 256x512, 0.16 s at 384x1248); "
-                             "off: skip it")
+                             "or more, or of 1.25 times the image's estimated noise where that is more; at "
+                             "least 0.3 %% of the image) whose map at least half lies within 2 px of one plane "
+                             "moves onto that plane, or onto a second one fitted to the rest where that holds "
+                             "a tenth of the region, whichever is nearer (RANSAC on the pixels whose match "
+                             "lies inside the right image; deeppruner.inference.planes; about 0.04 s at "
+                             "256x512, 0.18 s at 384x1248); off: skip it")
