@@ -3,9 +3,10 @@ in the same run: OpenCV's StereoSGBM (when ``opencv-python`` is installed) and, 
 REV``, this module as it was at a git revision of this repository (read with ``git show``, so a
 clone is needed for it).
 
-Each row is the median of ``--repeats`` runs after one warm-up, on one synthetic pair at
+Each row is the median of ``--repeats`` rounds after one warm-up, each round running every row
+once in turn (so a VM whose speed drifts slows all rows alike), on one synthetic pair at
 ``--size``, with the default candidate's settings (192 disparities); ``workers`` is the number of
-threads the SGM shares its paths among.  The maps of the revision are compared with today's
+threads the SGM shares its paths among (the revision of ``--against`` runs with each too).  The maps of the revision are compared with today's
 (the share of pixels whose disparity differs by over 0.01 and 1 px).  Usage::
 
     python benchmarks/sgm_speed.py [--size 384 1248] [--repeats 3] [--workers 1 2] [--against 7c76df1]
@@ -23,12 +24,13 @@ import dataclasses
 import subprocess
 import sys
 import types
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from _args import median_seconds, size_parser
+from _args import interleaved_median_seconds, size_parser
 
 
 def _module_at(revision: str) -> types.ModuleType:
@@ -57,10 +59,10 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
     left, right = sample.left, sample.right
-    rows: list[tuple[str, float]] = []
+    rows: list[tuple[str, object]] = []  # (label, the call to time)
     h, w = args.size
     print(f"SGM, {h}x{w}, {SGM_CANDIDATE.max_disparity} disparities, fp32 host, median of {args.repeats} "
-          f"(after one warm-up); ratios against the first row")
+          f"interleaved rounds (after one warm-up); ratios against the first row")
     try:
         import cv2
 
@@ -68,8 +70,7 @@ def main() -> None:
         cv2.setNumThreads(1)
         sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=SGM_CANDIDATE.max_disparity, blockSize=3,
                                      P1=8 * 9, P2=32 * 9, mode=cv2.STEREO_SGBM_MODE_HH)
-        rows.append(("OpenCV SGBM, full 8 paths (HH), 1 thread",
-                     median_seconds(lambda: sgbm.compute(grey_l, grey_r), args.repeats)))
+        rows.append(("OpenCV SGBM, full 8 paths (HH), 1 thread", lambda: sgbm.compute(grey_l, grey_r)))
     except ImportError:
         print("(opencv-python is not installed: no OpenCV row)")
     previous = None
@@ -77,23 +78,25 @@ def main() -> None:
         old = _module_at(args.against)
         old_config = old.SGMConfig(**{k: getattr(SGM_CANDIDATE, k) for k in old.SGMConfig.__dataclass_fields__})
         previous = old.semi_global_matching(left, right, old_config)
-        rows.append((f"ours at {args.against}",
-                     median_seconds(lambda: old.semi_global_matching(left, right, old_config), args.repeats)))
+        for workers in args.workers:
+            rows.append((f"ours at {args.against}, {workers} worker{'s' if workers > 1 else ''}",
+                         partial(old.semi_global_matching, left, right, old_config, workers=workers)))
     for tolerance in args.tolerances or [SGM_CANDIDATE.census_tolerance]:
         config = dataclasses.replace(SGM_CANDIDATE, census_tolerance=tolerance)
         census = f"ternary {tolerance:g}" if tolerance else "binary"
         for workers in args.workers:
             rows.append((f"ours, {census}, {workers} worker{'s' if workers > 1 else ''}",
-                         median_seconds(lambda: semi_global_matching(left, right, config, workers=workers),
-                                        args.repeats)))
-    base = rows[0][1]
-    for label, seconds in rows:
-        print(f"{label:44s} {seconds:7.3f} s   {seconds / base:5.2f}x")
+                         partial(semi_global_matching, left, right, config, workers=workers)))
+    seconds = interleaved_median_seconds([run for _, run in rows], args.repeats)
+    for (label, _), spent in zip(rows, seconds):
+        print(f"{label:44s} {spent:7.3f} s   {spent / seconds[0]:5.2f}x")
     if previous is not None:
-        now = semi_global_matching(left, right, SGM_CANDIDATE)[0]
-        change = np.abs(now - previous[0])
+        now = semi_global_matching(left, right, SGM_CANDIDATE)
+        change = np.abs(now[0] - previous[0])
+        same = all(np.array_equal(a, b) for a, b in zip(now, previous))
         print(f"maps against {args.against}: {100 * np.mean(change > 0.01):.3f} % of pixels differ by > 0.01 px, "
-              f"{100 * np.mean(change > 1):.3f} % by > 1 px")
+              f"{100 * np.mean(change > 1):.3f} % by > 1 px; disparity and left-right difference "
+              f"{'byte-equal' if same else 'NOT byte-equal'}")
 
 
 if __name__ == "__main__":

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from deeppruner.classical.sgm import (SGMConfig, _aggregate, _census_words, census_cost, fill_from_background,
-                                      left_right_difference, luma, semi_global_matching)
+from deeppruner.classical.sgm import (SGMConfig, _aggregate, _census_words, _Winners, census_cost,
+                                      fill_from_background, left_right_difference, luma, semi_global_matching)
 from deeppruner.inference.fusing import SGM_MAX_WIDTH, sgm_candidate, with_sgm_candidate
 
 
@@ -121,9 +121,39 @@ def test_the_scans_follow_the_path_recursion_exactly():
     want = _reference_aggregate(census_cost(gl, gr, config)[0].numpy().astype(np.int64), gl.numpy(), config)
     for workers in (1, 3):  # paths on threads, adding into the same sums
         with torch.inference_mode():
-            total = _aggregate(gl, gr, config, workers)
+            total, left_winners, right_winners = _aggregate(gl, gr, config, workers)
         assert total.dtype == torch.int16
         np.testing.assert_array_equal(total.numpy(), want)
+        # the winners taken plane by plane, in worker shares, are argmin's (the first of equal costs)
+        np.testing.assert_array_equal(left_winners.numpy(), want.argmin(1))
+        h, d_count, w = want.shape
+        along = np.full((h, d_count, w), np.iinfo(np.int64).max)  # right pixel x reads left x + d
+        for d in range(d_count):
+            along[:, d, :w - d] = want[:, d, d:]
+        np.testing.assert_array_equal(right_winners.numpy(), along.argmin(1))
+
+
+def test_winners_packed_with_their_disparity_keep_the_first_of_equal_costs_across_shares():
+    rng = np.random.default_rng(11)
+    costs = torch.from_numpy(rng.integers(0, 4, (5, 9, 7)).astype(np.int16))  # many ties
+    costs[0, :, 0] = torch.iinfo(torch.int16).max  # the largest cost still packs exactly
+    want = costs.numpy().argmin(1)
+    for shares in (1, 2, 4):
+        parts = []
+        for k in range(shares):  # interleaved disparities, as the workers take them
+            winners = _Winners((5, 7), torch.int16, 9)
+            for d in range(k, 9, shares):
+                winners.offer(costs[:, d], d)
+            parts.append(winners)
+        for other in parts[1:]:
+            parts[0].merge(other)
+        np.testing.assert_array_equal(parts[0].index.numpy(), want)
+    narrow = _Winners((5, 7), torch.int16, 9)
+    narrow.offer(costs[:, 0], 0)
+    narrow.offer(costs[:, 1, :3], 1)  # a plane over the first columns only
+    np.testing.assert_array_equal(narrow.index[:, 3:].numpy(), 0)
+    with pytest.raises(TypeError, match="integer"):
+        _Winners((5, 7), torch.float32, 9)
 
 
 def test_the_maps_do_not_depend_on_the_number_of_workers():
@@ -207,8 +237,8 @@ def test_fill_from_background_takes_the_smaller_neighbour():
 
 def test_left_right_difference_reads_the_right_view_winners_from_the_same_costs():
     h, d_count, w = 2, 4, 6
-    total = torch.full((h, d_count, w), 10.0)
-    total[:, 2, :] = 0.0  # every left pixel's winner is d = 2, and so every right pixel's
+    total = torch.full((h, d_count, w), 10, dtype=torch.int16)
+    total[:, 2, :] = 0  # every left pixel's winner is d = 2, and so every right pixel's
     disparity = torch.full((h, w), 2.0)
     diff = left_right_difference(total, disparity)
     assert diff[:, 2:].eq(0).all() and diff[:, :2].eq(d_count).all()

@@ -103,18 +103,25 @@ def _census_words(grey: torch.Tensor, size: int, tolerance: float = 0.0) -> np.n
 def _box_sum(plane: np.ndarray, size: int) -> np.ndarray:
     """Sums over ``size`` x ``size`` boxes of an (H, W) integer plane, the border replicated; a
     sum of shifted slices, rows then columns, in the plane's own dtype (the caller makes sure
-    the sums fit)."""
+    the sums fit).  The replicated borders are written into padded buffers by slicing: an index
+    array over the columns made this 8x slower (a gather per element)."""
     r = size // 2
     if r == 0:
         return plane
     h, w = plane.shape
-    rows = plane[np.clip(np.arange(-r, h + r), 0, h - 1)]
-    acc = rows[:h].copy()
-    for k in range(1, size):
+    rows = np.empty((h + 2 * r, w), dtype=plane.dtype)
+    rows[r:r + h] = plane
+    rows[:r] = plane[:1]
+    rows[r + h:] = plane[-1:]
+    columns = np.empty((h, w + 2 * r), dtype=plane.dtype)
+    acc = columns[:, r:r + w]
+    np.add(rows[:h], rows[1:h + 1], out=acc)
+    for k in range(2, size):
         acc += rows[k:k + h]
-    columns = acc[:, np.clip(np.arange(-r, w + r), 0, w - 1)]
-    out = columns[:, :w].copy()
-    for k in range(1, size):
+    columns[:, :r] = acc[:, :1]
+    columns[:, r + w:] = acc[:, -1:]
+    out = np.add(columns[:, :w], columns[:, 1:w + 1])
+    for k in range(2, size):
         out += columns[:, k:k + w]
     return out
 
@@ -221,54 +228,79 @@ def _run_interleaved(job: Callable[[range], None], count: int, workers: int) -> 
     _run([partial(job, range(k, count, workers)) for k in range(workers)], workers)
 
 
+class _SharedSum:
+    """A sum several paths add into at once, slice by slice (a row, or a column), each slice
+    guarded by a lock of its own.  The first path to reach a slice writes it instead of adding,
+    so the sum needs no zeroed memory: zeroing the two sums took about 0.1 s at 384x1248, on one
+    thread, before any path could start.  Integer sums do not depend on which path came first."""
+
+    def __init__(self, sum_: torch.Tensor, slices: int) -> None:
+        self.sum = sum_
+        self._locks = [threading.Lock() for _ in range(slices)]
+        self._written = [False] * slices
+
+    def add(self, i: int, slot: torch.Tensor, values: torch.Tensor) -> None:
+        """Add ``values`` to ``slot``, a view of the sum's ``i``-th slice."""
+        with self._locks[i]:
+            if self._written[i]:
+                slot += values
+            else:
+                slot.copy_(values)
+                self._written[i] = True
+
+
 def _column_path(by_column: torch.Tensor, p2_columns: torch.Tensor, p1: int, forward: bool,
-                 total_t: torch.Tensor, locks: list[threading.Lock]) -> None:
+                 total_t: _SharedSum) -> None:
     """One horizontal path over the (W, D, H) costs, its costs added to the (D, W, H) sum."""
     w, d_count, h = by_column.shape
-    state = [torch.zeros((d_count, h), dtype=total_t.dtype), torch.zeros((d_count, h), dtype=total_t.dtype)]
+    dtype = total_t.sum.dtype
+    state = [torch.zeros((d_count, h), dtype=dtype), torch.zeros((d_count, h), dtype=dtype)]
     columns = range(w) if forward else range(w - 1, -1, -1)
     for i, x in enumerate(columns):
         before, now = state[i % 2], state[(i + 1) % 2]
         # the first step's P2 is never used: its previous costs are all zero
         p2 = p2_columns[(x - 1 if forward else x) if i else 0]
         _step(by_column[x], before, p1, p2, now)
-        with locks[x]:  # the other direction may be adding to the same column
-            total_t[:, x] += now
+        total_t.add(x, total_t.sum[:, x], now)  # the other direction may be adding to the same column
 
 
 def _row_path(by_row: torch.Tensor, grey: torch.Tensor, config: SGMConfig, p1: int, forward: bool,
-              shift: int, total: torch.Tensor, locks: list[threading.Lock]) -> None:
+              shift: int, total: _SharedSum) -> None:
     """One path from the row above (``forward``) or below, from the neighbour at ``x - shift``,
     over the (H, D, W) costs, its costs added to the (H, D, W) sum.  The path's state lives in a
     buffer one zero column wider on each side, so the neighbour is a view at offset
     ``1 - shift`` and the zeros start paths at the borders (where the P2 read from a clamped
     column is never used)."""
     h, d_count, w = by_row.shape
+    dtype = total.sum.dtype
     before_grey = grey[:, (torch.arange(w) - shift).clamp(0, w - 1)]
     # P2 of the step into row y from y - 1 (forward) at y - 1, from y + 1 at y; the last row is
     # padding, so that a one-row image still has a (never used) first-step P2
     if forward:
-        p2_rows = _p2(grey[1:], before_grey[:-1], config, p1, total.dtype)
+        p2_rows = _p2(grey[1:], before_grey[:-1], config, p1, dtype)
     else:
-        p2_rows = _p2(grey[:-1], before_grey[1:], config, p1, total.dtype)
+        p2_rows = _p2(grey[:-1], before_grey[1:], config, p1, dtype)
     p2_rows = torch.cat([p2_rows, p2_rows.new_zeros((1, w))]).unsqueeze(1)
-    state = [torch.zeros((d_count, w + 2), dtype=total.dtype), torch.zeros((d_count, w + 2), dtype=total.dtype)]
+    state = [torch.zeros((d_count, w + 2), dtype=dtype), torch.zeros((d_count, w + 2), dtype=dtype)]
     rows = range(h) if forward else range(h - 1, -1, -1)
     for i, y in enumerate(rows):
         before, now = state[i % 2], state[(i + 1) % 2]
         p2 = p2_rows[(y - 1 if forward else y) if i else 0]
         _step(by_row[y], before[:, 1 - shift:1 - shift + w], p1, p2, now[:, 1:w + 1])
-        with locks[y]:  # other paths may be adding to the same row
-            total[y] += now[:, 1:w + 1]
+        total.add(y, total.sum[y], now[:, 1:w + 1])  # other paths may be adding to the same row
 
 
-def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, workers: int = 1) -> torch.Tensor:
+def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, workers: int = 1
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(H, D, W) sum of the eight paths' costs of the (H, W) grey pair's :func:`census_cost`, in
-    box-sum units (integers: :func:`_penalties` gives their type).  A path entering the image
-    starts from zero ``previous``, which makes its first ``L`` the pixel's own cost.  The two
-    column paths read the costs laid out (W, D, H), then the six row paths (H, D, W); at most
-    two cost volumes and two sums are held at once.  The paths run on up to ``workers`` threads;
-    integer sums do not depend on the order they are added in, so neither does the result."""
+    box-sum units (integers: :func:`_penalties` gives their type), and the winners of both views,
+    (H, W) int64 disparities: the left view's at x, the right view's at x (read along
+    ``x_left = x_right + d``; 0 where no disparity reaches a left pixel).  A path entering the
+    image starts from zero ``previous``, which makes its first ``L`` the pixel's own cost.  The
+    two column paths read the costs laid out (W, D, H), then the six row paths (H, D, W); at
+    most two cost volumes and two sums are held at once.  The paths run on up to ``workers``
+    threads; integer sums do not depend on the order they are added in, so neither does the
+    result."""
     h, w = grey.shape
     d_count = config.max_disparity
     p1, dtype = _penalties(config)
@@ -280,29 +312,73 @@ def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, 
     p2_columns = torch.cat([p2_columns, p2_columns.new_zeros((1, h))]).unsqueeze(1)
     # the column paths' sum is laid out (D, W, H): each disparity plane is then one contiguous
     # matrix, whose transpose into the (H, D, W) sum is far cheaper than a strided one
-    total_t = torch.zeros((d_count, w, h), dtype=dtype)
-    locks = [threading.Lock() for _ in range(w)]
-    _run([partial(_column_path, by_column, p2_columns, p1, forward, total_t, locks) for forward in (True, False)],
-         workers)
+    total_t = torch.empty((d_count, w, h), dtype=dtype)
+    columns = _SharedSum(total_t, w)
+    _run([partial(_column_path, by_column, p2_columns, p1, forward, columns) for forward in (True, False)], workers)
     del by_column
-    total = torch.zeros((h, d_count, w), dtype=dtype)
-    locks = [threading.Lock() for _ in range(h)]
-    _run([partial(_row_path, by_row, grey, config, p1, forward, shift, total, locks)
+    total = torch.empty((h, d_count, w), dtype=dtype)
+    rows = _SharedSum(total, h)
+    _run([partial(_row_path, by_row, grey, config, p1, forward, shift, rows)
           for forward in (True, False) for shift in (-1, 0, 1)], workers)
     del by_row
+    shares: list[tuple[_Winners, _Winners]] = []
 
     def add_planes(planes: range) -> None:
+        # each plane is final once its column paths are added: both views' winners are taken
+        # while it is in the cache, instead of two more passes over the volume
+        left, right = _Winners((h, w), dtype, d_count), _Winners((h, w), dtype, d_count)
         for d in planes:  # plane by plane: a 2-d transpose is far cheaper than a 3-d one
-            total[:, d] += total_t[d].t()
+            plane = total[:, d]
+            plane += total_t[d].t()
+            left.offer(plane, d)
+            if d < w:
+                right.offer(plane[:, d:], d)
+        shares.append((left, right))
 
     _run_interleaved(add_planes, d_count, workers)
-    return total
+    left, right = shares[0]
+    for other_left, other_right in shares[1:]:
+        left.merge(other_left)
+        right.merge(other_right)
+    return total, left.index, right.index
 
 
-def _subpixel(total: torch.Tensor) -> torch.Tensor:
-    """Winner-take-all over (H, D, W) costs, refined by a parabola through the neighbours."""
+class _Winners:
+    """A running winner-take-all over integer disparity planes of an (H, W) map.  Each pixel
+    keeps its best cost and that cost's disparity packed into one integer, ``cost * 2 ** bits +
+    d``, so one minimum keeps the smaller cost and, among equal costs, the smaller disparity, as
+    ``argmin`` does (a comparison mask and a masked fill cost about ten times more a plane).  A
+    plane may cover the first columns only (the right view's, whose matches run out at the right)."""
+
+    def __init__(self, shape: tuple[int, int], dtype: torch.dtype, d_count: int) -> None:
+        if dtype.is_floating_point:
+            raise TypeError(f"_Winners: integer costs are required, got {dtype}")
+        self.bits = max(1, (d_count - 1).bit_length())
+        packed = torch.int32 if torch.iinfo(dtype).bits - 1 + self.bits <= 31 else torch.int64
+        self.key = torch.full(shape, torch.iinfo(packed).max, dtype=packed)
+        self._scratch = torch.empty(shape, dtype=packed)
+
+    def offer(self, plane: torch.Tensor, d: int) -> None:
+        """Take disparity ``d``'s (H, W') costs where they beat the best so far (W' <= W)."""
+        columns = plane.shape[1]
+        key, candidate = self.key[:, :columns], self._scratch[:, :columns]
+        candidate.copy_(plane)
+        candidate.mul_(1 << self.bits).add_(d)
+        torch.minimum(key, candidate, out=key)
+
+    def merge(self, other: _Winners) -> None:
+        """Take the winners of ``other``, kept over another set of disparities, where they beat these."""
+        torch.minimum(self.key, other.key, out=self.key)
+
+    @property
+    def index(self) -> torch.Tensor:
+        """(H, W) int64 winning disparities."""
+        return (self.key & ((1 << self.bits) - 1)).long()
+
+
+def _subpixel(total: torch.Tensor, win: torch.Tensor) -> torch.Tensor:
+    """The (H, W) winners ``win`` of (H, D, W) costs, refined by a parabola through the neighbours."""
     d = total.shape[1]
-    win = total.argmin(1)
     inner = win.clamp(1, d - 2)
     c0 = total.gather(1, inner[:, None])[:, 0].float()
     cm = total.gather(1, (inner - 1)[:, None])[:, 0].float()
@@ -315,22 +391,21 @@ def _subpixel(total: torch.Tensor) -> torch.Tensor:
 
 def left_right_difference(total: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
     """``|d_left(x) - d_right(x - d_left(x))|`` (H, W) px, the right view's winners read from the
-    left view's (H, D, W) summed costs along ``x_left = x_right + d``; ``D`` where ``x - d``
-    leaves the image."""
+    left view's (H, D, W) integer summed costs along ``x_left = x_right + d``; ``D`` where ``x -
+    d`` leaves the image."""
     h, d_count, w = total.shape
-    # a running argmin over the disparities, so that no second volume is needed; strict "<"
-    # keeps the smallest disparity among equal costs, as argmin does
-    top = torch.finfo(total.dtype).max if total.is_floating_point() else torch.iinfo(total.dtype).max
-    best = torch.full((h, w), top, dtype=total.dtype)
-    d_right = torch.zeros((h, w))
+    right = _Winners((h, w), total.dtype, d_count)
     for d in range(min(d_count, w)):
-        plane = total[:, d, d:]
-        better = plane < best[:, :w - d]
-        best[:, :w - d] = torch.where(better, plane, best[:, :w - d])
-        d_right[:, :w - d] = torch.where(better, float(d), d_right[:, :w - d])
+        right.offer(total[:, d, d:], d)
+    return _check(disparity, right.index, d_count)
+
+
+def _check(disparity: torch.Tensor, right_winners: torch.Tensor, d_count: int) -> torch.Tensor:
+    """:func:`left_right_difference` from the right view's (H, W) integer winners."""
+    w = disparity.shape[1]
     column = torch.arange(w).view(1, w) - disparity.round().long()
     inside = column >= 0
-    back = d_right.gather(1, column.clamp_min(0))
+    back = right_winners.gather(1, column.clamp_min(0)).to(disparity.dtype)
     return torch.where(inside, (disparity - back).abs(), torch.full_like(disparity, float(d_count)))
 
 
@@ -375,22 +450,15 @@ def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SG
         raise ValueError(f"semi_global_matching: workers must be at least 1, got {workers}")
     # Thousands of small steps: split inside each operation, every step waits for the slowest
     # thread, and on a busy machine one descheduled thread stalls them all (the demo pair took
-    # 15x longer so).  So each operation runs on one thread and whole paths, planes and row
-    # bands are shared out instead; the setting is restored afterwards.
+    # 15x longer so).  So each operation runs on one thread and whole paths and disparity planes
+    # are shared out instead; the setting is restored afterwards.
     torch.set_num_threads(1)
     try:
         with torch.inference_mode():
             grey_l, grey_r = luma(left_rgb), luma(right_rgb)
-            total = _aggregate(grey_l, grey_r, config, workers)
-            h, _, w = total.shape
-            disparity, difference = torch.empty((h, w)), torch.empty((h, w))
-
-            def band(rows: slice) -> None:
-                disparity[rows] = _subpixel(total[rows])
-                difference[rows] = left_right_difference(total[rows], disparity[rows])
-
-            edges = np.linspace(0, h, workers + 1).round().astype(int)
-            _run([partial(band, slice(a, b)) for a, b in zip(edges[:-1], edges[1:]) if b > a], workers)
+            total, left_winners, right_winners = _aggregate(grey_l, grey_r, config, workers)
+            disparity = _subpixel(total, left_winners)
+            difference = _check(disparity, right_winners, config.max_disparity)
             filled = fill_from_background(disparity, difference > max_difference)
     finally:
         torch.set_num_threads(threads)
