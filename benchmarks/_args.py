@@ -5,8 +5,12 @@ from __future__ import annotations
 import argparse
 import math
 import statistics
+import subprocess
+import sys
 import time
+import types
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -64,3 +68,16 @@ def paired_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     diff = np.asarray(a, np.float64) - np.asarray(b, np.float64)
     se = float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else math.nan
     return float(diff.mean()), se
+
+
+def module_at(path: str, revision: str) -> types.ModuleType:
+    """The module at ``path`` (relative to the repository root) as it was at git ``revision``,
+    imported under another name, for timing today's code against it in one run (``git show``,
+    so a clone is needed).  Its own imports of the package resolve to today's modules."""
+    root = Path(__file__).resolve().parent.parent
+    source = subprocess.run(["git", "show", f"{revision}:{path}"], cwd=root, check=True, capture_output=True,
+                            text=True).stdout
+    module = types.ModuleType(f"{Path(path).stem}_at_{revision}")
+    sys.modules[module.__name__] = module  # dataclasses look their module up while being made
+    exec(compile(source, f"{path}@{revision}", "exec"), module.__dict__)
+    return module

@@ -5,10 +5,12 @@ the filter (:func:`deeppruner.inference.filtering.weighted_median_filter`, bisec
 sort-based weighted median of the same window (the obvious implementation, as the baseline the
 bisection replaced), and the filter on two maps (a combined model's parts: interleaved, the
 default, and with every map's whole window), each the median of ``--repeats`` runs, with
-ratios.  Usage::
+ratios.  With ``--against REV`` the filter as it was at a git revision of this repository is
+timed too, on one map and on two, in interleaved rounds with today's, and their outputs compared
+byte for byte.  Usage::
 
     python benchmarks/filter_bench.py [--size 384 1248] [--threads 2] [--repeats 3]
-        [--preset best-kitti] [--precision fp32]
+        [--preset best-kitti] [--precision fp32] [--against REV]
 
 Timings are only meaningful on an otherwise idle machine (stop any training run first).
 """
@@ -18,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from _args import median_seconds, size_parser
+from _args import interleaved_median_seconds, median_seconds, module_at, size_parser
 
 
 def sorted_median(cands: torch.Tensor, weights: torch.Tensor, iterations: int) -> torch.Tensor:
@@ -41,6 +43,7 @@ def main() -> None:
     parser = size_parser(__doc__.splitlines()[0], repeats=3)
     parser.add_argument("--preset", default="best-kitti")
     parser.add_argument("--precision", default="fp32")
+    parser.add_argument("--against", default=None, metavar="REV", help="also time the filter at this git revision")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1)[0]
@@ -70,6 +73,18 @@ def main() -> None:
     print(f"filter, 2 maps       {t_two:7.3f} s   {t_two / t_filter:.2f}x one map (interleaved window)")
     print(f"filter, 2 maps whole {t_two_full:7.3f} s   {t_two_full / t_filter:.2f}x one map (interleave=False)")
     print(f"bisection vs sort: max |diff| {diff.max():.4f} px, mean {diff.mean():.5f} px")
+    if args.against:
+        old = module_at("src/deeppruner/inference/filtering.py", args.against)
+        with torch.inference_mode():
+            runs = [lambda f=f, a=a: f(*a, cfg) for a in ((d, img, u), (d2, img, u2))
+                    for f in (old.weighted_median_filter, weighted_median_filter)]
+            seconds = interleaved_median_seconds(runs, args.repeats)
+            same = [torch.equal(old.weighted_median_filter(*a, cfg), weighted_median_filter(*a, cfg))
+                    for a in ((d, img, u), (d2, img, u2))]
+        for k, maps in enumerate(("1 map ", "2 maps")):
+            before, now = seconds[2 * k], seconds[2 * k + 1]
+            print(f"filter, {maps} at {args.against} {before:7.3f} s, today {now:7.3f} s   {now / before:.2f}x; "
+                  f"outputs {'byte-equal' if same[k] else 'NOT byte-equal'}")
 
 
 if __name__ == "__main__":

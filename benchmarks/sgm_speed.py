@@ -21,27 +21,12 @@ Timings are only meaningful on an otherwise idle machine (stop any training run 
 from __future__ import annotations
 
 import dataclasses
-import subprocess
-import sys
-import types
 from functools import partial
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from _args import interleaved_median_seconds, size_parser
-
-
-def _module_at(revision: str) -> types.ModuleType:
-    """``deeppruner/classical/sgm.py`` as it was at ``revision``, imported under another name."""
-    root = Path(__file__).resolve().parent.parent
-    source = subprocess.run(["git", "show", f"{revision}:src/deeppruner/classical/sgm.py"], cwd=root,
-                            check=True, capture_output=True, text=True).stdout
-    module = types.ModuleType(f"sgm_at_{revision}")
-    sys.modules[module.__name__] = module  # dataclasses look their module up while being made
-    exec(compile(source, f"sgm.py@{revision}", "exec"), module.__dict__)
-    return module
+from _args import interleaved_median_seconds, module_at, size_parser
 
 
 def main() -> None:
@@ -75,7 +60,7 @@ def main() -> None:
         print("(opencv-python is not installed: no OpenCV row)")
     previous = None
     if args.against:
-        old = _module_at(args.against)
+        old = module_at("src/deeppruner/classical/sgm.py", args.against)
         old_config = old.SGMConfig(**{k: getattr(SGM_CANDIDATE, k) for k in old.SGMConfig.__dataclass_fields__})
         previous = old.semi_global_matching(left, right, old_config)
         for workers in args.workers:

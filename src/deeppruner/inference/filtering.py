@@ -97,21 +97,43 @@ def _shifted(padded: torch.Tensor, offsets: list[tuple[int, int]], r: int, h: in
     return torch.stack([padded[:, r + dy:r + dy + h, r + dx:r + dx + w] for dy, dx in offsets])
 
 
+def _colour_distances(padded: torch.Tensor, centre: torch.Tensor, offsets: list[tuple[int, int]],
+                      r: int) -> torch.Tensor:
+    """(K, h, w) sums over the channels of the squared differences between ``centre`` (C, h, w)
+    and a (C, h + 2r, w + 2r) image at each offset, one offset at a time: a stack of all the
+    shifted images (K x C values a pixel) cost more in copies than the arithmetic."""
+    c, h, w = centre.shape
+    out = centre.new_empty((len(offsets), h, w))
+    difference = torch.empty_like(centre)
+    for k, (dy, dx) in enumerate(offsets):
+        torch.sub(padded[:, r + dy:r + dy + h, r + dx:r + dx + w], centre, out=difference)
+        torch.sum(difference.square_(), 0, out=out[k])
+    return out
+
+
 def _median_tile(cands: torch.Tensor, weights: torch.Tensor, iterations: int) -> torch.Tensor:
-    """Weighted (lower) median over dim 0 of (K, h, w) candidates: bisection on the value."""
+    """Weighted (lower) median over dim 0 of (K, h, w) candidates: bisection on the value.
+
+    The masks are written as 0/1 floats into one buffer and multiplied, never ``torch.where``
+    over the candidates: the same sums and the same minimum, about 3x faster on the CPU, where
+    ``where`` and float products with bool tensors take a slow path."""
     half = weights.sum(0) * 0.5
     # lo stays below the median (weight at or below lo < half), hi at or above it.
     lo = cands.amin(0) - 1e-3
     hi = cands.amax(0)
-    zero = weights.new_zeros(())
+    mask = torch.empty_like(cands)
     for _ in range(iterations):
         mid = (lo + hi) * 0.5
-        above = torch.where(cands <= mid, weights, zero).sum(0) >= half
+        torch.le(cands, mid, out=mask)
+        above = mask.mul_(weights).sum(0) >= half
         hi = torch.where(above, mid, hi)
         lo = torch.where(above, lo, mid)
     # Weight moved from below lo to at or above half within (lo, hi], so a candidate of positive
-    # weight lies there; a weightless one (an underflowed exp) must never be picked.
-    return torch.where((cands > lo) & (weights > 0), cands, torch.inf).amin(0)
+    # weight lies there; a weightless one (an underflowed exp) must never be picked.  The others
+    # are lifted by the largest float (to it, or to inf), above every disparity.
+    excluded = torch.le(cands, lo.unsqueeze(0), out=mask)
+    excluded.add_(torch.le(weights, 0, out=torch.empty_like(weights)))
+    return excluded.mul_(torch.finfo(cands.dtype).max).add_(cands).amin(0)
 
 
 def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
@@ -162,8 +184,7 @@ def weighted_median_filter(disparity: torch.Tensor, image: torch.Tensor,
             th = min(h, y0 + config.tile_rows) - y0
             rows = slice(y0, y0 + th + 2 * r)
             centre = img_p[i, :, y0 + r:y0 + r + th, r:r + w]
-            colours = _shifted(img_p[i, :, rows], offsets, r, th, w)
-            colour_logw = (colours - centre).square_().sum(1).mul_(colour_scale)
+            colour_logw = _colour_distances(img_p[i, :, rows], centre, offsets, r).mul_(colour_scale)
             cands, logws = [], []
             for k, share in enumerate(per_map):
                 cands.append(_shifted(disp_p[i, k:k + 1, rows], share, r, th, w)[:, 0])
