@@ -171,17 +171,18 @@ def census_cost(left: torch.Tensor, right: torch.Tensor, config: SGMConfig,
     return torch.from_numpy(by_row), torch.from_numpy(by_column)
 
 
-def _step(cost: torch.Tensor, previous: torch.Tensor, p1: int, p2: torch.Tensor, out: torch.Tensor) -> None:
-    """One path step: this pixel's path costs from ``cost`` and ``previous`` (D, N), into ``out``."""
-    best = previous.amin(0, keepdim=True)
+def _step(previous: torch.Tensor, p1: int, p2: torch.Tensor, out: torch.Tensor) -> None:
+    """One step of a batch of P paths: ``min(L(d), L(d +- 1) + P1, min_k L(k) + P2) - min_k L(k)``
+    of the ``previous`` path costs (P, D, N) into ``out`` (P, D, N), with ``p2`` (P, 1, N); the
+    caller adds this pixel's cost."""
+    best = previous.amin(1, keepdim=True)
     # min over the neighbouring disparities d - 1 and d + 1 (one of them at the ends)
-    torch.minimum(previous[:-2], previous[2:], out=out[1:-1])
-    out[0] = previous[1]
-    out[-1] = previous[-2]
+    torch.minimum(previous[:, :-2], previous[:, 2:], out=out[:, 1:-1])
+    out[:, 0] = previous[:, 1]
+    out[:, -1] = previous[:, -2]
     out += p1
     torch.minimum(out, previous, out=out)
     torch.minimum(out, best + p2, out=out)
-    out += cost
     out -= best
 
 
@@ -249,45 +250,62 @@ class _SharedSum:
                 self._written[i] = True
 
 
-def _column_path(by_column: torch.Tensor, p2_columns: torch.Tensor, p1: int, forward: bool,
-                 total_t: _SharedSum) -> None:
-    """One horizontal path over the (W, D, H) costs, its costs added to the (D, W, H) sum."""
+def _column_paths(by_column: torch.Tensor, p2_columns: torch.Tensor, p1: int, total_t: _SharedSum) -> None:
+    """The two horizontal paths over the (W, D, H) costs, their costs added to the (D, W, H) sum:
+    one batch of two, the forward path at column ``i`` and the backward one at ``W - 1 - i``.
+    A step's operations are small ((D, H) a path), so one chain of batched steps, not two
+    threads, is what halves the interpreter's share (two threads had run no faster than one)."""
     w, d_count, h = by_column.shape
     dtype = total_t.sum.dtype
-    state = [torch.zeros((d_count, h), dtype=dtype), torch.zeros((d_count, h), dtype=dtype)]
-    columns = range(w) if forward else range(w - 1, -1, -1)
-    for i, x in enumerate(columns):
+    # the P2 of each step's two paths: into column i from i - 1, and into W - 1 - i from W - i
+    # (p2_columns[x] is between columns x and x + 1); the first step's P2 is never used
+    ahead = torch.arange(w)
+    forward_p2 = p2_columns[(ahead - 1).clamp_min(0)]
+    backward_p2 = p2_columns[(w - 1 - ahead).clamp_max(max(w - 2, 0))]
+    p2_steps = torch.stack([forward_p2, backward_p2], 1)  # (W, 2, 1, H)
+    state = [torch.zeros((2, d_count, h), dtype=dtype), torch.zeros((2, d_count, h), dtype=dtype)]
+    for i in range(w):
         before, now = state[i % 2], state[(i + 1) % 2]
-        # the first step's P2 is never used: its previous costs are all zero
-        p2 = p2_columns[(x - 1 if forward else x) if i else 0]
-        _step(by_column[x], before, p1, p2, now)
-        total_t.add(x, total_t.sum[:, x], now)  # the other direction may be adding to the same column
+        _step(before, p1, p2_steps[i], now)
+        x_back = w - 1 - i
+        now[0] += by_column[i]
+        now[1] += by_column[x_back]
+        total_t.add(i, total_t.sum[:, i], now[0])
+        total_t.add(x_back, total_t.sum[:, x_back], now[1])
 
 
-def _row_path(by_row: torch.Tensor, grey: torch.Tensor, config: SGMConfig, p1: int, forward: bool,
-              shift: int, total: _SharedSum) -> None:
-    """One path from the row above (``forward``) or below, from the neighbour at ``x - shift``,
-    over the (H, D, W) costs, its costs added to the (H, D, W) sum.  The path's state lives in a
-    buffer one zero column wider on each side, so the neighbour is a view at offset
-    ``1 - shift`` and the zeros start paths at the borders (where the P2 read from a clamped
-    column is never used)."""
+def _row_paths(by_row: torch.Tensor, grey: torch.Tensor, config: SGMConfig, p1: int, forward: bool,
+               total: _SharedSum) -> None:
+    """The three paths from the row above (``forward``) or below, from the neighbours at ``x +
+    1``, ``x`` and ``x - 1``, over the (H, D, W) costs, their costs added to the (H, D, W) sum:
+    one batch of three sharing each row's costs.  Each path's state lives in a buffer one zero
+    column wider on each side, so its neighbour is a view at offset ``1 - shift`` (2, 1, 0 for
+    the three: one strided view of all three) and the zeros start paths at the borders (where
+    the P2 read from a clamped column is never used)."""
     h, d_count, w = by_row.shape
     dtype = total.sum.dtype
-    before_grey = grey[:, (torch.arange(w) - shift).clamp(0, w - 1)]
-    # P2 of the step into row y from y - 1 (forward) at y - 1, from y + 1 at y; the last row is
-    # padding, so that a one-row image still has a (never used) first-step P2
-    if forward:
-        p2_rows = _p2(grey[1:], before_grey[:-1], config, p1, dtype)
-    else:
-        p2_rows = _p2(grey[:-1], before_grey[1:], config, p1, dtype)
-    p2_rows = torch.cat([p2_rows, p2_rows.new_zeros((1, w))]).unsqueeze(1)
-    state = [torch.zeros((d_count, w + 2), dtype=dtype), torch.zeros((d_count, w + 2), dtype=dtype)]
+    shifts = (-1, 0, 1)
+    p2_rows = []
+    for shift in shifts:
+        before_grey = grey[:, (torch.arange(w) - shift).clamp(0, w - 1)]
+        # P2 of the step into row y from y - 1 (forward) at y - 1, from y + 1 at y; the last row
+        # is padding, so that a one-row image still has a (never used) first-step P2
+        if forward:
+            p2 = _p2(grey[1:], before_grey[:-1], config, p1, dtype)
+        else:
+            p2 = _p2(grey[:-1], before_grey[1:], config, p1, dtype)
+        p2_rows.append(torch.cat([p2, p2.new_zeros((1, w))]))
+    p2_steps = torch.stack(p2_rows, 1).unsqueeze(2)  # (H, 3, 1, W)
+    state = [torch.zeros((3, d_count, w + 2), dtype=dtype), torch.zeros((3, d_count, w + 2), dtype=dtype)]
+    stride = state[0].stride()
+    # path k's neighbours start at column 1 - shifts[k] = 2 - k of its buffer
+    neighbours = [buffer.as_strided((3, d_count, w), (stride[0] - 1, stride[1], 1), 2) for buffer in state]
     rows = range(h) if forward else range(h - 1, -1, -1)
     for i, y in enumerate(rows):
-        before, now = state[i % 2], state[(i + 1) % 2]
-        p2 = p2_rows[(y - 1 if forward else y) if i else 0]
-        _step(by_row[y], before[:, 1 - shift:1 - shift + w], p1, p2, now[:, 1:w + 1])
-        total.add(y, total.sum[y], now[:, 1:w + 1])  # other paths may be adding to the same row
+        now = state[(i + 1) % 2][:, :, 1:w + 1]
+        _step(neighbours[i % 2], p1, p2_steps[(y - 1 if forward else y) if i else 0], now)
+        now += by_row[y]
+        total.add(y, total.sum[y], now.sum(0, dtype=dtype))  # the other direction adds to the same rows
 
 
 def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, workers: int = 1
@@ -297,30 +315,28 @@ def _aggregate(grey: torch.Tensor, grey_right: torch.Tensor, config: SGMConfig, 
     (H, W) int64 disparities: the left view's at x, the right view's at x (read along
     ``x_left = x_right + d``; 0 where no disparity reaches a left pixel).  A path entering the
     image starts from zero ``previous``, which makes its first ``L`` the pixel's own cost.  The
-    two column paths read the costs laid out (W, D, H), then the six row paths (H, D, W); at
-    most two cost volumes and two sums are held at once.  The paths run on up to ``workers``
-    threads; integer sums do not depend on the order they are added in, so neither does the
-    result."""
+    two column paths read the costs laid out (W, D, H), the six row paths (H, D, W); the three
+    batches of paths (:func:`_column_paths`, and :func:`_row_paths` down and up) run on up to
+    ``workers`` threads at once, over both cost volumes and both sums.  Integer sums do not
+    depend on the order they are added in, so neither does the result."""
     h, w = grey.shape
     d_count = config.max_disparity
     p1, dtype = _penalties(config)
     by_row, by_column = census_cost(grey, grey_right, config, workers)
     grey_t = grey.t().contiguous()
-    # P2 of the step between columns x and x + 1 (the same both ways: it depends on |dI|); the
-    # last column is padding, as in _row_path
-    p2_columns = _p2(grey_t[1:], grey_t[:-1], config, p1, dtype)
-    p2_columns = torch.cat([p2_columns, p2_columns.new_zeros((1, h))]).unsqueeze(1)
+    # P2 of the step between columns x and x + 1 (the same both ways: it depends on |dI|)
+    p2_columns = _p2(grey_t[1:], grey_t[:-1], config, p1, dtype).unsqueeze(1)
+    if w == 1:
+        p2_columns = p2_columns.new_zeros((1, 1, h))  # never used: a one-column image has no step
     # the column paths' sum is laid out (D, W, H): each disparity plane is then one contiguous
     # matrix, whose transpose into the (H, D, W) sum is far cheaper than a strided one
     total_t = torch.empty((d_count, w, h), dtype=dtype)
-    columns = _SharedSum(total_t, w)
-    _run([partial(_column_path, by_column, p2_columns, p1, forward, columns) for forward in (True, False)], workers)
-    del by_column
     total = torch.empty((h, d_count, w), dtype=dtype)
     rows = _SharedSum(total, h)
-    _run([partial(_row_path, by_row, grey, config, p1, forward, shift, rows)
-          for forward in (True, False) for shift in (-1, 0, 1)], workers)
-    del by_row
+    # three chains: both column paths, and the three row paths of each direction
+    _run([partial(_column_paths, by_column, p2_columns, p1, _SharedSum(total_t, w))]
+         + [partial(_row_paths, by_row, grey, config, p1, forward, rows) for forward in (True, False)], workers)
+    del by_column, by_row
     shares: list[tuple[_Winners, _Winners]] = []
 
     def add_planes(planes: range) -> None:
@@ -450,8 +466,8 @@ def semi_global_matching(left_rgb: np.ndarray, right_rgb: np.ndarray, config: SG
         raise ValueError(f"semi_global_matching: workers must be at least 1, got {workers}")
     # Thousands of small steps: split inside each operation, every step waits for the slowest
     # thread, and on a busy machine one descheduled thread stalls them all (the demo pair took
-    # 15x longer so).  So each operation runs on one thread and whole paths and disparity planes
-    # are shared out instead; the setting is restored afterwards.
+    # 15x longer so).  So each operation runs on one thread and whole batches of paths and
+    # disparity planes are shared out instead; the setting is restored afterwards.
     torch.set_num_threads(1)
     try:
         with torch.inference_mode():
