@@ -200,7 +200,8 @@ def probe_disparity_range(left_rgb: np.ndarray, right_rgb: np.ndarray,
     Both images are shrunk to about ``config.probe_width`` px wide and matched by the package's
     SGM (ternary census, searching up to half the shrunk width, at most 192 px); of the pixels
     passing the left-right check, the ``config.quantile`` percentile, scaled back to the input,
-    is the estimate.  About 1 % of a prediction's time at 384x1248 (``benchmarks/default_cost.py``).
+    is the estimate.  It took 0.21 s on a 384x1248 pair whose default prediction took 5.6 s
+    (about 4 %; 2 threads on the 2-core AVX512-BF16 EPYC, 2026-12-25, ``benchmarks/NOTES.md``).
     """
     from ..classical.sgm import SGMConfig, semi_global_matching
 
