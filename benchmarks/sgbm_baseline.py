@@ -36,11 +36,11 @@ import numpy as np
 
 def fill_holes(disparity: np.ndarray, invalid: np.ndarray) -> np.ndarray:
     """Fill ``invalid`` pixels row by row with the smaller (background) of the nearest valid
-    disparities, as the package's SGM does (:func:`deeppruner.classical.sgm.fill_from_background`);
+    disparities, as the package's SGM does (:func:`deeppruner.classical.winners.fill_from_background`);
     rows without a valid pixel become 0.  float32 HxW."""
     import torch
 
-    from deeppruner.classical.sgm import fill_from_background
+    from deeppruner.classical.winners import fill_from_background
 
     filled = fill_from_background(torch.from_numpy(np.asarray(disparity, np.float32)),
                                   torch.from_numpy(np.asarray(invalid, bool)))

@@ -1,5 +1,6 @@
-"""Classical stereo matching: semi-global matching (:mod:`~deeppruner.classical.sgm`), a candidate
-of the learned fusion and a baseline to compare the networks with.
+"""Classical stereo matching: semi-global matching (:mod:`~deeppruner.classical.sgm`, its disparity
+selection in :mod:`~deeppruner.classical.winners`), a candidate of the learned fusion and a
+baseline to compare the networks with.
 
 May import: ``errors``.
 """
