@@ -15,7 +15,7 @@ class RunningWinners:
     """A running winner-take-all over integer disparity planes of an (H, W) map.  Each pixel
     keeps its best cost and that cost's disparity packed into one integer, ``cost * 2 ** bits +
     d``, so one minimum keeps the smaller cost and, among equal costs, the smaller disparity, as
-    ``argmin`` does (a comparison mask and a masked fill cost about ten times more a plane).  A
+    ``argmin`` does (a comparison mask and a masked fill cost several times more a plane).  A
     plane may cover the first columns only (the right view's, whose matches run out at the right)."""
 
     def __init__(self, shape: tuple[int, int], dtype: torch.dtype, d_count: int) -> None:

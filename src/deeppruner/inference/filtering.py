@@ -102,7 +102,7 @@ def _colour_distances(padded: torch.Tensor, centre: torch.Tensor, offsets: list[
     """(K, h, w) sums over the channels of the squared differences between ``centre`` (C, h, w)
     and a (C, h + 2r, w + 2r) image at each offset, one offset at a time: a stack of all the
     shifted images (K x C values a pixel) cost more in copies than the arithmetic."""
-    c, h, w = centre.shape
+    _, h, w = centre.shape
     out = centre.new_empty((len(offsets), h, w))
     difference = torch.empty_like(centre)
     for k, (dy, dx) in enumerate(offsets):
