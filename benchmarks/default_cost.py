@@ -18,15 +18,71 @@ disparities reach about 166 px at the default size, so ``auto`` runs it at 3/4; 
 ``--max-disp 128`` it stays at its own size and the difference is the probe's cost alone).
 
 The runs are timed in interleaved rounds (every spec once per round), so a drift of the VM's
-speed affects them alike.  Timings are only meaningful on an otherwise idle machine (stop any
-training run first).
+speed affects them alike.  ``--against REV --rounds N`` times the whole package at a git revision
+as well: a temporary worktree of REV, and N rounds each running this script (with the other
+options given) once in REV's tree and once in this one, in fresh processes, alternately; it prints
+each spec's median over the rounds in both trees, their ratio and the round-by-round ratios.
+Timings are only meaningful on an otherwise idle machine (stop any training run first).
 """
 
 from __future__ import annotations
 
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
 import torch
 
 from _args import interleaved_median_seconds, size_parser
+
+_ROW = re.compile(r"^(.*?)\s+(\d+\.\d+) s\s+\d+\.\d+x the first$")
+
+
+def _child_argv(argv: list[str]) -> list[str]:
+    """``argv`` without ``--against REV`` and ``--rounds N``."""
+    out, skip = [], 0
+    for arg in argv:
+        if skip:
+            skip -= 1
+        elif arg in ("--against", "--rounds"):
+            skip = 1
+        elif not arg.startswith(("--against=", "--rounds=")):
+            out.append(arg)
+    return out
+
+
+def _timed_rows(tree: Path, argv: list[str]) -> dict[str, float]:
+    """This script run in ``tree`` (its package first on the path): each spec's seconds."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tree / "src"), os.environ.get("PYTHONPATH", "")]))
+    done = subprocess.run([sys.executable, str(tree / "benchmarks" / "default_cost.py"), *argv], env=env,
+                          capture_output=True, text=True, check=True)
+    return {m.group(1).strip(): float(m.group(2)) for m in map(_ROW.match, done.stdout.splitlines()) if m}
+
+
+def _against(revision: str, rounds: int, argv: list[str]) -> None:
+    """Time the package at ``revision`` and this tree's in alternating fresh processes."""
+    here = Path(__file__).resolve().parent.parent
+    with tempfile.TemporaryDirectory() as tmp:
+        there = Path(tmp) / "tree"
+        subprocess.run(["git", "worktree", "add", "--detach", "--quiet", str(there), revision], cwd=here, check=True)
+        try:
+            times: dict[str, list[list[float]]] = {}
+            for _ in range(rounds):
+                for k, tree in enumerate((there, here)):
+                    for label, seconds in _timed_rows(tree, argv).items():
+                        times.setdefault(label, [[], []])[k].append(seconds)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(there)], cwd=here, check=False)
+    print(f"medians over {rounds} rounds, each running {revision} and this tree once, alternately")
+    for label, (before, now) in times.items():
+        if len(before) == len(now) == rounds:
+            each = " ".join(f"{b_now / b_then:.2f}" for b_then, b_now in zip(before, now))
+            print(f"{label:70s} {statistics.median(before):7.3f} s at {revision}, {statistics.median(now):7.3f} s "
+                  f"now   {statistics.median(now) / statistics.median(before):.2f}x (rounds: {each})")
 
 
 def main() -> None:
@@ -47,7 +103,13 @@ def main() -> None:
     parser.add_argument("--max-disp", type=float, default=None,
                         help="the synthetic pair's largest disparity (default: the generator's, "
                              "min(192, width / 4))")
+    parser.add_argument("--against", default=None, metavar="REV",
+                        help="also time the package at this git revision, in alternating fresh processes")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds of --against (default 3)")
     args = parser.parse_args()
+    if args.against:
+        _against(args.against, args.rounds, _child_argv(sys.argv[1:]))
+        return
     torch.set_num_threads(args.threads)
     extra = {} if args.max_disp is None else {"max_disp": args.max_disp}
     sample = SyntheticStereo(1, tuple(args.size), seed=7, version=1, **extra)[0]
