@@ -6,8 +6,10 @@ clone is needed for it).
 Each row is the median of ``--repeats`` rounds after one warm-up, each round running every row
 once in turn (so a VM whose speed drifts slows all rows alike), on one synthetic pair at
 ``--size``, with the default candidate's settings (192 disparities); ``workers`` is the number of
-threads the SGM shares its paths among (the revision of ``--against`` runs with each too).  The maps of the revision are compared with today's
-(the share of pixels whose disparity differs by over 0.01 and 1 px).  Usage::
+threads the SGM shares its paths among (the revision of ``--against`` runs with each too).  The
+maps of the revision are compared with today's: the share of pixels whose disparity differs by
+over 0.01 and 1 px, and whether both maps (disparity, left-right difference) are byte-equal.
+Usage::
 
     python benchmarks/sgm_speed.py [--size 384 1248] [--repeats 3] [--workers 1 2] [--against 7c76df1]
         [--tolerances 0 2]

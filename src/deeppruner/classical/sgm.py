@@ -7,9 +7,10 @@ candidate, with its left-right check as the candidate's uncertainty.
 
 * Cost: Hamming distance of ``census`` x ``census`` census transforms of the grey images
   (binary, or ternary with ``census_tolerance``), summed over a ``window`` x ``window`` box; a
-  pixel whose match ``x - d`` falls left of the right image costs the maximum.  Everything after is integer arithmetic in these box-sum
-  units (``p1`` and ``p2``, given per census bit, are multiplied by ``window ** 2`` and
-  rounded): uint8 costs and int16 path sums move a quarter and half the bytes of float32.
+  pixel whose match ``x - d`` falls left of the right image costs the maximum.  Everything after
+  is integer arithmetic in these box-sum units (``p1`` and ``p2``, given per census bit, are
+  multiplied by ``window ** 2`` and rounded): uint8 costs and int16 path sums move a quarter and
+  half the bytes of float32.
 * Aggregation: eight paths (horizontal, vertical, diagonal), each
   ``L(p, d) = C(p, d) + min(L(p-r, d), L(p-r, d+-1) + P1, min_k L(p-r, k) + P2) - min_k L(p-r, k)``;
   P2 is divided by ``1 + |I(p) - I(p-r)| / p2_gradient`` so it gives way at intensity edges.
@@ -17,6 +18,8 @@ candidate, with its left-right check as the candidate's uncertainty.
   neighbours (sub-pixel).
 * Left-right check: the right view's winners read from the same summed costs along their
   diagonals (as the TPAMI paper does), and ``|d_left(x) - d_right(x - d_left(x))|`` per pixel.
+  Both views' winners are taken plane by plane as the sums are completed
+  (:mod:`~deeppruner.classical.winners`).
 
 All maps are (H, W), disparities in pixels of the input images.
 """
