@@ -38,7 +38,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-__all__ = ["MedianFilterConfig", "filter_disparity", "weighted_median_filter"]
+__all__ = ["FINAL_MEDIAN", "MedianFilterConfig", "filter_disparity", "weighted_median_filter"]
 
 MedianOf = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
 """(candidates (K, h, w), weights (K, h, w), iterations) -> weighted median (h, w)."""
@@ -90,6 +90,14 @@ class MedianFilterConfig:
         s = self.step
         return [(dy, dx) for dy, dx in self.offsets
                 if (dy // s + dx // s) % maps == index or (dy, dx) == (0, 0)]
+
+
+FINAL_MEDIAN = MedianFilterConfig(radius=4, step=1, sigma_uncertainty=None)
+"""The small colour-weighted median (every pixel of a 9 x 9 window) that ends ``--planes auto``,
+after the plane stage: it removes the isolated wrong pixels the fusion's per-pixel choice and the
+planes' seams leave.  On the validation sets it lowered the fused default's EPE by 0.087 px
+(version 1, 100 pairs; every pair better) and 0.132 px (version 2, 300 pairs), bad-2 by 0.48 and
+0.64 points (``benchmarks/NOTES_train.md``, 2026-12-25 15:00 UTC)."""
 
 
 def _shifted(padded: torch.Tensor, offsets: list[tuple[int, int]], r: int, h: int, w: int) -> torch.Tensor:

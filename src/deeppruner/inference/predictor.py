@@ -199,8 +199,9 @@ class FilteredPredictor(Predictor):
     convolutions run in bfloat16 too.
     With ``planes`` (a :class:`~deeppruner.inference.planes.PlaneConfig`, ``--planes auto``) the
     filtered or fused map's weakly textured segments that it supports as planes then become those
-    planes (:func:`~deeppruner.inference.planes.refine_with_planes`), and the uncertainty grows by
-    how far a pixel moved (combined as independent errors).
+    planes (:func:`~deeppruner.inference.planes.refine_with_planes`), the map is filtered once more
+    by the small :data:`~deeppruner.inference.filtering.FINAL_MEDIAN`, and the uncertainty grows by
+    how far a pixel moved in these two steps (combined as independent errors).
     The filter runs on ``device`` (the model's).
     ``config``, ``precision``, ``weights_source``, ``name``, the size limits and ``model`` are the
     wrapped predictor's.
@@ -261,9 +262,11 @@ class FilteredPredictor(Predictor):
         disparity, uncertainty = self._filtered(left_rgb, disparities, uncertainties, right_rgb)
         if self.planes is None:
             return disparity, uncertainty
+        from .filtering import FINAL_MEDIAN, filter_disparity
         from .planes import refine_with_planes
 
-        refined, _ = refine_with_planes(disparity, left_rgb, self.planes)
+        planar, _ = refine_with_planes(disparity, left_rgb, self.planes)
+        refined = filter_disparity(planar, left_rgb, None, FINAL_MEDIAN, self.device)
         return refined, np.hypot(uncertainty, np.abs(refined - disparity)).astype(np.float32)
 
     def _filtered(self, left_rgb: np.ndarray, disparities: np.ndarray, uncertainties: np.ndarray,
