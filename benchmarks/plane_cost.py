@@ -4,7 +4,8 @@ Both run on the same map of one synthetic pair at a user-sized input (version 2,
 world, whose walls and floors are the stage's work): the median filter
 (:func:`~deeppruner.inference.filtering.filter_disparity`, what every filtered default runs) is the
 baseline, timed in the same interleaved rounds, and the plane stage's segmentation
-(:func:`~deeppruner.inference.planes.flat_segments`) is timed apart as well.  The map is the
+(:func:`~deeppruner.inference.planes.flat_segments`) is timed apart as well, and so is the small
+median that ends ``--planes auto`` (:data:`~deeppruner.inference.filtering.FINAL_MEDIAN`).  The map is the
 truth plus noise and outliers: the stage's cost depends on the image's segments and on how many
 of them it fits, not on how good the map is.  Usage::
 
@@ -22,9 +23,10 @@ from _args import interleaved_median_seconds, size_parser
 
 
 def main() -> None:
-    """Print the median filter's, the segmentation's and the plane stage's times and ratios."""
+    """Print the median filter's, the segmentation's, the plane stage's and the final median's times
+    and ratios."""
     from deeppruner.data import SyntheticStereo
-    from deeppruner.inference.filtering import filter_disparity
+    from deeppruner.inference.filtering import FINAL_MEDIAN, filter_disparity
     from deeppruner.inference.planes import flat_segments, refine_with_planes
 
     args = size_parser(__doc__.splitlines()[0], repeats=5).parse_args()
@@ -38,7 +40,8 @@ def main() -> None:
     uncertainty = np.ones_like(disparity)
     runs = {"median filter (baseline)": lambda: filter_disparity(disparity, sample.left, uncertainty),
             "flat segments alone": lambda: flat_segments(sample.left),
-            "plane stage (segments + planes)": lambda: refine_with_planes(disparity, sample.left)}
+            "plane stage (segments + planes)": lambda: refine_with_planes(disparity, sample.left),
+            "final median (FINAL_MEDIAN)": lambda: filter_disparity(disparity, sample.left, None, FINAL_MEDIAN)}
     seconds = interleaved_median_seconds(list(runs.values()), args.repeats)
     h, w = args.size
     _, replaced = refine_with_planes(disparity, sample.left)

@@ -16,7 +16,8 @@ import torch
 from PIL import Image
 
 from deeppruner import cli
-from deeppruner.inference.filtering import filter_disparity
+from deeppruner.inference.filtering import FINAL_MEDIAN, filter_disparity
+from deeppruner.inference.planes import refine_with_planes
 from deeppruner.network.model import load_model
 from deeppruner.network.patchmatch import make_patch_match_noise
 from deeppruner.io import read_image, read_kitti_disparity, read_pfm
@@ -64,13 +65,17 @@ def model(ckpt: Path):
 
 
 def _reference(model, left_path: Path, right_path: Path, seed: int = 0, filtered: bool = True):
-    """What predict writes: the network's map, then (the default ``--filter median``) the filter."""
+    """What predict writes: the network's map, then (the default ``--filter median``) the filter,
+    and (the default ``--planes auto``) the plane stage and its final median, the uncertainty
+    grown by how far those two moved each pixel."""
     left, right = read_image(left_path), read_image(right_path)
     ph, pw = model.padded_size(*left.shape[:2])
     noise = make_patch_match_noise(model.config, ph, pw, seed)
     disp, unc = model.predict(left.copy(), right.copy(), patch_match_noise=noise)
     if filtered:
-        disp = filter_disparity(disp, left, unc)
+        median = filter_disparity(disp, left, unc)
+        disp = filter_disparity(refine_with_planes(median, left)[0], left, None, FINAL_MEDIAN)
+        unc = np.hypot(unc, np.abs(disp - median)).astype(np.float32)
     return disp, unc
 
 

@@ -14,7 +14,8 @@ from PIL import Image
 from deeppruner import cli
 from deeppruner.network.model import load_model
 from deeppruner.inference.export import ExportWrapper, example_inputs, export_torchscript
-from deeppruner.inference.filtering import filter_disparity
+from deeppruner.inference.filtering import FINAL_MEDIAN, filter_disparity
+from deeppruner.inference.planes import refine_with_planes
 from deeppruner.network.weights import save_weights
 
 try:
@@ -86,10 +87,12 @@ def test_predict_with_onnxruntime_backend_matches_torch(tmp_path, ckpt, onnx_fil
     a, b = np.load(tmp_path / "ort" / "l_disp.npy"), np.load(tmp_path / "pt" / "l_disp.npy")
     assert a.shape == (100, 126)
     assert _rel(a, b) < 1e-4
-    # By default the ONNX backend's map is median-filtered like the PyTorch one.
+    # By default the ONNX backend's map is median-filtered like the PyTorch one, then goes through
+    # the plane stage and its final median.
     assert cli.main(["predict", *common, "-o", str(tmp_path / "ortf"), "--backend", "onnxruntime",
                      "--onnx", str(onnx_file)]) == 0
-    want = filter_disparity(a, img[:, 4:], np.load(tmp_path / "ort" / "l_unc.npy"))
+    median = filter_disparity(a, img[:, 4:], np.load(tmp_path / "ort" / "l_unc.npy"))
+    want = filter_disparity(refine_with_planes(median, img[:, 4:])[0], img[:, 4:], None, FINAL_MEDIAN)
     np.testing.assert_array_equal(np.load(tmp_path / "ortf" / "l_disp.npy"), want)
 
     big = rng.integers(0, 256, (300, 20, 3), dtype=np.uint8)

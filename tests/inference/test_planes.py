@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from deeppruner.errors import DeepPrunerInputError
+from deeppruner.inference.filtering import FINAL_MEDIAN, filter_disparity
 from deeppruner.inference.loading import load_predictor
 from deeppruner.inference.planes import (PlaneConfig, check_planes, fit_plane, flat_segments, noise_level,
                                          refine_with_planes)
@@ -198,7 +199,7 @@ class _Fixed(Predictor):
         return disparities[0], uncertainties[0]
 
 
-def test_filtered_predictor_runs_the_plane_stage_after_its_filter():
+def test_filtered_predictor_runs_the_plane_stage_and_the_final_median_after_its_filter():
     image = _two_walls()
     base = _Fixed()
     plain = with_filter(base, "median", planes="off")
@@ -207,10 +208,11 @@ def test_filtered_predictor_runs_the_plane_stage_after_its_filter():
     assert (plain.filter_name, planar.filter_name) == ("median", "median+planes")
     d0, u0 = plain.predict(image, image)
     d1, u1 = planar.predict(image, image)
-    want, replaced = refine_with_planes(d0, image)
+    planes, replaced = refine_with_planes(d0, image)
+    want = filter_disparity(planes, image, None, FINAL_MEDIAN)
     np.testing.assert_array_equal(d1, want)
-    assert replaced.any() and not np.array_equal(d1, d0)
-    # a pixel the planes moved is less certain by how far it moved
+    assert replaced.any() and not np.array_equal(d1, d0) and not np.array_equal(want, planes)
+    # a pixel the two steps moved is less certain by how far it moved
     np.testing.assert_allclose(u1, np.hypot(u0, np.abs(d1 - d0)), rtol=1e-6)
     assert (u1 >= u0).all() and (u1[replaced] > u0[replaced]).any()
     assert with_filter(base, "none") is base

@@ -83,4 +83,6 @@ def add_filter_option(parser: Any) -> None:
                              "moves onto that plane, or onto a second one fitted to the rest where that holds "
                              "a tenth of the region, whichever is nearer (RANSAC on the pixels whose match "
                              "lies inside the right image; deeppruner.inference.planes; about 0.04 s at "
-                             "256x512, 0.18 s at 384x1248); off: skip it")
+                             "256x512, 0.18 s at 384x1248), then the whole map takes a small "
+                             "colour-weighted median over a 9x9 window (FINAL_MEDIAN; 0.11-0.15 s at "
+                             "256x512, 0.46-0.47 s at 384x1248); off: skip both")
