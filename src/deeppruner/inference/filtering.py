@@ -97,7 +97,7 @@ FINAL_MEDIAN = MedianFilterConfig(radius=4, step=1, sigma_uncertainty=None)
 after the plane stage: it removes the isolated wrong pixels the fusion's per-pixel choice and the
 planes' seams leave.  On the validation sets it lowered the fused default's EPE by 0.087 px
 (version 1, 100 pairs; every pair better) and 0.132 px (version 2, 300 pairs), bad-2 by 0.48 and
-0.64 points (``benchmarks/NOTES_train.md``, 2026-12-25 15:00 UTC)."""
+0.64 points (``benchmarks/NOTES_train.md``, session of 2026-12-25 13:33 UTC)."""
 
 
 def _shifted(padded: torch.Tensor, offsets: list[tuple[int, int]], r: int, h: int, w: int) -> torch.Tensor:

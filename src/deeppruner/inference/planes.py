@@ -20,11 +20,13 @@ classical matchers do, this stage
 4. moves every pixel of the segment onto the plane nearest its value (:func:`refine_with_planes`).
 
 A segment the map does not support as a plane (a curved surface) fails step 3 and is left as
-it was.  ``--planes auto`` then filters the whole map once more with a small colour-weighted
-median (:data:`~deeppruner.inference.filtering.FINAL_MEDIAN`, in
-:class:`~deeppruner.inference.predictor.FilteredPredictor`).  The second plane is for a segment that runs over a crease between two surfaces of one
+it was.  The second plane is for a segment that runs over a crease between two surfaces of one
 colour (a wall and the floor): with one plane, the floor would become the wall (on the version-2
 validation set that alone made a few pairs' EPE worse by up to 2.5 px).
+
+``--planes auto`` then filters the whole map once more with a small colour-weighted median
+(:data:`~deeppruner.inference.filtering.FINAL_MEDIAN`, run by
+:class:`~deeppruner.inference.predictor.FilteredPredictor`).
 
 Layout: ``disparity`` (H, W) float32 px of the left view; ``left_rgb`` (H, W, 3) uint8.
 """
